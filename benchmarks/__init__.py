@@ -1,0 +1,1 @@
+"""Benchmarks and the darrms-bench CLI."""

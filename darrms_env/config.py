@@ -1,0 +1,202 @@
+"""The single place that lists every world parameter, its unit, default and range.
+
+Like highway-env's ``default_config()``, one table drives validation, the
+README's parameter table and the benchmark records, so they cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+SCENARIOS = ("circle_crossing", "random", "symmetric")
+NONCOOP_BEHAVIORS = ("straight", "erratic", "external")
+COLLISION_MODES = ("terminate", "count")
+INTEGRATORS = ("rk4",)
+
+
+def _param(
+    default: Any,
+    unit: str,
+    doc: str,
+    low: float | None = None,
+    high: float | None = None,
+    choices: tuple[str, ...] | None = None,
+    optional: bool = False,
+) -> Any:
+    """A dataclass field that carries its unit, meaning and allowed range."""
+    meta = {
+        "unit": unit,
+        "doc": doc,
+        "low": low,
+        "high": high,
+        "choices": choices,
+        "optional": optional,
+    }
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class DarrmsConfig:
+    """Every parameter of the world, validated when built.
+
+    Out-of-range values raise ``ValueError`` naming the parameter, its value
+    and what is allowed, so a typo in a sweep fails before any episode runs.
+    """
+
+    # --- population and episode --------------------------------------------
+    n_coop: int = _param(3, "agents", "cooperative agents (coop_i)", 0, 256)
+    n_noncoop: int = _param(1, "agents", "non-cooperative agents (noncoop_i)", 0, 256)
+    dt: float = _param(0.1, "s", "simulation step", 1e-3, 1.0)
+    max_steps: int = _param(1200, "steps", "truncation horizon", 1, 10_000_000)
+    # --- dynamics ------------------------------------------------------------
+    v_max: float = _param(12.0, "m/s", "top speed; speed lives in [0, v_max]", 0.1, 100.0)
+    a_min: float = _param(-5.0, "m/s^2", "strongest braking (negative)", -100.0, -1e-6)
+    a_max: float = _param(3.0, "m/s^2", "strongest acceleration", 1e-6, 100.0)
+    omega_max: float = _param(1.0, "rad/s", "turn-rate bound, omega in [-omega_max, omega_max]", 1e-6, 10.0)
+    body_radius: float = _param(2.0, "m", "agent disc radius; collision when centres < 2x this", 0.01, 50.0)
+    goal_tolerance: float = _param(2.0, "m", "distance at which a goal counts as reached", 0.01, 100.0)
+    # --- perception ----------------------------------------------------------
+    r_obs: float = _param(150.0, "m", "fixed sensor range (hardware)", 1.0, 10_000.0)
+    r_min: float = _param(10.0, "m", "smallest attention radius R_min", 0.0, 10_000.0)
+    r_max: float = _param(150.0, "m", "largest attention radius R_max", 0.1, 10_000.0)
+    baseline_radius: float = _param(100.0, "m", "radius of the fixed-radius baseline (the paper's)", 0.0, 10_000.0)
+    k_neighbors: int | None = _param(
+        None, "slots", "neighbour slots K; None means min(n_agents - 1, 16)", 0, 1024, optional=True
+    )
+    pos_noise_std: float = _param(0.5, "m", "Gaussian noise on perceived neighbour positions", 0.0, 100.0)
+    vel_noise_std: float = _param(0.5, "m/s", "Gaussian noise on perceived neighbour velocities", 0.0, 100.0)
+    # --- scenarios -----------------------------------------------------------
+    scenario: str = _param("circle_crossing", "-", "start/goal generator", choices=SCENARIOS)
+    scenario_radius: float = _param(150.0, "m", "circle radius (circle_crossing) / half side (symmetric)", 1.0, 10_000.0)
+    arena_half_size: float = _param(150.0, "m", "half side of the square used by 'random'", 1.0, 10_000.0)
+    min_start_separation: float = _param(20.0, "m", "minimum distance between starts (and between goals)", 0.0, 10_000.0)
+    min_start_goal_distance: float = _param(100.0, "m", "minimum start-to-goal distance in 'random'", 0.0, 10_000.0)
+    goal_jitter: float = _param(10.0, "m", "random offset of goals from the antipode (circle_crossing)", 0.0, 1_000.0)
+    start_speed: float = _param(0.0, "m/s", "initial speed of every agent", 0.0, 100.0)
+    # --- non-cooperative agents ----------------------------------------------
+    noncoop_behavior: str = _param("straight", "-", "how non-cooperative agents move", choices=NONCOOP_BEHAVIORS)
+    noncoop_speed: float = _param(10.0, "m/s", "cruise speed of scripted non-cooperative agents", 0.0, 100.0)
+    erratic_speed_std: float = _param(3.0, "m/s", "std of 'erratic' speed-target perturbations", 0.0, 100.0)
+    erratic_turn_std: float = _param(0.6, "rad/s", "std of 'erratic' turn-rate perturbations", 0.0, 10.0)
+    erratic_period: int = _param(10, "steps", "steps between 'erratic' perturbation draws", 1, 10_000)
+    # --- episode rules -------------------------------------------------------
+    collision_mode: str = _param(
+        "terminate", "-", "'terminate': both agents leave; 'count': only counted", choices=COLLISION_MODES
+    )
+    integrator: str = _param("rk4", "-", "integration scheme of the unicycle", choices=INTEGRATORS)
+    # --- reward --------------------------------------------------------------
+    w_progress: float = _param(0.1, "1/m", "reward per metre of progress toward the goal", 0.0, 1e6)
+    goal_bonus: float = _param(10.0, "-", "reward on reaching the goal", 0.0, 1e6)
+    collision_penalty: float = _param(10.0, "-", "penalty on a collision", 0.0, 1e6)
+    time_penalty: float = _param(0.01, "1/step", "penalty per step alive", 0.0, 1e6)
+    attention_cost: float = _param(0.01, "1/step", "penalty per step at r_att = R_max; scales as (r/R_max)^2", 0.0, 1e6)
+    # --- rendering -----------------------------------------------------------
+    render_fps: int = _param(30, "Hz", "frame rate of 'human' rendering", 1, 1000)
+    render_size: int = _param(600, "px", "side of the square render window", 64, 4096)
+    trail_length: int = _param(60, "steps", "trail points kept per agent for rendering", 0, 100_000)
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            _check_field(f, getattr(self, f.name))
+        self._check_relations()
+
+    def _check_relations(self) -> None:
+        if self.n_coop + self.n_noncoop < 1:
+            _fail("n_coop + n_noncoop", self.n_coop + self.n_noncoop, "at least 1 agent in the world")
+        if self.n_coop + self.n_noncoop > 256:
+            _fail("n_coop + n_noncoop", self.n_coop + self.n_noncoop, "at most 256 agents")
+        if self.r_min >= self.r_max:
+            _fail("r_min", self.r_min, f"r_min < r_max (= {self.r_max})")
+        if self.r_max > self.r_obs:
+            _fail("r_max", self.r_max, f"r_max <= r_obs (= {self.r_obs}); attention cannot exceed the sensor")
+        if not self.r_min <= self.baseline_radius <= self.r_max:
+            _fail("baseline_radius", self.baseline_radius, f"[r_min, r_max] = [{self.r_min}, {self.r_max}]")
+        if self.noncoop_speed > self.v_max:
+            _fail("noncoop_speed", self.noncoop_speed, f"<= v_max (= {self.v_max})")
+        if self.start_speed > self.v_max:
+            _fail("start_speed", self.start_speed, f"<= v_max (= {self.v_max})")
+
+    # --- derived quantities ---------------------------------------------------
+    @property
+    def n_agents(self) -> int:
+        """Agents in the world, cooperative and not."""
+        return self.n_coop + self.n_noncoop
+
+    @property
+    def k_slots(self) -> int:
+        """Neighbour slots K actually used."""
+        if self.k_neighbors is not None:
+            return int(self.k_neighbors)
+        return min(self.n_agents - 1, 16)
+
+    @property
+    def collision_distance(self) -> float:
+        """Centre distance below which two bodies overlap."""
+        return 2.0 * self.body_radius
+
+    def replace(self, **changes: Any) -> DarrmsConfig:
+        """A validated copy with some parameters changed."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict, for records and summaries."""
+        return dataclasses.asdict(self)
+
+
+def _fail(name: str, value: Any, allowed: str) -> None:
+    raise ValueError(f"config parameter {name!r} = {value!r} is out of range; allowed: {allowed}")
+
+
+def _check_field(f: dataclasses.Field, value: Any) -> None:
+    meta = f.metadata
+    if value is None and meta.get("optional"):
+        return
+    choices = meta.get("choices")
+    if choices is not None:
+        if value not in choices:
+            _fail(f.name, value, f"one of {list(choices)}")
+        return
+    is_int = f.type in ("int", "int | None")
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        _fail(f.name, value, "an integer" if is_int else "a real number")
+    if is_int and not float(value).is_integer():
+        _fail(f.name, value, "an integer")
+    if not math.isfinite(value):
+        _fail(f.name, value, "a finite number")
+    low, high = meta.get("low"), meta.get("high")
+    if (low is not None and value < low) or (high is not None and value > high):
+        _fail(f.name, value, f"[{low}, {high}] {meta['unit']}")
+
+
+def parameter_table() -> list[dict[str, str]]:
+    """Rows of name, default, unit, range and meaning, generated from the dataclass."""
+    rows = []
+    for f in dataclasses.fields(DarrmsConfig):
+        meta = f.metadata
+        if meta["choices"] is not None:
+            allowed = ", ".join(meta["choices"])
+        else:
+            allowed = f"[{meta['low']}, {meta['high']}]"
+        rows.append(
+            {
+                "name": f.name,
+                "default": repr(f.default),
+                "unit": meta["unit"],
+                "allowed": allowed,
+                "meaning": meta["doc"],
+            }
+        )
+    return rows
+
+
+def make_config(config: DarrmsConfig | None = None, **overrides: Any) -> DarrmsConfig:
+    """Merge keyword overrides into a config, rejecting unknown names clearly."""
+    base = config if config is not None else DarrmsConfig()
+    known = {f.name for f in dataclasses.fields(DarrmsConfig)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ValueError(f"unknown config parameter(s) {unknown}; known parameters: {sorted(known)}")
+    return dataclasses.replace(base, **overrides) if overrides else base

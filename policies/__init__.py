@@ -1,0 +1,1 @@
+"""Scripted team policies for darrms-env: DARRMS and its baselines."""
