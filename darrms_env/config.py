@@ -70,9 +70,13 @@ class DarrmsConfig:
     vel_noise_std: float = _param(0.5, "m/s", "Gaussian noise on perceived neighbour velocities", 0.0, 100.0)
     # --- scenarios -----------------------------------------------------------
     scenario: str = _param("circle_crossing", "-", "start/goal generator", choices=SCENARIOS)
-    scenario_radius: float = _param(150.0, "m", "circle radius (circle_crossing) / half side (symmetric)", 1.0, 10_000.0)
+    scenario_radius: float = _param(
+        150.0, "m", "circle radius (circle_crossing) / half side (symmetric)", 1.0, 10_000.0
+    )
     arena_half_size: float = _param(150.0, "m", "half side of the square used by 'random'", 1.0, 10_000.0)
-    min_start_separation: float = _param(20.0, "m", "minimum distance between starts (and between goals)", 0.0, 10_000.0)
+    min_start_separation: float = _param(
+        20.0, "m", "minimum distance between starts (and between goals)", 0.0, 10_000.0
+    )
     min_start_goal_distance: float = _param(100.0, "m", "minimum start-to-goal distance in 'random'", 0.0, 10_000.0)
     goal_jitter: float = _param(10.0, "m", "random offset of goals from the antipode (circle_crossing)", 0.0, 1_000.0)
     start_speed: float = _param(0.0, "m/s", "initial speed of every agent", 0.0, 100.0)

@@ -43,13 +43,13 @@ def rk4(state: tuple, control: tuple, dt_s: float, m: Any = NUMPY_MATH) -> tuple
     """One classical Runge-Kutta step with the control held constant."""
 
     def add(s: tuple, k: tuple, h: float) -> tuple:
-        return tuple(si + h * ki for si, ki in zip(s, k))
+        return tuple(si + h * ki for si, ki in zip(s, k, strict=True))
 
     k1 = rhs(state, control, m)
     k2 = rhs(add(state, k1, dt_s / 2), control, m)
     k3 = rhs(add(state, k2, dt_s / 2), control, m)
     k4 = rhs(add(state, k3, dt_s), control, m)
-    return tuple(s + dt_s / 6 * (a + 2 * b + 2 * c + d) for s, a, b, c, d in zip(state, k1, k2, k3, k4))
+    return tuple(s + dt_s / 6 * (a + 2 * b + 2 * c + d) for s, a, b, c, d in zip(state, k1, k2, k3, k4, strict=True))
 
 
 def saturate(state: tuple, control: tuple, bounds: ControlBounds, dt_s: float, m: Any = NUMPY_MATH) -> tuple:

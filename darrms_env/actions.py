@@ -1,0 +1,42 @@
+"""The action layout: ``Box(-1, 1, (3,))`` rescaled to ``(a, omega, r_att)``.
+
+| index | meaning | -1 maps to | 0 maps to | +1 maps to |
+|---|---|---|---|---|
+| 0 | acceleration a (m/s^2) | a_min | 0 | a_max |
+| 1 | turn rate omega (rad/s) | -omega_max | 0 | omega_max |
+| 2 | attention radius r_att (m) | R_min | (R_min + R_max) / 2 | R_max |
+
+Acceleration is scaled piecewise so that 0 means "hold speed" even though
+the braking and throttle bounds differ.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+
+from darrms_env.config import DarrmsConfig
+
+ACTION_DIM = 3
+
+
+def action_space() -> spaces.Box:
+    return spaces.Box(low=-1.0, high=1.0, shape=(ACTION_DIM,), dtype=np.float32)
+
+
+def to_physical(actions: np.ndarray, cfg: DarrmsConfig) -> np.ndarray:
+    """``(n, 3)`` normalised actions in [-1, 1] -> ``(n, 3)`` ``(a, omega, r_att)``."""
+    u = np.asarray(actions, dtype=np.float64)
+    accel = np.where(u[..., 0] >= 0, u[..., 0] * cfg.a_max, -u[..., 0] * cfg.a_min)
+    omega = u[..., 1] * cfg.omega_max
+    radius = cfg.r_min + (u[..., 2] + 1.0) * 0.5 * (cfg.r_max - cfg.r_min)
+    return np.stack([accel, omega, radius], axis=-1)
+
+
+def from_physical(accel: np.ndarray, omega: np.ndarray, radius_m: np.ndarray, cfg: DarrmsConfig) -> np.ndarray:
+    """Inverse of :func:`to_physical`, clipped into the action box (float32)."""
+    accel = np.asarray(accel, dtype=np.float64)
+    a = np.where(accel >= 0, accel / cfg.a_max, -accel / cfg.a_min)
+    w = np.asarray(omega, dtype=np.float64) / cfg.omega_max
+    r = 2.0 * (np.asarray(radius_m, dtype=np.float64) - cfg.r_min) / (cfg.r_max - cfg.r_min) - 1.0
+    return np.clip(np.stack([a, w, r], axis=-1), -1.0, 1.0).astype(np.float32)

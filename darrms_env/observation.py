@@ -1,0 +1,229 @@
+"""The observation: layout, space, construction and decoding, from one table.
+
+The layout tables below build the ``Box`` bounds, the :func:`decode` view and
+the README's observation table, so documentation and code cannot drift (the
+trap MPE fell into, PettingZoo issues #1185 and #1207).
+
+An agent perceives only agents within ``min(r_att, r_obs)``; those fill the
+``K`` slots nearest first, the rest are zeros. Neighbour positions and
+velocities carry seeded Gaussian sensor noise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import NamedTuple
+
+import numpy as np
+from gymnasium import spaces
+from scipy.spatial import cKDTree
+
+from darrms_env.config import DarrmsConfig
+from darrms_env.dynamics import THETA, V, X, Y
+
+GOAL_BOUND_M = 1.0e4  # goal offsets are clipped here so the Box stays finite
+KDTREE_MIN_AGENTS = 64  # below this a dense distance matrix is faster than a tree
+
+
+class Field(NamedTuple):
+    name: str
+    unit: str
+    meaning: str
+
+
+EGO_FIELDS = (
+    Field("speed", "m/s", "own speed v"),
+    Field("cos_heading", "-", "cos of own heading theta (world frame)"),
+    Field("sin_heading", "-", "sin of own heading theta (world frame)"),
+    Field("goal_dx", "m", "goal offset along own heading (ego frame x)"),
+    Field("goal_dy", "m", "goal offset to the left (ego frame y)"),
+    Field("attention_radius", "m", "current attention radius r_att"),
+    Field("sensor_range", "m", "fixed sensor range r_obs"),
+)
+SLOT_FIELDS = (
+    Field("present", "-", "1 if the slot holds a perceived agent, else 0 (and the slot is all zeros)"),
+    Field("rel_x", "m", "neighbour position relative to self, ego frame x (noisy)"),
+    Field("rel_y", "m", "neighbour position relative to self, ego frame y (noisy)"),
+    Field("rel_vx", "m/s", "neighbour velocity relative to self, ego frame x (noisy)"),
+    Field("rel_vy", "m/s", "neighbour velocity relative to self, ego frame y (noisy)"),
+    Field("distance", "m", "norm of (rel_x, rel_y)"),
+    Field("noncoop", "-", "1 if the neighbour is non-cooperative"),
+)
+EGO_DIM = len(EGO_FIELDS)
+SLOT_DIM = len(SLOT_FIELDS)
+FLOAT_BYTES = np.dtype(np.float32).itemsize
+
+
+def obs_dim(cfg: DarrmsConfig) -> int:
+    return EGO_DIM + cfg.k_slots * SLOT_DIM
+
+
+@lru_cache(maxsize=64)
+def _bounds(cfg: DarrmsConfig) -> tuple[np.ndarray, np.ndarray]:
+    pos = cfg.r_obs + 6 * cfg.pos_noise_std + 1.0
+    vel = 2 * cfg.v_max + 6 * cfg.vel_noise_std + 1.0
+    ego_lo = [0.0, -1.0, -1.0, -GOAL_BOUND_M, -GOAL_BOUND_M, cfg.r_min, 0.0]
+    ego_hi = [cfg.v_max, 1.0, 1.0, GOAL_BOUND_M, GOAL_BOUND_M, cfg.r_max, cfg.r_obs]
+    slot_lo = [0.0, -pos, -pos, -vel, -vel, 0.0, 0.0]
+    slot_hi = [1.0, pos, pos, vel, vel, pos * np.sqrt(2), 1.0]
+    low = np.array(ego_lo + slot_lo * cfg.k_slots, dtype=np.float32)
+    high = np.array(ego_hi + slot_hi * cfg.k_slots, dtype=np.float32)
+    low.flags.writeable = high.flags.writeable = False  # cached: shared by every caller
+    return low, high
+
+
+def observation_space(cfg: DarrmsConfig) -> spaces.Box:
+    low, high = _bounds(cfg)
+    return spaces.Box(low=low, high=high, dtype=np.float32)
+
+
+class Perception(NamedTuple):
+    """What the observers perceived this step."""
+
+    obs: np.ndarray  # (m, D) float32
+    neighbor_ids: np.ndarray  # (m, K) world ids, -1 for empty slots
+    num_attended: np.ndarray  # (m,) filled slots
+
+
+def _nearest_within(positions: np.ndarray, limits: np.ndarray, k: int, r_obs: float) -> tuple[np.ndarray, np.ndarray]:
+    """Indices ``(m, k)`` and distances of each point's ``k`` nearest others within its limit.
+
+    Missing neighbours have distance ``inf``. Dense matrix for small ``m``, a
+    KD-tree for large, so the per-agent cost stays close to flat.
+    """
+    m = len(positions)
+    if m < KDTREE_MIN_AGENTS:
+        d = np.linalg.norm(positions[None, :, :] - positions[:, None, :], axis=-1)
+        np.fill_diagonal(d, np.inf)
+        d[d > limits[:, None]] = np.inf
+        kk = min(k, m - 1)
+        idx = np.argpartition(d, kk - 1, axis=1)[:, :kk] if kk < m - 1 else np.argsort(d, axis=1)[:, :kk]
+        dist = np.take_along_axis(d, idx, axis=1)
+        order = np.argsort(dist, axis=1, kind="stable")
+        return np.take_along_axis(idx, order, axis=1), np.take_along_axis(dist, order, axis=1)
+    kq = min(k + 1, m)
+    dist, idx = cKDTree(positions).query(positions, k=kq, distance_upper_bound=r_obs)
+    # Drop each point's own entry (the query returns it, at distance 0).
+    own = idx == np.arange(m)[:, None]
+    keep = ~own
+    keep[own.sum(axis=1) == 0, -1] = False  # no self hit (coincident points): drop the farthest
+    idx = idx[keep].reshape(m, kq - 1)
+    dist = dist[keep].reshape(m, kq - 1)
+    dist[dist > limits[:, None]] = np.inf
+    idx[~np.isfinite(dist)] = 0
+    return idx, dist
+
+
+def perceive(
+    cfg: DarrmsConfig,
+    states: np.ndarray,
+    goals: np.ndarray,
+    radii: np.ndarray,
+    noncoop: np.ndarray,
+    world_ids: np.ndarray,
+    rng: np.random.Generator,
+) -> Perception:
+    """Observations of the ``m`` living agents given their states ``(m, 4)``."""
+    m, k = len(states), cfg.k_slots
+    obs = np.zeros((m, obs_dim(cfg)), dtype=np.float32)
+    c, s = np.cos(states[:, THETA]), np.sin(states[:, THETA])
+    gx, gy = goals[:, 0] - states[:, X], goals[:, 1] - states[:, Y]
+    obs[:, 0] = states[:, V]
+    obs[:, 1], obs[:, 2] = c, s
+    obs[:, 3] = np.clip(c * gx + s * gy, -GOAL_BOUND_M, GOAL_BOUND_M)
+    obs[:, 4] = np.clip(-s * gx + c * gy, -GOAL_BOUND_M, GOAL_BOUND_M)
+    obs[:, 5] = radii
+    obs[:, 6] = cfg.r_obs
+    neighbor_ids = np.full((m, k), -1, dtype=np.int64)
+    if k == 0 or m < 2:
+        return Perception(obs, neighbor_ids, np.zeros(m, dtype=np.int64))
+
+    limits = np.minimum(radii, cfg.r_obs)
+    idx, dist = _nearest_within(states[:, :2], limits, k, cfg.r_obs)
+    present = np.isfinite(dist)
+    kk = idx.shape[1]
+    vel = states[:, V, None] * np.column_stack([c, s])
+    rel = np.concatenate(
+        [states[idx, :2] - states[:, None, :2], vel[idx] - vel[:, None, :]], axis=-1
+    )  # (m, kk, 4) world frame
+    if cfg.pos_noise_std > 0 or cfg.vel_noise_std > 0:
+        scale = np.array([cfg.pos_noise_std] * 2 + [cfg.vel_noise_std] * 2)
+        rel = rel + rng.normal(size=rel.shape) * scale
+    cc, ss = c[:, None], s[:, None]
+    slots = np.zeros((m, kk, SLOT_DIM))
+    slots[..., 0] = 1.0
+    slots[..., 1] = cc * rel[..., 0] + ss * rel[..., 1]
+    slots[..., 2] = -ss * rel[..., 0] + cc * rel[..., 1]
+    slots[..., 3] = cc * rel[..., 2] + ss * rel[..., 3]
+    slots[..., 4] = -ss * rel[..., 2] + cc * rel[..., 3]
+    slots[..., 5] = np.hypot(slots[..., 1], slots[..., 2])
+    slots[..., 6] = noncoop[idx]
+    slots[~present] = 0.0
+    low, high = _bounds(cfg)
+    slot_block = slots.reshape(m, kk * SLOT_DIM)
+    lo, hi = low[EGO_DIM : EGO_DIM + kk * SLOT_DIM], high[EGO_DIM : EGO_DIM + kk * SLOT_DIM]
+    obs[:, EGO_DIM : EGO_DIM + kk * SLOT_DIM] = np.clip(slot_block, lo, hi)
+    neighbor_ids[:, :kk] = np.where(present, world_ids[idx], -1)
+    return Perception(obs, neighbor_ids, present.sum(axis=1))
+
+
+def perception_bytes(num_attended: np.ndarray) -> np.ndarray:
+    """Bytes an agent really took in: its ego block plus the filled slots."""
+    return (EGO_DIM + SLOT_DIM * num_attended) * FLOAT_BYTES
+
+
+@dataclass(frozen=True)
+class DecodedObservation:
+    """A named view of one observation (or a batch, with leading axes)."""
+
+    speed: np.ndarray
+    heading: np.ndarray  # rad, world frame
+    goal_ego: np.ndarray  # (..., 2) m
+    attention_radius: np.ndarray
+    sensor_range: np.ndarray
+    present: np.ndarray  # (..., K) bool
+    rel_pos: np.ndarray  # (..., K, 2) m, ego frame
+    rel_vel: np.ndarray  # (..., K, 2) m/s, ego frame
+    distance: np.ndarray  # (..., K) m
+    noncoop: np.ndarray  # (..., K) bool
+
+
+def decode(obs: np.ndarray) -> DecodedObservation:
+    """Structured view of a flat observation; works for one or a batch."""
+    obs = np.asarray(obs)
+    if obs.shape[-1] < EGO_DIM or (obs.shape[-1] - EGO_DIM) % SLOT_DIM:
+        raise ValueError(
+            f"observation has last dimension {obs.shape[-1]}; allowed: {EGO_DIM} + {SLOT_DIM} * K for K >= 0"
+        )
+    slots = obs[..., EGO_DIM:].reshape(*obs.shape[:-1], -1, SLOT_DIM)
+    return DecodedObservation(
+        speed=obs[..., 0],
+        heading=np.arctan2(obs[..., 2], obs[..., 1]),
+        goal_ego=obs[..., 3:5],
+        attention_radius=obs[..., 5],
+        sensor_range=obs[..., 6],
+        present=slots[..., 0] > 0.5,
+        rel_pos=slots[..., 1:3],
+        rel_vel=slots[..., 3:5],
+        distance=slots[..., 5],
+        noncoop=slots[..., 6] > 0.5,
+    )
+
+
+def observation_table(cfg: DarrmsConfig | None = None) -> str:
+    """The Markdown table of the observation layout, generated from the space itself."""
+    cfg = cfg or DarrmsConfig()
+    low, high = _bounds(cfg)
+    rows = ["| index | name | min | max | unit | meaning |", "|---|---|---|---|---|---|"]
+    for i, f in enumerate(EGO_FIELDS):
+        rows.append(f"| {i} | {f.name} | {low[i]:g} | {high[i]:g} | {f.unit} | {f.meaning} |")
+    for j, f in enumerate(SLOT_FIELDS):
+        i = EGO_DIM + j
+        lo, hi = (low[i], high[i]) if cfg.k_slots else (np.nan, np.nan)
+        rows.append(f"| {EGO_DIM} + {SLOT_DIM}k + {j} | slot[k].{f.name} | {lo:g} | {hi:g} | {f.unit} | {f.meaning} |")
+    rows.append(
+        f"\nSlots k = 0 .. K-1 (K = {cfg.k_slots} for the defaults; `min(n_agents - 1, 16)` unless "
+        f"`k_neighbors` is set), nearest first. Total size {obs_dim(cfg)}, float32."
+    )
+    return "\n".join(rows)

@@ -1,0 +1,59 @@
+"""Collision and separation checks between agents over one step.
+
+The check is swept: each pair's relative motion is taken as linear over the
+step and its closest approach is used, so fast agents cannot tunnel through
+each other between two samples.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+DENSE_MAX_AGENTS = 64
+
+
+class Proximity(NamedTuple):
+    min_separation: np.ndarray  # (m,) closest approach to any other agent this step, m (inf if alone)
+    collided: np.ndarray  # (m,) bool
+    pairs: np.ndarray  # (p, 2) colliding index pairs, i < j
+
+
+def _closest_approach(r0: np.ndarray, r1: np.ndarray) -> np.ndarray:
+    """Minimum norm of ``r0 + t (r1 - r0)`` for t in [0, 1], over the last axis."""
+    dr = r1 - r0
+    den = np.einsum("...i,...i->...", dr, dr)
+    t = np.clip(-np.einsum("...i,...i->...", r0, dr) / np.where(den > 0, den, 1.0), 0.0, 1.0)
+    return np.linalg.norm(r0 + t[..., None] * dr, axis=-1)
+
+
+def check(old_xy: np.ndarray, new_xy: np.ndarray, collision_distance: float, max_step_m: float) -> Proximity:
+    """Swept separations of ``m`` agents moving from ``old_xy`` to ``new_xy``."""
+    m = len(new_xy)
+    min_sep = np.full(m, np.inf)
+    if m < 2:
+        return Proximity(min_sep, np.zeros(m, dtype=bool), np.empty((0, 2), dtype=np.int64))
+    if m <= DENSE_MAX_AGENTS:
+        d = _closest_approach(old_xy[None, :, :] - old_xy[:, None, :], new_xy[None, :, :] - new_xy[:, None, :])
+        np.fill_diagonal(d, np.inf)
+        min_sep = d.min(axis=1)
+        i, j = np.nonzero(np.triu(d < collision_distance, 1))
+        pairs = np.column_stack([i, j])
+    else:
+        tree = cKDTree(new_xy)
+        nearest, _ = tree.query(new_xy, k=2)
+        min_sep = nearest[:, 1].copy()
+        # Any pair that could have come within the collision distance during the step.
+        cand = tree.query_pairs(collision_distance + 2 * max_step_m, output_type="ndarray")
+        if len(cand):
+            d = _closest_approach(old_xy[cand[:, 1]] - old_xy[cand[:, 0]], new_xy[cand[:, 1]] - new_xy[cand[:, 0]])
+            np.minimum.at(min_sep, cand[:, 0], d)
+            np.minimum.at(min_sep, cand[:, 1], d)
+            pairs = cand[d < collision_distance]
+        else:
+            pairs = np.empty((0, 2), dtype=np.int64)
+    collided = np.zeros(m, dtype=bool)
+    collided[pairs.ravel()] = True
+    return Proximity(min_sep, collided, pairs)
