@@ -1,0 +1,404 @@
+"""The attention radius: ``r_att = argmin_r J(r; sigma, n, gamma)`` on ``[R_min, R_max]`` with ``sigma(r) <= Sigma_max``.
+
+This is step 7 of the DARRMS policy (DESIGN.md section 4; paper eq. (resource-optimization)
+and section "Convergence"). The cost, in metres, is ::
+
+    J(r) = alpha * n_eff * r**2  +  w_risk * s * softplus((d_req - r) / s)
+    d_req = v_close * horizon_s + d_safe + kappa * sigma
+    n_eff = max(1, n)
+
+- ``alpha * n_eff * r**2`` is the resource cost of perceiving and processing an area
+  that grows as ``r**2``, scaled by the number of agents the agent expects to process.
+- The softplus is a smooth hinge on "the radius falls short of the required distance"
+  ``d_req``: the distance covered at the closing speed over the look-ahead, plus the
+  safety distance, plus ``kappa`` standard deviations of prediction uncertainty.
+  ``s`` (``softness_m``) is the width of the hinge's bend.
+- The strategy ``gamma`` ("opt": goal-seeking, "star": the Stackelberg interaction)
+  enters only through the look-ahead ``horizon_s``; :func:`radius_cost` picks
+  ``horizon_opt_s`` or the longer ``horizon_star_s``.
+
+Derivatives, with ``p = sigmoid((d_req - r) / s)``::
+
+    J'(r)  = 2 alpha n_eff r - w_risk p
+    J''(r) = 2 alpha n_eff + (w_risk / s) p (1 - p)
+
+so ``mu = 2 alpha n_eff <= J'' <= 2 alpha n_eff + w_risk / (4 s) = L``. ``J`` is
+``mu``-strongly convex (hence PL with constant ``mu`` and with a unique minimiser on any
+interval, the paper's Theorems 1 and 2) and ``L``-smooth, both constants in closed form.
+
+The constraint ``sigma(r) <= Sigma_max`` uses the unseen risk
+``sigma_unseen(r) = max(0, (v_max + v_self) * horizon_s + d_safe - r)``: a worst-case agent
+just beyond ``r`` closing at ``v_max + v_self``. It is non-increasing in ``r``, so the
+constraint is the lower bound ``r >= r_sigma`` (:func:`radius_lower_bound`), and the
+feasible set is the interval ``[max(R_min, r_sigma), R_max]``.
+
+:func:`optimise_radius` runs projected gradient descent with ``eta = 1 / L``. In one
+dimension the map ``r -> r - J'(r) / L`` has slope ``1 - J''/L`` in ``[0, 1 - mu/L]``, and
+projection onto an interval is non-expansive, so every step contracts the distance to the
+constrained minimiser by at least ``1 - mu/L`` and iterates never overshoot it.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.special import expit
+
+# --- validation ---------------------------------------------------------------------------
+
+
+def _fail(name: str, value: object, allowed: str) -> None:
+    raise ValueError(f"radius parameter {name!r} = {value!r} is out of range; allowed: {allowed}")
+
+
+def _real(name: str, value: object, low: float, *, open_low: bool = False, allow_inf: bool = False) -> float:
+    """``value`` as a float, checked to be a real number ``>= low`` (``> low`` if ``open_low``)."""
+    bracket = "(" if open_low else "["
+    allowed = f"a real number in {bracket}{low}, inf)"
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        _fail(name, value, allowed)
+    x = float(value)
+    if math.isnan(x) or (math.isinf(x) and not allow_inf):
+        _fail(name, value, f"a finite number; {allowed}")
+    if x < low or (open_low and x == low):
+        _fail(name, value, allowed)
+    return x
+
+
+def _count(name: str, value: object) -> int:
+    """A non-negative integer count (ints, numpy ints and integral floats accepted)."""
+    allowed = "an integer >= 0"
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        _fail(name, value, allowed)
+    x = float(value)
+    if not math.isfinite(x) or not x.is_integer() or x < 0:
+        _fail(name, value, allowed)
+    return int(x)
+
+
+def _sigmoid(z: float) -> float:
+    """Logistic function on a Python float without overflow (the solver loop is scalar)."""
+    if z >= 0.0:
+        return 1.0 / (1.0 + math.exp(-z))
+    e = math.exp(z)
+    return e / (1.0 + e)
+
+
+def _as_output(x: np.ndarray) -> float | np.ndarray:
+    return float(x) if x.ndim == 0 else x
+
+
+# --- required distance and the unseen-risk constraint --------------------------------------
+
+
+def required_distance(v_close: float, horizon_s: float, sigma: float, d_safe: float, kappa: float) -> float:
+    """``d_req = v_close * horizon_s + d_safe + kappa * sigma`` in metres.
+
+    ``v_close`` is the closing speed (m/s, >= 0), ``sigma`` the prediction uncertainty (m),
+    ``d_safe`` the safety distance (m), ``kappa`` (>= 0) how many sigmas to add.
+    """
+    v_close = _real("v_close", v_close, 0.0)
+    horizon_s = _real("horizon_s", horizon_s, 0.0)
+    sigma = _real("sigma", sigma, 0.0)
+    d_safe = _real("d_safe", d_safe, 0.0)
+    kappa = _real("kappa", kappa, 0.0)
+    return v_close * horizon_s + d_safe + kappa * sigma
+
+
+def _unseen_reach(v_self: float, v_max: float, horizon_s: float, d_safe: float) -> float:
+    v_self = _real("v_self", v_self, 0.0)
+    v_max = _real("v_max", v_max, 0.0)
+    horizon_s = _real("horizon_s", horizon_s, 0.0)
+    d_safe = _real("d_safe", d_safe, 0.0)
+    return (v_max + v_self) * horizon_s + d_safe
+
+
+def sigma_unseen(
+    r: float | np.ndarray, v_self: float, v_max: float, horizon_s: float, d_safe: float
+) -> float | np.ndarray:
+    """Unseen risk ``max(0, (v_max + v_self) * horizon_s + d_safe - r)`` in metres (vectorised over r).
+
+    How far a worst-case agent, unseen just beyond ``r`` and closing at ``v_max + v_self``,
+    would get inside the safety distance within the look-ahead. Non-increasing in ``r``.
+    """
+    reach = _unseen_reach(v_self, v_max, horizon_s, d_safe)
+    return _as_output(np.maximum(0.0, reach - np.asarray(r, dtype=float)))
+
+
+def radius_lower_bound(sigma_max: float, v_self: float, v_max: float, horizon_s: float, d_safe: float) -> float:
+    """``r_sigma``: the smallest radius with ``sigma_unseen(r) <= sigma_max``, in closed form.
+
+    ``max(0, reach - r) <= sigma_max`` with ``sigma_max >= 0`` holds exactly when
+    ``r >= reach - sigma_max``. The result may be negative (no constraint in effect);
+    :func:`optimise_radius` takes ``max(R_min, r_sigma)``.
+    """
+    sigma_max = _real("sigma_max", sigma_max, 0.0)
+    return _unseen_reach(v_self, v_max, horizon_s, d_safe) - sigma_max
+
+
+# --- the cost ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RadiusCost:
+    """``J(r; sigma, n, gamma)`` with every parameter a field (see the module docstring).
+
+    Fields (units): ``alpha`` (cost per m^2, > 0), ``n`` (agents processed, counting the
+    agent itself: 1 + the agents currently attended or in its interaction set; ``n_eff =
+    max(1, n)``), ``w_risk`` (risk weight, >= 0; cost per metre of shortfall far below
+    ``d_req``), ``softness_m`` (> 0), ``v_close`` (m/s, >= 0), ``horizon_s`` (s, >= 0; the
+    strategy's look-ahead), ``sigma`` (m, >= 0), ``d_safe_m`` (m, >= 0), ``kappa`` (>= 0).
+    Invalid values raise ``ValueError`` naming the field, its value and the allowed range.
+    """
+
+    alpha: float
+    n: int
+    w_risk: float
+    softness_m: float
+    v_close: float
+    horizon_s: float
+    sigma: float
+    d_safe_m: float
+    kappa: float
+
+    def __post_init__(self) -> None:
+        checked = {
+            "alpha": _real("alpha", self.alpha, 0.0, open_low=True),
+            "n": _count("n", self.n),
+            "w_risk": _real("w_risk", self.w_risk, 0.0),
+            "softness_m": _real("softness_m", self.softness_m, 0.0, open_low=True),
+            "v_close": _real("v_close", self.v_close, 0.0),
+            "horizon_s": _real("horizon_s", self.horizon_s, 0.0),
+            "sigma": _real("sigma", self.sigma, 0.0),
+            "d_safe_m": _real("d_safe_m", self.d_safe_m, 0.0),
+            "kappa": _real("kappa", self.kappa, 0.0),
+        }
+        for name, value in checked.items():
+            object.__setattr__(self, name, value)
+
+    @property
+    def n_eff(self) -> int:
+        return max(1, self.n)
+
+    @property
+    def d_req_m(self) -> float:
+        """Required distance ``v_close * horizon_s + d_safe + kappa * sigma``."""
+        return self.v_close * self.horizon_s + self.d_safe_m + self.kappa * self.sigma
+
+    @property
+    def mu(self) -> float:
+        """Strong-convexity (hence PL) constant ``2 alpha n_eff``."""
+        return 2.0 * self.alpha * self.n_eff
+
+    @property
+    def L(self) -> float:  # noqa: N802 - the paper's symbol
+        """Smoothness constant ``2 alpha n_eff + w_risk / (4 s)``: the supremum of ``J''``."""
+        return self.mu + self.w_risk / (4.0 * self.softness_m)
+
+    def _z(self, r: float | np.ndarray) -> np.ndarray:
+        return (self.d_req_m - np.asarray(r, dtype=float)) / self.softness_m
+
+    def value(self, r: float | np.ndarray) -> float | np.ndarray:
+        """``J(r)``."""
+        r = np.asarray(r, dtype=float)
+        risk = self.w_risk * self.softness_m * np.logaddexp(0.0, self._z(r))
+        return _as_output(self.alpha * self.n_eff * r * r + risk)
+
+    def grad(self, r: float | np.ndarray) -> float | np.ndarray:
+        """``J'(r) = 2 alpha n_eff r - w_risk sigmoid((d_req - r) / s)``."""
+        r = np.asarray(r, dtype=float)
+        return _as_output(self.mu * r - self.w_risk * expit(self._z(r)))
+
+    def hess(self, r: float | np.ndarray) -> float | np.ndarray:
+        """``J''(r) = 2 alpha n_eff + (w_risk / s) p (1 - p)``, in ``[mu, L]``."""
+        p = expit(self._z(r))
+        return _as_output(self.mu + (self.w_risk / self.softness_m) * p * (1.0 - p))
+
+    def grad_scalar(self, r: float) -> float:
+        """``J'(r)`` for one float, without numpy overhead (used in the solver loop)."""
+        return self.mu * r - self.w_risk * _sigmoid((self.d_req_m - r) / self.softness_m)
+
+
+# --- the solver ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RadiusResult:
+    """What :func:`optimise_radius` found.
+
+    ``radius_m``: the chosen radius. ``iterations``: gradient steps taken. ``converged``:
+    the stopping test certified ``|radius_m - r*| <= tol`` (False when infeasible, since
+    nothing is solved). ``feasible``: ``max(R_min, r_sigma) <= R_max``. ``iterates``: the
+    start point then every iterate (read-only). ``lower_bound_m``: ``max(R_min, r_sigma)``,
+    which exceeds ``radius_m`` exactly when infeasible.
+    """
+
+    radius_m: float
+    iterations: int
+    converged: bool
+    feasible: bool
+    iterates: np.ndarray = field(repr=False, compare=False)
+    lower_bound_m: float
+
+
+def _check_solver_args(r_min: float, r_max: float, r0: float, r_sigma: float, max_iter: int, tol: float) -> tuple:
+    r_min = _real("r_min", r_min, 0.0)
+    r_max = _real("r_max", r_max, 0.0)
+    if r_min >= r_max:
+        _fail("r_min", r_min, f"r_min < r_max (= {r_max})")
+    if isinstance(r0, bool) or not isinstance(r0, numbers.Real) or not math.isfinite(r0):
+        _fail("r0", r0, "a finite real number (it is clipped into the feasible interval)")
+    if isinstance(r_sigma, bool) or not isinstance(r_sigma, numbers.Real) or math.isnan(r_sigma):
+        _fail("r_sigma", r_sigma, "a real number in [-inf, inf], not NaN")
+    max_iter = _count("max_iter", max_iter)
+    tol = _real("tol", tol, 0.0, open_low=True)
+    return r_min, r_max, float(r0), float(r_sigma), max_iter, tol
+
+
+def optimise_radius(
+    cost: RadiusCost,
+    r_min: float,
+    r_max: float,
+    r0: float,
+    r_sigma: float = -math.inf,
+    max_iter: int = 200,
+    tol: float = 1e-6,
+) -> RadiusResult:
+    """Projected gradient descent, ``eta = 1/L``, on ``[max(r_min, r_sigma), r_max]``.
+
+    ``r0`` is the warm start (normally the previous radius); it is clipped into the
+    feasible interval first. If ``r_sigma > r_max`` no radius meets the unseen-risk bound:
+    the result is ``r_max`` with ``feasible=False`` (a runtime situation, never an error).
+
+    Stopping: each step contracts the error by ``q = 1 - mu/L``, so after a step of length
+    ``d``, ``|x_new - r*| <= q/(1-q) * d = (L/mu - 1) * d``. The loop stops, ``converged``,
+    once that certified bound is ``<= tol`` (metres). With ``w_risk = 0`` one step is exact.
+    """
+    if not isinstance(cost, RadiusCost):
+        raise TypeError(f"cost must be a RadiusCost, got {type(cost).__name__}")
+    r_min, r_max, r0, r_sigma, max_iter, tol = _check_solver_args(r_min, r_max, r0, r_sigma, max_iter, tol)
+    lower = max(r_min, r_sigma)
+    if lower > r_max:
+        return RadiusResult(r_max, 0, False, False, _frozen([r_max]), lower)
+
+    eta = 1.0 / cost.L
+    error_per_step = cost.L / cost.mu - 1.0
+    x = min(max(r0, lower), r_max)
+    iterates = [x]
+    converged = False
+    for _ in range(max_iter):
+        x_new = min(max(x - eta * cost.grad_scalar(x), lower), r_max)
+        iterates.append(x_new)
+        step = abs(x_new - x)
+        x = x_new
+        if error_per_step * step <= tol:
+            converged = True
+            break
+    return RadiusResult(x, len(iterates) - 1, converged, True, _frozen(iterates), lower)
+
+
+def _frozen(values: list[float]) -> np.ndarray:
+    arr = np.asarray(values, dtype=float)
+    arr.setflags(write=False)
+    return arr
+
+
+# --- the weights the DARRMS policy uses ----------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RadiusWeights:
+    """Tunable weights of ``J`` with defaults calibrated to the env defaults.
+
+    With ``v_max = 12 m/s`` and ``R in [10, 150] m`` the defaults give about 23 m when calm
+    (nothing closing, ``n = 1``), 34 m at full speed from the unseen-risk bound, and
+    110-135 m for a head-on closing at 20-24 m/s with sigma of a few metres while
+    interacting. ``w_risk / (2 alpha n_eff)`` caps the radius (``J' > 0`` beyond it): 500 m
+    for ``n = 1``, 125 m for ``n = 4``.
+
+    - ``alpha`` (1/m^2): resource weight; ``alpha * R_max**2 = 2.25`` at 150 m.
+    - ``w_risk``: risk weight (cost per metre of shortfall below ``d_req``).
+    - ``softness_m``: width of the softplus bend; smaller is closer to a hinge but raises ``L``.
+    - ``kappa``: sigmas of prediction uncertainty added to ``d_req``.
+    - ``horizon_opt_s``: look-ahead of the goal-seeking strategy ``gamma_opt``; also the
+      horizon of the unseen-risk bound (what is unseen is met first by ``gamma_opt``).
+    - ``horizon_star_s``: look-ahead while interacting (Stackelberg ``gamma*``); longer,
+      because the planned interaction must see the other agent over its whole horizon.
+    - ``d_safe_m``: safety distance added to ``d_req`` and to the unseen reach.
+    - ``sigma_max_m``: ``Sigma_max``, the unseen risk tolerated.
+    """
+
+    alpha: float = 1e-4
+    w_risk: float = 0.1
+    softness_m: float = 5.0
+    kappa: float = 2.0
+    horizon_opt_s: float = 1.5
+    horizon_star_s: float = 5.0
+    d_safe_m: float = 8.0
+    sigma_max_m: float = 10.0
+
+    def __post_init__(self) -> None:
+        _real("alpha", self.alpha, 0.0, open_low=True)
+        _real("w_risk", self.w_risk, 0.0)
+        _real("softness_m", self.softness_m, 0.0, open_low=True)
+        _real("kappa", self.kappa, 0.0)
+        _real("horizon_opt_s", self.horizon_opt_s, 0.0)
+        _real("horizon_star_s", self.horizon_star_s, 0.0)
+        _real("d_safe_m", self.d_safe_m, 0.0)
+        _real("sigma_max_m", self.sigma_max_m, 0.0)
+
+    def horizon_s(self, interacting: bool) -> float:
+        """The look-ahead of the strategy: ``horizon_star_s`` if interacting, else ``horizon_opt_s``."""
+        return self.horizon_star_s if interacting else self.horizon_opt_s
+
+    def lower_bound(self, v_self: float, v_max: float) -> float:
+        """``r_sigma`` for these weights (unseen-risk horizon ``horizon_opt_s``)."""
+        return radius_lower_bound(self.sigma_max_m, v_self, v_max, self.horizon_opt_s, self.d_safe_m)
+
+
+def radius_cost(weights: RadiusWeights, *, v_close: float, sigma: float, n: int, interacting: bool) -> RadiusCost:
+    """The cost the DARRMS policy minimises every replanning period.
+
+    ``v_close``: the largest closing speed (m/s) among attended agents; an opening speed
+    (negative range rate) carries no closing risk and is taken as 0. ``sigma``: prediction
+    uncertainty (m). ``n``: 1 + agents attended or in the interaction set. ``interacting``
+    selects ``gamma*`` (True) or ``gamma_opt`` (False) and hence the horizon.
+    """
+    if not isinstance(interacting, (bool, np.bool_)):
+        _fail("interacting", interacting, "a bool")
+    v_close = _real("v_close", v_close, -math.inf)
+    return RadiusCost(
+        alpha=weights.alpha,
+        n=n,
+        w_risk=weights.w_risk,
+        softness_m=weights.softness_m,
+        v_close=max(0.0, v_close),
+        horizon_s=weights.horizon_s(bool(interacting)),
+        sigma=sigma,
+        d_safe_m=weights.d_safe_m,
+        kappa=weights.kappa,
+    )
+
+
+def choose_radius(
+    weights: RadiusWeights,
+    *,
+    v_close: float,
+    sigma: float,
+    n: int,
+    interacting: bool,
+    v_self: float,
+    v_max: float,
+    r_min: float,
+    r_max: float,
+    r_prev: float,
+    max_iter: int = 200,
+    tol: float = 1e-6,
+) -> RadiusResult:
+    """:func:`radius_cost` + :func:`RadiusWeights.lower_bound` + :func:`optimise_radius`, warm-started at ``r_prev``."""
+    cost = radius_cost(weights, v_close=v_close, sigma=sigma, n=n, interacting=interacting)
+    r_sigma = weights.lower_bound(v_self, v_max)
+    return optimise_radius(cost, r_min, r_max, r_prev, r_sigma=r_sigma, max_iter=max_iter, tol=tol)
