@@ -12,6 +12,8 @@ the braking and throttle bounds differ.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from gymnasium import spaces
 
@@ -27,10 +29,20 @@ def action_space() -> spaces.Box:
 def to_physical(actions: np.ndarray, cfg: DarrmsConfig) -> np.ndarray:
     """``(n, 3)`` normalised actions in [-1, 1] -> ``(n, 3)`` ``(a, omega, r_att)``."""
     u = np.asarray(actions, dtype=np.float64)
-    accel = np.where(u[..., 0] >= 0, u[..., 0] * cfg.a_max, -u[..., 0] * cfg.a_min)
-    omega = u[..., 1] * cfg.omega_max
-    radius = cfg.r_min + (u[..., 2] + 1.0) * 0.5 * (cfg.r_max - cfg.r_min)
-    return np.stack([accel, omega, radius], axis=-1)
+    up, down, offset = _scales(cfg)
+    return u * np.where(u >= 0, up, down) + offset
+
+
+@lru_cache(maxsize=64)
+def _scales(cfg: DarrmsConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-column slopes for u >= 0 and u < 0, and the offset, of the piecewise-affine map."""
+    half = 0.5 * (cfg.r_max - cfg.r_min)
+    up = np.array([cfg.a_max, cfg.omega_max, half])
+    down = np.array([-cfg.a_min, cfg.omega_max, half])
+    offset = np.array([0.0, 0.0, cfg.r_min + half])
+    for a in (up, down, offset):
+        a.flags.writeable = False
+    return up, down, offset
 
 
 def from_physical(accel: np.ndarray, omega: np.ndarray, radius_m: np.ndarray, cfg: DarrmsConfig) -> np.ndarray:

@@ -106,6 +106,11 @@ class DarrmsConfig:
         for f in dataclasses.fields(self):
             _check_field(f, getattr(self, f.name))
         self._check_relations()
+        # Hashed on every cached lookup in the step loop: compute it once.
+        object.__setattr__(self, "_hash", hash(dataclasses.astuple(self)))
+
+    def __hash__(self) -> int:
+        return self._hash
 
     def _check_relations(self) -> None:
         if self.n_coop + self.n_noncoop < 1:

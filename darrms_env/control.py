@@ -25,7 +25,8 @@ def goal_seeking_controls(
     dx = goals[:, 0] - states[:, X]
     dy = goals[:, 1] - states[:, Y]
     err = wrap_angle(np.arctan2(dy, dx) - states[:, THETA])
-    omega = np.clip(HEADING_GAIN * err, -bounds.omega_max, bounds.omega_max)
-    v_target = np.asarray(cruise_speed) * np.clip(np.cos(err), 0.2, 1.0)
-    accel = np.clip((v_target - states[:, V]) / dt_s, bounds.a_min, bounds.a_max)
+    # np.minimum/np.maximum rather than np.clip: several times cheaper on tiny arrays.
+    omega = np.minimum(np.maximum(HEADING_GAIN * err, -bounds.omega_max), bounds.omega_max)
+    v_target = np.asarray(cruise_speed) * np.maximum(np.cos(err), 0.2)
+    accel = np.minimum(np.maximum((v_target - states[:, V]) / dt_s, bounds.a_min), bounds.a_max)
     return np.column_stack([accel, omega])

@@ -5,7 +5,7 @@ State ``(x, y, v, theta)``, control ``(a, omega)``::
     x' = v cos(theta),  y' = v sin(theta),  v' = a,  theta' = omega
 
 The right-hand side and the RK4 step are written against a tiny math
-namespace (``cos``, ``sin``, ``fmin``, ``fmax``) so that numpy arrays and
+namespace (``cos``, ``sin``, ``fmin``, ``fmax``, ``vstack``) so that numpy arrays and
 CasADi symbols run through the *same* code. That is the single source of
 truth STYLE.md asks for; ``tests/test_dynamics.py`` holds the two equal.
 
@@ -29,37 +29,48 @@ STATE_DIM = 4
 CONTROL_DIM = 2
 X, Y, V, THETA = range(STATE_DIM)
 
-NUMPY_MATH = SimpleNamespace(cos=np.cos, sin=np.sin, fmin=np.minimum, fmax=np.maximum)
+NUMPY_MATH = SimpleNamespace(cos=np.cos, sin=np.sin, fmin=np.minimum, fmax=np.maximum, vstack=np.array)
 
 
-def rhs(state: tuple, control: tuple, m: Any = NUMPY_MATH) -> tuple:
-    """Time derivative of ``(x, y, v, theta)`` under ``(a, omega)``."""
-    _, _, v, th = state
-    a, w = control
-    return (v * m.cos(th), v * m.sin(th), a, w)
+def rhs(state: Any, control: Any, m: Any = NUMPY_MATH) -> Any:
+    """Time derivative of ``(x, y, v, theta)`` under ``(a, omega)``.
+
+    ``state`` is anything indexable by component: a CasADi 4-vector, or a
+    numpy ``(4, n)`` array holding ``n`` agents as columns.
+    """
+    v, th = state[V], state[THETA]
+    return m.vstack([v * m.cos(th), v * m.sin(th), control[0], control[1]])
 
 
-def rk4(state: tuple, control: tuple, dt_s: float, m: Any = NUMPY_MATH) -> tuple:
+def _vector(x: Any, m: Any) -> Any:
+    # Transitional: callers that still pass tuples of components get tuples back.
+    return m.vstack(list(x)) if isinstance(x, tuple) else x
+
+
+def _like(out: Any, template: Any) -> Any:
+    return tuple(out[i] for i in range(len(template))) if isinstance(template, tuple) else out
+
+
+def rk4(state: Any, control: Any, dt_s: float, m: Any = NUMPY_MATH) -> Any:
     """One classical Runge-Kutta step with the control held constant."""
-
-    def add(s: tuple, k: tuple, h: float) -> tuple:
-        return tuple(si + h * ki for si, ki in zip(s, k, strict=True))
-
+    if isinstance(state, tuple):
+        return _like(rk4(_vector(state, m), _vector(control, m), dt_s, m), state)
     k1 = rhs(state, control, m)
-    k2 = rhs(add(state, k1, dt_s / 2), control, m)
-    k3 = rhs(add(state, k2, dt_s / 2), control, m)
-    k4 = rhs(add(state, k3, dt_s), control, m)
-    return tuple(s + dt_s / 6 * (a + 2 * b + 2 * c + d) for s, a, b, c, d in zip(state, k1, k2, k3, k4, strict=True))
+    k2 = rhs(state + (dt_s / 2) * k1, control, m)
+    k3 = rhs(state + (dt_s / 2) * k2, control, m)
+    k4 = rhs(state + dt_s * k3, control, m)
+    return state + (dt_s / 6) * (k1 + 2 * (k2 + k3) + k4)
 
 
-def saturate(state: tuple, control: tuple, bounds: ControlBounds, dt_s: float, m: Any = NUMPY_MATH) -> tuple:
+def saturate(state: Any, control: Any, bounds: ControlBounds, dt_s: float, m: Any = NUMPY_MATH) -> Any:
     """Clip controls to their bounds and to what keeps ``v`` in ``[0, v_max]`` this step."""
-    _, _, v, _ = state
-    a, w = control
-    a = m.fmin(m.fmax(a, bounds.a_min), bounds.a_max)
+    if isinstance(control, tuple):
+        return _like(saturate(_vector(state, m), _vector(control, m), bounds, dt_s, m), control)
+    v = state[V]
+    a = m.fmin(m.fmax(control[0], bounds.a_min), bounds.a_max)
     a = m.fmin(m.fmax(a, -v / dt_s), (bounds.v_max - v) / dt_s)
-    w = m.fmin(m.fmax(w, -bounds.omega_max), bounds.omega_max)
-    return (a, w)
+    w = m.fmin(m.fmax(control[1], -bounds.omega_max), bounds.omega_max)
+    return m.vstack([a, w])
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,8 +89,7 @@ class ControlBounds:
 
 def wrap_angle(theta: Any) -> Any:
     """Wrap to ``(-pi, pi]``."""
-    wrapped = np.mod(theta + np.pi, 2 * np.pi) - np.pi
-    return np.where(wrapped == -np.pi, np.pi, wrapped)
+    return np.pi - np.mod(np.pi - theta, 2 * np.pi)
 
 
 def step(states: np.ndarray, controls: np.ndarray, bounds: ControlBounds, dt_s: float) -> np.ndarray:
@@ -87,21 +97,19 @@ def step(states: np.ndarray, controls: np.ndarray, bounds: ControlBounds, dt_s: 
 
     Controls are saturated first, so any input is safe; the heading is wrapped.
     """
-    s = tuple(states[:, i] for i in range(STATE_DIM))
-    u = saturate(s, (controls[:, 0], controls[:, 1]), bounds, dt_s)
-    nxt = rk4(s, u, dt_s)
-    out = np.stack(nxt, axis=1)
+    s = states.T
+    nxt = rk4(s, saturate(s, controls.T, bounds, dt_s), dt_s)
     # RK4 gives v exactly, but float rounding can leave it a hair outside.
-    out[:, V] = np.clip(out[:, V], 0.0, bounds.v_max)
-    out[:, THETA] = wrap_angle(out[:, THETA])
-    return out
+    np.minimum(np.maximum(nxt[V], 0.0, out=nxt[V]), bounds.v_max, out=nxt[V])
+    nxt[THETA] = wrap_angle(nxt[THETA])
+    return nxt.T.copy()
 
 
 def casadi_math() -> Any:
     """The CasADi namespace for :func:`rhs`, :func:`rk4` and :func:`saturate`."""
     import casadi as ca
 
-    return SimpleNamespace(cos=ca.cos, sin=ca.sin, fmin=ca.fmin, fmax=ca.fmax)
+    return SimpleNamespace(cos=ca.cos, sin=ca.sin, fmin=ca.fmin, fmax=ca.fmax, vstack=lambda xs: ca.vertcat(*xs))
 
 
 def casadi_step_function(bounds: ControlBounds, dt_s: float, saturated: bool = True) -> Any:
@@ -115,9 +123,5 @@ def casadi_step_function(bounds: ControlBounds, dt_s: float, saturated: bool = T
     m = casadi_math()
     x = ca.SX.sym("x", STATE_DIM)
     u = ca.SX.sym("u", CONTROL_DIM)
-    s = tuple(x[i] for i in range(STATE_DIM))
-    c = (u[0], u[1])
-    if saturated:
-        c = saturate(s, c, bounds, dt_s, m)
-    nxt = rk4(s, c, dt_s, m)
-    return ca.Function("unicycle_step", [x, u], [ca.vertcat(*nxt)], ["x", "u"], ["x_next"])
+    c = saturate(x, u, bounds, dt_s, m) if saturated else u
+    return ca.Function("unicycle_step", [x, u], [rk4(x, c, dt_s, m)], ["x", "u"], ["x_next"])

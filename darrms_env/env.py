@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from collections import deque
 from typing import Any
 
 import numpy as np
@@ -121,6 +120,7 @@ class DarrmsParallelEnv(ParallelEnv):
         self._renderer: Any = None
         self._perception: ob.Perception | None = None
         self._perceived_ids = np.empty(0, dtype=np.int64)
+        self._trails: np.ndarray | None = None
 
     # --- spaces ---------------------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Box:
@@ -153,11 +153,15 @@ class DarrmsParallelEnv(ParallelEnv):
         self._driver = NoncoopDriver(cfg, noncoop_rng)
         self._step_count = 0
         self.collisions = 0
-        self._trails = [deque([tuple(p)], maxlen=max(cfg.trail_length, 1)) for p in self._states[:, :2]]
-        self.agents = list(self.possible_agents)
+        # Ring buffer of positions for rendering trails; not kept when nothing renders.
+        self._trails = None
+        if self.render_mode is not None:
+            self._trails = np.repeat(self._states[None, :, :2], max(cfg.trail_length, 1), axis=0)
+        self._update_alive()
+        self._set_agents(list(self.possible_agents))
+        sep = proximity.check(self._states[:, :2], self._states[:, :2], cfg.collision_distance, 0.0).min_separation
         zeros = np.zeros(cfg.n_agents, dtype=bool)
-        min_sep = proximity.check(self._states[:, :2], self._states[:, :2], cfg.collision_distance, 0.0)
-        obs, infos = self._observe(self.agents, min_sep.min_separation, zeros, zeros, zeros)
+        obs, infos = self._observe(self.agents, self._row[self._agent_idx], sep, zeros, zeros, zeros[: len(self.agents)])
         if self.render_mode == "human":
             self.render()
         return obs, infos
@@ -170,97 +174,119 @@ class DarrmsParallelEnv(ParallelEnv):
             raise RuntimeError("step() called with no agents left; call reset() first")
         u, clipped = self._validate(actions)
         phys = act.to_physical(u, cfg)
-        idx = np.array([self._world_index[a] for a in self.agents])
+        idx, alive = self._agent_idx, self._alive_idx
+        self._radii[idx] = phys[:, 2]
         controls = np.zeros((cfg.n_agents, 2))
         controls[idx] = phys[:, :2]
-        self._radii[idx] = phys[:, 2]
-        if len(self._scripted):
-            controls[self._scripted] = self._driver.controls(
-                self._states[self._scripted], self._goals[self._scripted], self._step_count
-            )
-        alive = np.flatnonzero(self._alive)
-        old_xy = self._states[alive, :2]
-        self._states[alive] = dynamics_step(self._states[alive], controls[alive], self._bounds, cfg.dt)
-        for i in alive:
-            self._trails[i].append((self._states[i, X], self._states[i, Y]))
+        scripted = self._scripted[self._alive[self._scripted]]
+        if len(scripted):
+            controls[scripted] = self._driver.controls(self._states[scripted], self._goals[scripted], self._step_count)
+        everyone = len(alive) == cfg.n_agents  # the common case: skip gathers and scatters
+        before = self._states if everyone else self._states[alive]
+        after = dynamics_step(before, controls if everyone else controls[alive], self._bounds, cfg.dt)
+        if everyone:
+            self._states = after
+        else:
+            self._states[alive] = after
         self._step_count += 1
+        if self._trails is not None:
+            self._trails[self._step_count % len(self._trails)] = self._states[:, :2]
 
-        prox = proximity.check(old_xy, self._states[alive, :2], cfg.collision_distance, cfg.v_max * cfg.dt)
+        prox = proximity.check(before[:, :2], after[:, :2], cfg.collision_distance, cfg.v_max * cfg.dt)
         self.collisions += len(prox.pairs)
-        goal_dist = np.linalg.norm(self._goals - self._states[:, :2], axis=1)
-        reached = np.zeros(cfg.n_agents, dtype=bool)
-        reached[alive] = goal_dist[alive] <= cfg.goal_tolerance
-        collided = np.zeros(cfg.n_agents, dtype=bool)
-        collided[alive] = prox.collided
-        min_sep = np.full(cfg.n_agents, np.inf)
-        min_sep[alive] = prox.min_separation
-        progress = self._goal_dist - goal_dist
-        self._goal_dist = goal_dist
-        done = reached | (collided if cfg.collision_mode == "terminate" else False)
-        clipped_world = np.zeros(cfg.n_agents, dtype=bool)
-        clipped_world[idx] = clipped
+        goals = self._goals if everyone else self._goals[alive]
+        goal_dist = np.hypot(goals[:, 0] - after[:, X], goals[:, 1] - after[:, Y])
+        reached = goal_dist <= cfg.goal_tolerance
+        progress = self._goal_dist[alive] - goal_dist
+        self._goal_dist[alive] = goal_dist
+        done = reached | prox.collided if cfg.collision_mode == "terminate" else reached
+        # Rewards in the living agents' rows, then the attention cost of each acting agent.
+        shared = (
+            cfg.w_progress * progress
+            + cfg.goal_bonus * reached
+            - cfg.collision_penalty * prox.collided
+            - cfg.time_penalty
+        )
+        rows = self._row[idx]
+        reward = shared[rows] - cfg.attention_cost * (phys[:, 2] / cfg.r_max) ** 2
 
         stepping = self.agents
-        obs, infos = self._observe(stepping, min_sep, collided, reached, clipped_world)
-        rewards, terms, truncs = {}, {}, {}
+        obs, infos = self._observe(stepping, rows, prox.min_separation, prox.collided, reached, clipped)
         truncate = self._step_count >= cfg.max_steps
-        for a in stepping:
-            i = self._world_index[a]
-            rewards[a] = float(
-                cfg.w_progress * progress[i]
-                + cfg.goal_bonus * reached[i]
-                - cfg.collision_penalty * collided[i]
-                - cfg.time_penalty
-                - cfg.attention_cost * (self._radii[i] / cfg.r_max) ** 2
-            )
-            terms[a] = bool(done[i])
-            truncs[a] = truncate
-        self._alive &= ~done
+        rewards = dict(zip(stepping, reward.tolist(), strict=True))
+        terms = dict(zip(stepping, done[rows].tolist(), strict=True))
+        truncs = dict.fromkeys(stepping, truncate)
         if truncate:
             self._alive[:] = False
-        self.agents = [a for a in stepping if not (terms[a] or truncs[a])]
+        elif done.any():
+            self._alive[alive[done]] = False
+        if truncate or done.any():
+            self._update_alive()
+            self._set_agents([a for a in stepping if self._alive[self._world_index[a]]])
         if self.render_mode == "human":
             self.render()
         return obs, rewards, terms, truncs, infos
+
+    def _update_alive(self) -> None:
+        self._alive_idx = np.flatnonzero(self._alive)
+        self._row = np.full(self.config.n_agents, -1, dtype=np.int64)
+        self._row[self._alive_idx] = np.arange(len(self._alive_idx))
+
+    def _set_agents(self, agents: list[str]) -> None:
+        self.agents = agents
+        self._agent_set = set(agents)
+        self._agent_idx = np.array([self._world_index[a] for a in agents], dtype=np.int64)
 
     def _validate(self, actions: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         """Stack the living agents' actions, raising on anything malformed, clipping the rest."""
         if not isinstance(actions, dict):
             raise ValueError(f"actions must be a dict of agent name -> action, got {type(actions).__name__}")
-        unknown = [a for a in actions if a not in self.agents]
-        if unknown:
-            bad = unknown[0]
-            why = "is done and has left the world" if bad in self.possible_agents else "is unknown"
-            raise ValueError(f"actions: agent {bad!r} {why}; allowed agents now: {self.agents}")
+        if actions.keys() != self._agent_set:
+            self._raise_for_agents(actions)
+        try:
+            u = np.array([actions[a] for a in self.agents], dtype=np.float64)
+        except (TypeError, ValueError):
+            u = None
+        if u is None or u.shape != (len(self.agents), act.ACTION_DIM) or not np.isfinite(u).all():
+            self._raise_for_values(actions)
+        clipped = (np.abs(u) > 1.0).any(axis=1)
+        return np.minimum(np.maximum(u, -1.0, out=u), 1.0, out=u), clipped
+
+    def _raise_for_agents(self, actions: dict[str, Any]) -> None:
+        for a in actions:
+            if a not in self._agent_set:
+                why = "is done and has left the world" if a in self.possible_agents else "is unknown"
+                raise ValueError(f"actions: agent {a!r} {why}; allowed agents now: {self.agents}")
         missing = [a for a in self.agents if a not in actions]
-        if missing:
-            raise ValueError(f"actions: no action for living agent(s) {missing}; every agent in env.agents must act")
-        u = np.empty((len(self.agents), act.ACTION_DIM))
-        for k, a in enumerate(self.agents):
+        raise ValueError(f"actions: no action for living agent(s) {missing}; every agent in env.agents must act")
+
+    def _raise_for_values(self, actions: dict[str, Any]) -> None:
+        for a in self.agents:
             try:
                 x = np.asarray(actions[a], dtype=np.float64)
             except (TypeError, ValueError) as e:
-                raise ValueError(f"actions[{a!r}] is not numeric: {actions[a]!r}") from e
+                raise ValueError(f"actions[{a!r}] = {actions[a]!r} is not numeric") from e
             if x.shape != (act.ACTION_DIM,):
                 raise ValueError(f"actions[{a!r}] has shape {x.shape}; allowed: ({act.ACTION_DIM},)")
             if not np.isfinite(x).all():
-                raise ValueError(
-                    f"actions[{a!r}] = {x.tolist()} contains NaN or inf; allowed: finite values in [-1, 1]"
-                )
-            u[k] = x
-        clipped = (np.abs(u) > 1.0).any(axis=1)
-        return np.clip(u, -1.0, 1.0), clipped
+                raise ValueError(f"actions[{a!r}] = {x.tolist()} contains NaN or inf; allowed: finite values in [-1, 1]")
+        raise AssertionError("unreachable: some action was malformed")
 
     def _observe(
         self,
         agents: list[str],
+        rows: np.ndarray,
         min_sep: np.ndarray,
         collided: np.ndarray,
         reached: np.ndarray,
         clipped: np.ndarray,
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
-        """Observations and infos for ``agents``, perceived among all agents alive this step."""
-        alive = np.flatnonzero(self._alive)
+        """Observations and infos for ``agents``, perceived among all agents alive this step.
+
+        ``rows`` are the agents' rows among the living; ``min_sep``, ``collided``
+        and ``reached`` are indexed by those rows, ``clipped`` by agent.
+        """
+        alive = self._alive_idx
         p = ob.perceive(
             self.config,
             self._states[alive],
@@ -271,32 +297,45 @@ class DarrmsParallelEnv(ParallelEnv):
             self._noise_rng,
         )
         self._perception, self._perceived_ids = p, alive
-        row = {w: r for r, w in enumerate(alive)}
-        nbytes = ob.perception_bytes(p.num_attended)
+        world = alive[rows]
+        # One bulk conversion to Python scalars: per-element float() dominates at small N.
+        pose = self._states[world].tolist()
+        goal = self._goals[world].tolist()
+        radius = self._radii[world].tolist()
+        attended = p.num_attended[rows]
+        nbytes = ob.perception_bytes(attended).tolist()
+        attended = attended.tolist()
+        sep = min_sep[rows].tolist()
+        flags = np.empty((len(agents), 4), dtype=np.int64)
+        flags[:, 0] = self._noncoop_mask[world]
+        flags[:, 1] = collided[rows]
+        flags[:, 2] = reached[rows]
+        flags[:, 3] = clipped
+        flags = flags.tolist()
+        ids = p.neighbor_ids[rows]
+        world = world.tolist()
         obs, infos = {}, {}
-        for a in agents:
-            i = self._world_index[a]
-            r = row[i]
-            s = self._states[i]
-            obs[a] = p.obs[r]
+        for n, a in enumerate(agents):
+            (x, y, v, th), (gx, gy), f = pose[n], goal[n], flags[n]
+            obs[a] = p.obs[rows[n]]
             infos[a] = {
-                "agent_id": i,
-                "is_noncoop": int(self._noncoop_mask[i]),
+                "agent_id": world[n],
+                "is_noncoop": f[0],
                 "step": self._step_count,
-                "x": float(s[X]),
-                "y": float(s[Y]),
-                "v": float(s[V]),
-                "theta": float(s[THETA]),
-                "goal_x": float(self._goals[i, 0]),
-                "goal_y": float(self._goals[i, 1]),
-                "attention_radius": float(self._radii[i]),
-                "num_attended": int(p.num_attended[r]),
-                "perception_bytes": int(nbytes[r]),
-                "min_separation": float(min_sep[i]),
-                "collided": int(collided[i]),
-                "reached_goal": int(reached[i]),
-                "action_clipped": int(clipped[i]),
-                "neighbor_ids": p.neighbor_ids[r].copy(),
+                "x": x,
+                "y": y,
+                "v": v,
+                "theta": th,
+                "goal_x": gx,
+                "goal_y": gy,
+                "attention_radius": radius[n],
+                "num_attended": attended[n],
+                "perception_bytes": nbytes[n],
+                "min_separation": sep[n],
+                "collided": f[1],
+                "reached_goal": f[2],
+                "action_clipped": f[3],
+                "neighbor_ids": ids[n],
             }
         return obs, infos
 
@@ -363,12 +402,20 @@ class DarrmsParallelEnv(ParallelEnv):
             alive=self._alive.copy(),
             noncoop=self._noncoop_mask.copy(),
             edges=edges,
-            trails=[np.array(t) for t in self._trails],
+            trails=self._trail_list(),
             step=self._step_count,
             time_s=self._step_count * self.config.dt,
             collisions=self.collisions,
             names=list(self.world_agents),
         )
+
+    def _trail_list(self) -> list[np.ndarray]:
+        if self._trails is None:
+            return [np.empty((0, 2)) for _ in self.world_agents]
+        n = len(self._trails)
+        kept = min(self._step_count + 1, n)
+        order = (self._step_count - kept + 1 + np.arange(kept)) % n
+        return list(self._trails[order].transpose(1, 0, 2))
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -94,14 +94,12 @@ def _nearest_within(positions: np.ndarray, limits: np.ndarray, k: int, r_obs: fl
     """
     m = len(positions)
     if m < KDTREE_MIN_AGENTS:
-        d = np.linalg.norm(positions[None, :, :] - positions[:, None, :], axis=-1)
-        np.fill_diagonal(d, np.inf)
+        diff = positions[None, :, :] - positions[:, None, :]
+        d = np.hypot(diff[..., 0], diff[..., 1])
+        d[np.arange(m), np.arange(m)] = np.inf
         d[d > limits[:, None]] = np.inf
-        kk = min(k, m - 1)
-        idx = np.argpartition(d, kk - 1, axis=1)[:, :kk] if kk < m - 1 else np.argsort(d, axis=1)[:, :kk]
-        dist = np.take_along_axis(d, idx, axis=1)
-        order = np.argsort(dist, axis=1, kind="stable")
-        return np.take_along_axis(idx, order, axis=1), np.take_along_axis(dist, order, axis=1)
+        idx = np.argsort(d, axis=1, kind="stable")[:, : min(k, m - 1)]
+        return idx, d[np.arange(m)[:, None], idx]
     kq = min(k + 1, m)
     dist, idx = cKDTree(positions).query(positions, k=kq, distance_upper_bound=r_obs)
     # Drop each point's own entry (the query returns it, at distance 0).
@@ -124,48 +122,61 @@ def perceive(
     world_ids: np.ndarray,
     rng: np.random.Generator,
 ) -> Perception:
-    """Observations of the ``m`` living agents given their states ``(m, 4)``."""
+    """Observations of the ``m`` living agents given their states ``(m, 4)``.
+
+    Written with few, batched numpy calls: at 4 agents the per-call overhead,
+    not arithmetic, is the cost of a step.
+    """
     m, k = len(states), cfg.k_slots
+    low, high = _bounds(cfg)
     obs = np.zeros((m, obs_dim(cfg)), dtype=np.float32)
     c, s = np.cos(states[:, THETA]), np.sin(states[:, THETA])
-    gx, gy = goals[:, 0] - states[:, X], goals[:, 1] - states[:, Y]
+    # Row-vector rotation into each agent's frame: [dx, dy] @ rot = [c dx + s dy, -s dx + c dy].
+    rot = np.empty((m, 2, 2))
+    rot[:, 0, 0] = rot[:, 1, 1] = c
+    rot[:, 0, 1], rot[:, 1, 0] = -s, s
     obs[:, 0] = states[:, V]
     obs[:, 1], obs[:, 2] = c, s
-    obs[:, 3] = np.clip(c * gx + s * gy, -GOAL_BOUND_M, GOAL_BOUND_M)
-    obs[:, 4] = np.clip(-s * gx + c * gy, -GOAL_BOUND_M, GOAL_BOUND_M)
+    obs[:, 3:5] = ((goals - states[:, :2])[:, None, :] @ rot)[:, 0]
     obs[:, 5] = radii
     obs[:, 6] = cfg.r_obs
     neighbor_ids = np.full((m, k), -1, dtype=np.int64)
     if k == 0 or m < 2:
+        _clip_into(obs, low, high)
         return Perception(obs, neighbor_ids, np.zeros(m, dtype=np.int64))
 
-    limits = np.minimum(radii, cfg.r_obs)
-    idx, dist = _nearest_within(states[:, :2], limits, k, cfg.r_obs)
+    idx, dist = _nearest_within(states[:, :2], np.minimum(radii, cfg.r_obs), k, cfg.r_obs)
     present = np.isfinite(dist)
     kk = idx.shape[1]
-    vel = states[:, V, None] * np.column_stack([c, s])
-    rel = np.concatenate(
-        [states[idx, :2] - states[:, None, :2], vel[idx] - vel[:, None, :]], axis=-1
-    )  # (m, kk, 4) world frame
+    kin = np.empty((m, 4))
+    kin[:, :2] = states[:, :2]
+    kin[:, 2] = states[:, V] * c
+    kin[:, 3] = states[:, V] * s
+    rel = kin[idx] - kin[:, None, :]  # (m, kk, 4) world frame
     if cfg.pos_noise_std > 0 or cfg.vel_noise_std > 0:
-        scale = np.array([cfg.pos_noise_std] * 2 + [cfg.vel_noise_std] * 2)
-        rel = rel + rng.normal(size=rel.shape) * scale
-    cc, ss = c[:, None], s[:, None]
-    slots = np.zeros((m, kk, SLOT_DIM))
+        rel += rng.normal(size=rel.shape) * _noise_scale(cfg)
+    slots = np.empty((m, kk, SLOT_DIM))
     slots[..., 0] = 1.0
-    slots[..., 1] = cc * rel[..., 0] + ss * rel[..., 1]
-    slots[..., 2] = -ss * rel[..., 0] + cc * rel[..., 1]
-    slots[..., 3] = cc * rel[..., 2] + ss * rel[..., 3]
-    slots[..., 4] = -ss * rel[..., 2] + cc * rel[..., 3]
+    slots[..., 1:5] = (rel.reshape(m, 2 * kk, 2) @ rot).reshape(m, kk, 4)
     slots[..., 5] = np.hypot(slots[..., 1], slots[..., 2])
     slots[..., 6] = noncoop[idx]
-    slots[~present] = 0.0
-    low, high = _bounds(cfg)
-    slot_block = slots.reshape(m, kk * SLOT_DIM)
-    lo, hi = low[EGO_DIM : EGO_DIM + kk * SLOT_DIM], high[EGO_DIM : EGO_DIM + kk * SLOT_DIM]
-    obs[:, EGO_DIM : EGO_DIM + kk * SLOT_DIM] = np.clip(slot_block, lo, hi)
+    slots *= present[..., None]
+    obs[:, EGO_DIM : EGO_DIM + kk * SLOT_DIM] = slots.reshape(m, kk * SLOT_DIM)
+    _clip_into(obs, low, high)
     neighbor_ids[:, :kk] = np.where(present, world_ids[idx], -1)
     return Perception(obs, neighbor_ids, present.sum(axis=1))
+
+
+def _clip_into(x: np.ndarray, low: np.ndarray, high: np.ndarray) -> None:
+    """In-place clip; np.clip's wrapper costs several ufunc calls on small arrays."""
+    np.minimum(np.maximum(x, low, out=x), high, out=x)
+
+
+@lru_cache(maxsize=64)
+def _noise_scale(cfg: DarrmsConfig) -> np.ndarray:
+    scale = np.array([cfg.pos_noise_std] * 2 + [cfg.vel_noise_std] * 2)
+    scale.flags.writeable = False
+    return scale
 
 
 def perception_bytes(num_attended: np.ndarray) -> np.ndarray:

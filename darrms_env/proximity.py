@@ -24,9 +24,13 @@ class Proximity(NamedTuple):
 def _closest_approach(r0: np.ndarray, r1: np.ndarray) -> np.ndarray:
     """Minimum norm of ``r0 + t (r1 - r0)`` for t in [0, 1], over the last axis."""
     dr = r1 - r0
-    den = np.einsum("...i,...i->...", dr, dr)
-    t = np.clip(-np.einsum("...i,...i->...", r0, dr) / np.where(den > 0, den, 1.0), 0.0, 1.0)
-    return np.linalg.norm(r0 + t[..., None] * dr, axis=-1)
+    den = (dr * dr).sum(axis=-1)
+    t = (r0 * dr).sum(axis=-1)
+    np.divide(-t, den, out=t, where=den > 0)
+    t[den <= 0] = 0.0
+    np.minimum(np.maximum(t, 0.0, out=t), 1.0, out=t)
+    closest = r0 + t[..., None] * dr
+    return np.sqrt((closest * closest).sum(axis=-1))
 
 
 def check(old_xy: np.ndarray, new_xy: np.ndarray, collision_distance: float, max_step_m: float) -> Proximity:
@@ -37,10 +41,10 @@ def check(old_xy: np.ndarray, new_xy: np.ndarray, collision_distance: float, max
         return Proximity(min_sep, np.zeros(m, dtype=bool), np.empty((0, 2), dtype=np.int64))
     if m <= DENSE_MAX_AGENTS:
         d = _closest_approach(old_xy[None, :, :] - old_xy[:, None, :], new_xy[None, :, :] - new_xy[:, None, :])
-        np.fill_diagonal(d, np.inf)
+        d[np.arange(m), np.arange(m)] = np.inf
         min_sep = d.min(axis=1)
-        i, j = np.nonzero(np.triu(d < collision_distance, 1))
-        pairs = np.column_stack([i, j])
+        i, j = np.nonzero(d < collision_distance)
+        pairs = np.column_stack([i, j])[i < j]
     else:
         tree = cKDTree(new_xy)
         nearest, _ = tree.query(new_xy, k=2)
