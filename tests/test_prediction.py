@@ -1,0 +1,309 @@
+"""Predictors of non-cooperative agents: accuracy, covariance shape, invariances and validation.
+
+Ground truth is exact constant-turn-rate kinematics; every random draw comes
+from ``np.random.default_rng(seed)``. Error bounds were set from measured
+seed-averaged errors with roughly 1.5x headroom.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from policies.prediction import (
+    PREDICTOR_KINDS,
+    ConstantVelocityPredictor,
+    IMMPredictor,
+    Prediction,
+    Predictor,
+    UnicyclePredictor,
+    make_predictor,
+    sigma_unseen,
+)
+
+DT_S = 0.1
+SPEED_M_S = 10.0
+SEEDS = range(8)
+
+
+def arc(p0: np.ndarray, theta0: float, omega: float, t_s: np.ndarray) -> np.ndarray:
+    """Exact ``(n, 2)`` positions of a unicycle at constant speed and turn rate."""
+    if omega == 0.0:
+        return p0 + SPEED_M_S * t_s[:, None] * np.array([math.cos(theta0), math.sin(theta0)])
+    th = theta0 + omega * t_s
+    r = SPEED_M_S / omega
+    return p0 + r * np.stack([np.sin(th) - math.sin(theta0), math.cos(theta0) - np.cos(th)], axis=1)
+
+
+def prediction_error(
+    kind: str, n_meas: int, ahead_steps: int, omega: float, meas_std_m: float = 0.5, every: int = 1
+) -> tuple[float, float]:
+    """Seed-averaged error (m) of the ``ahead_steps``-ahead prediction, and the mean sigma.
+
+    Measurements arrive every ``every`` sim steps (``every > 1`` models an
+    agent that is only attended now and then).
+    """
+    errors, sigmas = [], []
+    for seed in SEEDS:
+        rng = np.random.default_rng(seed)
+        n_steps = (n_meas - 1) * every + 1
+        truth = arc(rng.uniform(-50, 50, 2), rng.uniform(-np.pi, np.pi), omega, np.arange(n_steps + ahead_steps) * DT_S)
+        p = make_predictor(kind, meas_std_m)
+        for i in range(0, n_steps, every):
+            p.update(truth[i] + rng.normal(0.0, meas_std_m, 2), every * DT_S)
+        pred = p.predict(ahead_steps, DT_S)
+        errors.append(np.linalg.norm(pred.mean[-1] - truth[n_steps - 1 + ahead_steps]))
+        sigmas.append(pred.sigma)
+    return float(np.mean(errors)), float(np.mean(sigmas))
+
+
+def fed(kind: str, n_meas: int, omega: float = 0.3, seed: int = 0, meas_std_m: float = 0.5) -> Predictor:
+    rng = np.random.default_rng(seed)
+    truth = arc(np.zeros(2), 0.4, omega, np.arange(n_meas) * DT_S)
+    p = make_predictor(kind, meas_std_m)
+    for z in truth + rng.normal(0.0, meas_std_m, truth.shape):
+        p.update(z, DT_S)
+    return p
+
+
+# --- accuracy --------------------------------------------------------------------
+
+
+# Measured (8 seeds): 1 s-ahead error after 50 measurements cv 0.32, ukf 1.12,
+# imm 0.31 m; after 5 measurements 2.6 m for all (still on the CV warm-up).
+@pytest.mark.parametrize(("kind", "bound_m"), [("cv", 0.7), ("ukf", 1.6), ("imm", 0.8)])
+def test_error_shrinks_as_measurements_arrive_on_a_straight_agent(kind: str, bound_m: float) -> None:
+    early, _ = prediction_error(kind, n_meas=5, ahead_steps=10, omega=0.0)
+    late, _ = prediction_error(kind, n_meas=50, ahead_steps=10, omega=0.0)
+    assert early > 2.0 * late, (early, late)
+    assert late < bound_m, late
+
+
+def test_ukf_and_imm_beat_cv_on_a_turning_agent() -> None:
+    cv, _ = prediction_error("cv", n_meas=50, ahead_steps=20, omega=0.3)
+    ukf, _ = prediction_error("ukf", n_meas=50, ahead_steps=20, omega=0.3)
+    imm, _ = prediction_error("imm", n_meas=50, ahead_steps=20, omega=0.3)
+    # Measured: cv 12.8 m (it cannot bend), ukf 1.8 m, imm 2.7 m.
+    assert ukf < 0.5 * cv, (ukf, cv)
+    assert imm < 0.5 * cv, (imm, cv)
+    assert ukf < 3.0 and imm < 4.0, (ukf, imm)
+
+
+# Measured: cv 0.83, ukf 1.71, imm 0.80 m.
+@pytest.mark.parametrize(("kind", "bound_m"), [("cv", 1.3), ("ukf", 2.5), ("imm", 1.3)])
+def test_sparse_measurements_still_track(kind: str, bound_m: float) -> None:
+    # One measurement every 0.5 s exercises elapsed_s != dt and the IMM's rate-based switching.
+    err, _ = prediction_error(kind, n_meas=20, ahead_steps=10, omega=0.0, every=5)
+    assert err < bound_m, err
+
+
+@pytest.mark.parametrize("kind", ["ukf", "imm"])
+def test_heading_wrap_is_handled(kind: str) -> None:
+    """Rotating the whole scene by pi rotates the prediction exactly.
+
+    The original heading crosses +-pi during the run, the rotated one crosses
+    0, so a wrap bug in the filter's angle handling would break the symmetry.
+    """
+    rng = np.random.default_rng(3)
+    truth = arc(np.zeros(2), math.pi - 0.5, 0.3, np.arange(60) * DT_S)
+    zs = truth + rng.normal(0.0, 0.5, truth.shape)
+    a, b = make_predictor(kind), make_predictor(kind)
+    for z in zs:
+        a.update(z, DT_S)
+        b.update(-z, DT_S)
+    pa, pb = a.predict(20, DT_S), b.predict(20, DT_S)
+    np.testing.assert_allclose(-pa.mean, pb.mean, atol=1e-6)
+    np.testing.assert_allclose(pa.cov, pb.cov, atol=1e-5)
+    np.testing.assert_allclose(-pa.velocity, pb.velocity, atol=1e-6)
+    future = arc(np.zeros(2), math.pi - 0.5, 0.3, np.array([7.9]))[0]
+    assert np.linalg.norm(pa.mean[-1] - future) < 8.0
+
+
+# --- covariance and sigma ----------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", PREDICTOR_KINDS)
+@pytest.mark.parametrize("n_meas", [1, 3, 5, 40])
+def test_covariance_grows_with_horizon(kind: str, n_meas: int) -> None:
+    pred = fed(kind, n_meas).predict(30, DT_S)
+    assert pred.mean.shape == (30, 2) and pred.cov.shape == (30, 2, 2) and pred.velocity.shape == (2,)
+    trace = np.trace(pred.cov, axis1=1, axis2=2)
+    assert np.all(np.diff(trace) > 0), trace
+    assert np.all(np.linalg.eigvalsh(pred.cov) > 0)
+
+
+@pytest.mark.parametrize("kind", PREDICTOR_KINDS)
+def test_sigma_grows_with_measurement_noise(kind: str) -> None:
+    quiet = fed(kind, 40, meas_std_m=0.5).predict(10, DT_S)
+    noisy = fed(kind, 40, meas_std_m=2.0).predict(10, DT_S)
+    assert noisy.sigma > quiet.sigma
+    assert np.all(noisy.sigma_per_step > quiet.sigma_per_step)
+
+
+def test_sigma_is_the_worst_knot_and_nbytes_counts_the_arrays() -> None:
+    pred = fed("imm", 30).predict(15, DT_S)
+    assert pred.sigma == pytest.approx(float(np.max(np.sqrt(np.trace(pred.cov, axis1=1, axis2=2)))))
+    assert pred.sigma == pytest.approx(pred.sigma_per_step[-1])
+    assert pred.nbytes == (15 * 2 + 15 * 4 + 2) * 8
+
+
+def test_velocity_estimate_is_close_after_settling() -> None:
+    for kind in PREDICTOR_KINDS:
+        p = fed(kind, 50, omega=0.0)
+        np.testing.assert_allclose(
+            p.predict(1, DT_S).velocity, SPEED_M_S * np.array([math.cos(0.4), math.sin(0.4)]), atol=1.0
+        )
+
+
+def test_sigma_unseen_formula_and_limits() -> None:
+    # (12 + 8) m/s * 2 s + 4 m = 44 m reach.
+    assert sigma_unseen(10.0, v_self=8.0, v_max=12.0, horizon_s=2.0, d_safe_m=4.0) == pytest.approx(34.0)
+    assert sigma_unseen(44.0, 8.0, 12.0, 2.0, 4.0) == 0.0
+    assert sigma_unseen(150.0, 8.0, 12.0, 2.0, 4.0) == 0.0
+    radii = np.linspace(0.0, 100.0, 11)
+    np.testing.assert_allclose(
+        sigma_unseen(radii, 8.0, 12.0, 2.0, 4.0), [sigma_unseen(r, 8.0, 12.0, 2.0, 4.0) for r in radii]
+    )
+
+
+@given(
+    st.lists(st.floats(0.0, 1e3), min_size=2, max_size=20),
+    st.floats(0.0, 20.0),
+    st.floats(0.0, 20.0),
+    st.floats(0.0, 10.0),
+    st.floats(0.0, 10.0),
+)
+def test_sigma_unseen_is_non_increasing_and_non_negative(radii, v_self, v_max, horizon_s, d_safe_m) -> None:
+    r = np.sort(np.asarray(radii))
+    s = sigma_unseen(r, v_self, v_max, horizon_s, d_safe_m)
+    assert np.all(s >= 0.0)
+    assert np.all(np.diff(s) <= 0.0)
+    assert sigma_unseen((v_max + v_self) * horizon_s + d_safe_m + 1.0, v_self, v_max, horizon_s, d_safe_m) == 0.0
+
+
+# --- life cycle ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", PREDICTOR_KINDS)
+def test_predict_does_not_mutate_the_filter(kind: str) -> None:
+    rng = np.random.default_rng(7)
+    zs = arc(np.zeros(2), 1.0, 0.2, np.arange(30) * DT_S) + rng.normal(0.0, 0.5, (30, 2))
+    plain, probed = make_predictor(kind), make_predictor(kind)
+    for z in zs:
+        plain.update(z, DT_S)
+        probed.update(z, DT_S)
+        first, second = probed.predict(12, DT_S), probed.predict(12, DT_S)
+        np.testing.assert_array_equal(first.mean, second.mean)
+        np.testing.assert_array_equal(first.cov, second.cov)
+    np.testing.assert_array_equal(plain.predict(12, DT_S).mean, probed.predict(12, DT_S).mean)
+    np.testing.assert_array_equal(plain.predict(12, DT_S).cov, probed.predict(12, DT_S).cov)
+
+
+@pytest.mark.parametrize("kind", PREDICTOR_KINDS)
+def test_reset_forgets_everything(kind: str) -> None:
+    p = fed(kind, 20)
+    before = p.predict(5, DT_S)
+    p.reset()
+    assert not p.initialized and p.state_nbytes == 0
+    with pytest.raises(RuntimeError, match="update"):
+        p.predict(5, DT_S)
+    rng = np.random.default_rng(0)
+    truth = arc(np.zeros(2), 0.4, 0.3, np.arange(20) * DT_S)
+    for z in truth + rng.normal(0.0, 0.5, truth.shape):
+        p.update(z, DT_S)
+    np.testing.assert_array_equal(p.predict(5, DT_S).mean, before.mean)
+
+
+def test_factory_types_protocol_and_state_sizes() -> None:
+    classes = {"cv": ConstantVelocityPredictor, "ukf": UnicyclePredictor, "imm": IMMPredictor}
+    for kind, cls in classes.items():
+        p = make_predictor(kind, meas_std_m=0.3)
+        assert isinstance(p, cls) and isinstance(p, Predictor)
+        assert not p.initialized
+        p.update(np.array([1.0, 2.0]), DT_S)
+        assert p.initialized and p.state_nbytes == (4 + 16) * 8  # CV filter while warming up
+    # After warm-up: one 5-state UKF, or two plus the mode probabilities.
+    assert fed("ukf", 10).state_nbytes == (5 + 25) * 8
+    assert fed("imm", 10).state_nbytes == 2 * (5 + 25) * 8 + 2 * 8
+
+
+def test_prediction_arrays_are_read_only_copies_of_checked_shape() -> None:
+    pred = fed("cv", 5).predict(3, DT_S)
+    with pytest.raises(ValueError):
+        pred.mean[0, 0] = 1.0
+    mean, cov, vel = np.zeros((4, 2)), np.tile(np.eye(2), (4, 1, 1)), np.ones(2)
+    own = Prediction(mean, cov, vel)
+    mean[0, 0] = 5.0  # the caller's arrays stay theirs and writeable
+    assert own.mean[0, 0] == 0.0 and own.sigma == pytest.approx(math.sqrt(2.0))
+    with pytest.raises(ValueError, match="cov"):
+        Prediction(mean, cov[:3], vel)
+    with pytest.raises(ValueError, match="velocity"):
+        Prediction(mean, cov, np.ones(3))
+
+
+# --- validation ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", PREDICTOR_KINDS)
+@pytest.mark.parametrize(
+    ("position", "elapsed", "name"),
+    [
+        (np.array([np.nan, 0.0]), 0.1, "position_xy"),
+        (np.array([1.0, np.inf]), 0.1, "position_xy"),
+        (np.zeros(3), 0.1, "position_xy"),
+        (np.zeros((1, 2)), 0.1, "position_xy"),
+        (np.zeros(2), 0.0, "elapsed_s"),
+        (np.zeros(2), -0.1, "elapsed_s"),
+        (np.zeros(2), float("nan"), "elapsed_s"),
+    ],
+)
+def test_bad_update_raises(kind: str, position: np.ndarray, elapsed: float, name: str) -> None:
+    p = fed(kind, 10)
+    before = p.predict(3, DT_S)
+    with pytest.raises(ValueError, match=name):
+        p.update(position, elapsed)
+    np.testing.assert_array_equal(p.predict(3, DT_S).mean, before.mean)
+
+
+@pytest.mark.parametrize("kind", PREDICTOR_KINDS)
+@pytest.mark.parametrize(
+    ("horizon", "step", "name"),
+    [(0, 0.1, "horizon_steps"), (2.5, 0.1, "horizon_steps"), (5, 0.0, "step_s"), (5, -1.0, "step_s")],
+)
+def test_bad_predict_raises(kind: str, horizon: int, step: float, name: str) -> None:
+    with pytest.raises(ValueError, match=name):
+        fed(kind, 3).predict(horizon, step)
+
+
+def test_bad_construction_raises() -> None:
+    with pytest.raises(ValueError, match=r"kind = 'kalman'.*\['cv', 'ukf', 'imm'\]"):
+        make_predictor("kalman")
+    with pytest.raises(ValueError, match="meas_std_m"):
+        make_predictor("cv", meas_std_m=-1.0)
+    with pytest.raises(ValueError, match="warmup_updates"):
+        make_predictor("ukf", warmup_updates=1)
+    with pytest.raises(ValueError, match="switch_rate_hz"):
+        make_predictor("imm", switch_rate_hz=float("nan"))
+    with pytest.raises(ValueError, match="radius_m"):
+        sigma_unseen(np.array([1.0, -1.0]), 1.0, 1.0, 1.0, 1.0)
+    with pytest.raises(ValueError, match="horizon_s"):
+        sigma_unseen(1.0, 1.0, 1.0, -1.0, 1.0)
+
+
+@pytest.mark.parametrize("kind", PREDICTOR_KINDS)
+def test_long_gaps_and_a_stopped_agent_keep_covariances_valid(kind: str) -> None:
+    """Regression: multi-second gaps once drove the UKF's P indefinite (wrapped heading sigma points)."""
+    rng = np.random.default_rng(5)
+    truth = arc(np.zeros(2), 0.0, 0.5, np.arange(400) * DT_S)
+    truth[200:] = truth[200]  # the agent stops, so its heading becomes unobservable
+    p, i, gap = make_predictor(kind), 0, 1
+    while i < len(truth):
+        p.update(truth[i] + rng.normal(0.0, 0.5, 2), gap * DT_S)
+        pred = p.predict(30, DT_S)
+        assert np.all(np.isfinite(pred.mean)) and np.all(np.linalg.eigvalsh(pred.cov) > 0), i
+        gap = int(rng.choice([1, 1, 5, 30]))
+        i += gap
