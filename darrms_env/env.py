@@ -171,7 +171,10 @@ class DarrmsParallelEnv(ParallelEnv):
     ) -> tuple[dict[str, np.ndarray], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict[str, Any]]]:
         cfg = self.config
         if not self.agents:
-            raise RuntimeError("step() called with no agents left; call reset() first")
+            if actions:
+                self._raise_for_agents(actions)
+            # SuperSuit's black_death steps a finished env once more with no actions.
+            return {}, {}, {}, {}, {}
         u, clipped = self._validate(actions)
         phys = act.to_physical(u, cfg)
         idx, alive = self._agent_idx, self._alive_idx

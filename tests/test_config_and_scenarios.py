@@ -1,0 +1,136 @@
+"""Config validation and the seeded scenario generators."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+import darrms_env
+from darrms_env import DarrmsConfig, parameter_table
+from darrms_env.scenarios import generate
+
+
+@pytest.mark.parametrize(
+    ("name", "value", "fragment"),
+    [
+        ("dt", 0.0, "'dt' = 0.0"),
+        ("v_max", float("nan"), "'v_max' = nan"),
+        ("r_min", 200.0, "'r_min'"),
+        ("r_max", 300.0, "r_max <= r_obs"),
+        ("n_coop", 2.5, "an integer"),
+        ("scenario", "grid", "one of ['circle_crossing', 'random', 'symmetric']"),
+        ("noncoop_behavior", "evil", "'noncoop_behavior' = 'evil'"),
+        ("k_neighbors", -1, "'k_neighbors'"),
+        ("baseline_radius", 5.0, "'baseline_radius'"),
+        ("n_coop", 300, "'n_coop' = 300"),
+    ],
+)
+def test_out_of_range_config_names_parameter_value_and_range(name, value, fragment):
+    with pytest.raises(ValueError, match="allowed") as err:
+        DarrmsConfig(**{name: value})
+    assert fragment in str(err.value)
+
+
+def test_unknown_parameter_is_rejected_by_the_env():
+    with pytest.raises(ValueError, match="unknown config parameter.*'vmax'"):
+        darrms_env.parallel_env(vmax=3)
+
+
+def test_too_many_agents_in_total():
+    with pytest.raises(ValueError, match="at most 256"):
+        DarrmsConfig(n_coop=200, n_noncoop=100)
+
+
+def test_parameter_table_lists_every_field_with_unit():
+    rows = parameter_table()
+    names = [r["name"] for r in rows]
+    assert names == [f for f in DarrmsConfig.__dataclass_fields__]
+    assert all(r["unit"] and r["meaning"] for r in rows)
+    assert {r["name"]: r["default"] for r in rows}["v_max"] == "12.0"
+
+
+@pytest.mark.parametrize("scenario", ["circle_crossing", "random", "symmetric"])
+def test_scenarios_are_seeded_and_spaced(scenario):
+    cfg = DarrmsConfig(scenario=scenario, n_coop=5, n_noncoop=1)
+    a = generate(cfg, np.random.default_rng(7))
+    b = generate(cfg, np.random.default_rng(7))
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    starts, goals = a
+    assert starts.shape == (6, 4) and goals.shape == (6, 2)
+    d = np.linalg.norm(starts[:, None, :2] - starts[None, :, :2], axis=-1)
+    assert d[np.triu_indices(6, 1)].min() >= cfg.min_start_separation - 1e-9
+    # Every agent starts facing its goal.
+    to_goal = np.arctan2(goals[:, 1] - starts[:, 1], goals[:, 0] - starts[:, 0])
+    np.testing.assert_allclose(np.cos(to_goal - starts[:, 3]), 1.0, atol=1e-12)
+
+
+def test_circle_crossing_goals_are_near_antipodes_and_seed_changes_layout():
+    cfg = DarrmsConfig()
+    s1, g1 = generate(cfg, np.random.default_rng(1))
+    s2, _ = generate(cfg, np.random.default_rng(2))
+    assert not np.allclose(s1, s2)
+    assert np.allclose(np.linalg.norm(s1[:, :2], axis=1), cfg.scenario_radius)
+    assert (np.linalg.norm(g1 + s1[:, :2], axis=1) <= cfg.goal_jitter + 1e-9).all()
+
+
+def test_symmetric_is_the_papers_square_with_noncoop_top_left():
+    starts, goals = generate(DarrmsConfig(scenario="symmetric"), np.random.default_rng(0))
+    r = DarrmsConfig().scenario_radius
+    np.testing.assert_allclose(starts[3, :2], [-r, r], atol=1e-9)  # noncoop_0 is the 4th agent
+    np.testing.assert_allclose(np.abs(starts[:, :2]), r, atol=1e-9)
+    np.testing.assert_allclose(goals, -starts[:, :2], atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "fragment"),
+    [
+        ({"scenario": "circle_crossing", "n_coop": 60, "n_noncoop": 0}, "raise scenario_radius"),
+        ({"scenario": "random", "n_coop": 250, "n_noncoop": 0, "arena_half_size": 50.0}, "at most"),
+        ({"scenario": "random", "min_start_goal_distance": 1000.0}, "diagonal"),
+        ({"scenario": "symmetric", "n_coop": 40, "scenario_radius": 10.0}, "raise scenario_radius"),
+    ],
+)
+def test_impossible_layouts_fail_fast_with_a_clear_message(kwargs, fragment):
+    env = darrms_env.parallel_env(**kwargs)
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match=fragment):
+        env.reset(seed=0)
+    assert time.perf_counter() - t0 < 5.0  # generous: it must not hang, not be fast
+
+
+def test_crowded_random_layout_gives_up_after_bounded_draws():
+    # Below the packing bound but too crowded for rejection sampling.
+    env = darrms_env.parallel_env(scenario="random", n_coop=120, n_noncoop=0, arena_half_size=110.0)
+    with pytest.raises(ValueError, match="too crowded|at most"):
+        env.reset(seed=0)
+
+
+def test_user_layout_through_reset_options():
+    env = darrms_env.parallel_env(n_coop=2, n_noncoop=1)
+    starts = np.array([[0.0, 0.0], [50.0, 0.0], [0.0, 50.0]])
+    goals = np.array([[100.0, 0.0], [-50.0, 0.0], [0.0, -50.0]])
+    _, infos = env.reset(seed=0, options={"starts": starts, "goals": goals})
+    assert infos["coop_1"]["x"] == 50.0 and infos["coop_1"]["goal_x"] == -50.0
+    assert math.isclose(infos["coop_1"]["theta"], math.pi)
+    full = np.column_stack([starts, [3.0, 4.0, 5.0], [0.1, 0.2, 0.3]])
+    _, infos = env.reset(options={"starts": full, "goals": goals})
+    assert infos["coop_0"]["v"] == 3.0 and infos["coop_0"]["theta"] == 0.1
+
+
+@pytest.mark.parametrize(
+    ("options", "fragment"),
+    [
+        ({"starts": np.zeros((2, 2)), "goals": np.zeros((3, 2))}, r"options\['starts'\] has shape"),
+        ({"starts": np.zeros((3, 2))}, "both 'starts' and 'goals'"),
+        ({"starts": [[0, 0], [1, 0], [50, 50]], "goals": np.zeros((3, 2))}, "would collide"),
+        ({"starts": [[0, 0], [10, 0], [np.nan, 50]], "goals": np.zeros((3, 2))}, "finite"),
+    ],
+)
+def test_bad_user_layouts_are_rejected(options, fragment):
+    env = darrms_env.parallel_env(n_coop=2, n_noncoop=1)
+    with pytest.raises(ValueError, match=fragment):
+        env.reset(seed=0, options=options)

@@ -1,0 +1,274 @@
+"""The env's behaviour: determinism, bad input, perception limits, episode rules."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import darrms_env
+from darrms_env import INFO_KEYS, decode, from_physical, observation_table, to_physical
+
+ZERO = np.zeros(3, dtype=np.float32)
+
+
+def _rollout(seed: int, steps: int = 300, **kwargs):
+    env = darrms_env.parallel_env(noncoop_behavior="erratic", **kwargs)
+    obs, infos = env.reset(seed=seed)
+    action_rng = np.random.default_rng(seed + 1)
+    trace = [(obs, infos)]
+    for _ in range(steps):
+        if not env.agents:
+            break
+        acts = {a: action_rng.uniform(-1, 1, 3).astype(np.float32) for a in env.agents}
+        obs, rew, term, trunc, infos = env.step(acts)
+        trace.append((obs, infos, rew, term, trunc))
+    return trace
+
+
+def _assert_same(a, b):
+    if isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for k in a:
+            _assert_same(a[k], b[k])
+    elif isinstance(a, np.ndarray):
+        np.testing.assert_array_equal(a, b)
+    else:
+        assert a == b
+
+
+def test_same_seed_gives_identical_episodes():
+    t1, t2 = _rollout(11), _rollout(11)
+    assert len(t1) == len(t2) > 100
+    for s1, s2 in zip(t1, t2, strict=True):
+        for x1, x2 in zip(s1, s2, strict=True):
+            _assert_same(x1, x2)
+
+
+def test_different_seeds_differ():
+    t1, t2 = _rollout(1, 20), _rollout(2, 20)
+    assert not np.array_equal(t1[-1][0]["coop_0"], t2[-1][0]["coop_0"])
+
+
+def test_reset_without_seed_continues_the_stream():
+    env = darrms_env.parallel_env()
+    first, _ = env.reset(seed=5)
+    second, _ = env.reset()
+    assert not np.array_equal(first["coop_0"], second["coop_0"])
+
+
+def test_infos_have_fixed_numeric_keys_at_reset_and_step():
+    env = darrms_env.parallel_env()
+    _, infos = env.reset(seed=0)
+    for info in infos.values():
+        assert tuple(info) == INFO_KEYS
+    _, _, _, _, infos = env.step({a: ZERO for a in env.agents})
+    for info in infos.values():
+        assert tuple(info) == INFO_KEYS
+        for k, v in info.items():
+            assert isinstance(v, (int, float, np.ndarray)), k
+        assert info["neighbor_ids"].dtype == np.int64
+
+
+@pytest.mark.parametrize(
+    ("actions", "fragment"),
+    [
+        ({"coop_0": [np.nan, 0, 0]}, "NaN or inf"),
+        ({"coop_0": [np.inf, 0, 0]}, "NaN or inf"),
+        ({"coop_0": [0, 0]}, r"shape \(2,\)"),
+        ({"coop_0": np.zeros((1, 3))}, r"shape \(1, 3\)"),
+        ({"coop_0": "fast"}, "not numeric"),
+        ({"coop_9": ZERO}, "'coop_9' is unknown"),
+        ({"noncoop_0": ZERO}, "'noncoop_0' is unknown"),
+    ],
+)
+def test_bad_actions_raise_naming_the_agent(actions, fragment):
+    env = darrms_env.parallel_env()
+    env.reset(seed=0)
+    full = {a: ZERO for a in env.agents}
+    full.update(actions)
+    with pytest.raises(ValueError, match=fragment):
+        env.step(full)
+
+
+def test_missing_action_and_non_dict_raise():
+    env = darrms_env.parallel_env()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"no action for living agent\(s\) \['coop_2'\]"):
+        env.step({"coop_0": ZERO, "coop_1": ZERO})
+    with pytest.raises(ValueError, match="must be a dict"):
+        env.step([ZERO, ZERO, ZERO])
+
+
+def test_out_of_box_actions_are_clipped_and_reported():
+    env = darrms_env.parallel_env()
+    env.reset(seed=0)
+    _, _, _, _, infos = env.step({"coop_0": np.array([5.0, 0, 9.0]), "coop_1": ZERO, "coop_2": ZERO})
+    assert infos["coop_0"]["action_clipped"] == 1 and infos["coop_1"]["action_clipped"] == 0
+    assert infos["coop_0"]["attention_radius"] == env.config.r_max
+
+
+def test_action_mapping_round_trips_and_zero_holds_speed():
+    cfg = darrms_env.DarrmsConfig()
+    phys = to_physical(np.array([[0.0, 0.0, -1.0], [1.0, -1.0, 1.0], [-1.0, 0.5, 0.0]]), cfg)
+    np.testing.assert_allclose(phys, [[0, 0, 10], [3, -1, 150], [-5, 0.5, 80]])
+    back = from_physical(phys[:, 0], phys[:, 1], phys[:, 2], cfg)
+    np.testing.assert_allclose(back, [[0, 0, -1], [1, -1, 1], [-1, 0.5, 0]], atol=1e-7)
+
+
+def _two_agents(distance: float, radius: float, noise: float = 0.0):
+    env = darrms_env.parallel_env(n_coop=2, n_noncoop=0, pos_noise_std=noise, vel_noise_std=noise)
+    starts = np.array([[0.0, 0.0, 0.0, 0.0], [distance, 0.0, 0.0, np.pi / 2]])
+    env.reset(seed=0, options={"starts": starts, "goals": [[0.0, 500.0], [distance, 500.0]]})
+    action = from_physical(0.0, 0.0, radius, env.config)
+    obs, _, _, _, infos = env.step({"coop_0": action, "coop_1": from_physical(0.0, 0.0, 10.0, env.config)})
+    return obs["coop_0"], infos["coop_0"]
+
+
+def test_radius_really_limits_perception():
+    """Just outside r_att: absent from the observation and from perception_bytes; just inside: present."""
+    outside_obs, outside = _two_agents(60.5, 60.0)
+    inside_obs, inside = _two_agents(59.5, 60.0)
+    assert not decode(outside_obs).present.any()
+    assert outside["num_attended"] == 0 and (outside["neighbor_ids"] == -1).all()
+    assert np.count_nonzero(outside_obs[darrms_env.EGO_DIM :]) == 0
+    view = decode(inside_obs)
+    assert view.present[0] and inside["num_attended"] == 1 and inside["neighbor_ids"][0] == 1
+    assert view.distance[0] == pytest.approx(59.5, abs=1e-3)
+    assert inside["perception_bytes"] - outside["perception_bytes"] == darrms_env.SLOT_DIM * 4
+    assert outside["perception_bytes"] == darrms_env.EGO_DIM * 4
+
+
+def test_sensor_range_caps_attention():
+    obs, info = _two_agents(149.0, 150.0)
+    assert info["num_attended"] == 1
+    env = darrms_env.parallel_env(n_coop=2, n_noncoop=0, r_obs=100.0, r_max=100.0)
+    env.reset(seed=0, options={"starts": [[0, 0], [120, 0]], "goals": [[0, 500], [120, 500]]})
+    _, _, _, _, infos = env.step({a: np.ones(3, np.float32) for a in env.agents})
+    assert infos["coop_0"]["num_attended"] == 0
+
+
+def test_neighbours_are_in_ego_frame_nearest_first_with_noise():
+    env = darrms_env.parallel_env(n_coop=3, n_noncoop=1, pos_noise_std=0.0, vel_noise_std=0.0)
+    starts = [[0, 0, 5, np.pi / 2], [0, 30, 0, 0], [-10, 0, 0, 0], [0, -60, 8, np.pi / 2]]
+    env.reset(seed=0, options={"starts": starts, "goals": [[0, 900], [900, 0], [-900, 0], [0, 900]]})
+    obs, _ = env.reset(seed=0, options={"starts": starts, "goals": [[0, 900], [900, 0], [-900, 0], [0, 900]]})
+    v = decode(obs["coop_0"])
+    # Heading +y: ego x is world +y, ego y is world -x.
+    np.testing.assert_allclose(v.rel_pos[0], [0, 10], atol=1e-5)  # coop_2 at world (-10, 0): to the left
+    np.testing.assert_allclose(v.rel_pos[1], [30, 0], atol=1e-5)
+    np.testing.assert_allclose(v.rel_pos[2], [-60, 0], atol=1e-5)
+    np.testing.assert_allclose(v.rel_vel[2], [3, 0], atol=1e-5)  # noncoop closing from behind
+    assert v.noncoop.tolist() == [False, False, True]
+    np.testing.assert_allclose(v.goal_ego, [900, 0], atol=1e-3)
+    noisy = darrms_env.parallel_env(n_coop=3, n_noncoop=1)
+    obs_n, _ = noisy.reset(seed=0, options={"starts": starts, "goals": [[0, 900], [900, 0], [-900, 0], [0, 900]]})
+    err = decode(obs_n["coop_0"]).rel_pos - v.rel_pos
+    assert 0 < np.abs(err).max() < 5 * noisy.config.pos_noise_std
+
+
+def test_goal_reached_terminates_and_removes_the_agent():
+    env = darrms_env.parallel_env(n_coop=2, n_noncoop=0)
+    env.reset(seed=0, options={"starts": [[0, 0, 10, 0], [0, 50, 0, 0]], "goals": [[2.5, 0], [500, 50]]})
+    obs, rew, term, trunc, infos = env.step({a: ZERO for a in env.agents})
+    assert term == {"coop_0": True, "coop_1": False} and infos["coop_0"]["reached_goal"] == 1
+    assert rew["coop_0"] > env.config.goal_bonus * 0.9
+    assert env.agents == ["coop_1"]
+    obs, *_ = env.step({"coop_1": ZERO})
+    assert list(obs) == ["coop_1"]
+
+
+@pytest.mark.parametrize("mode", ["terminate", "count"])
+def test_collisions_terminate_both_or_are_only_counted(mode):
+    env = darrms_env.parallel_env(n_coop=2, n_noncoop=0, collision_mode=mode)
+    # Head-on at 12 m/s each, 5 m apart: a discrete check might miss it, the swept one must not.
+    env.reset(seed=0, options={"starts": [[0, 0, 12, 0], [5, 0, 12, np.pi]], "goals": [[500, 0], [-500, 0]]})
+    _, rew, term, _, infos = env.step({a: ZERO for a in env.agents})
+    assert infos["coop_0"]["collided"] == 1 and infos["coop_1"]["collided"] == 1
+    assert infos["coop_0"]["min_separation"] < env.config.collision_distance
+    assert env.collisions == 1
+    assert rew["coop_0"] < -env.config.collision_penalty * 0.9
+    if mode == "terminate":
+        assert all(term.values()) and env.agents == []
+    else:
+        assert not any(term.values()) and len(env.agents) == 2
+
+
+def test_truncation_at_max_steps():
+    env = darrms_env.parallel_env(max_steps=3)
+    env.reset(seed=0)
+    for _ in range(2):
+        _, _, _, trunc, _ = env.step({a: ZERO for a in env.agents})
+        assert not any(trunc.values())
+    _, _, _, trunc, _ = env.step({a: ZERO for a in env.agents})
+    assert all(trunc.values()) and env.agents == []
+    assert env.step({}) == ({}, {}, {}, {}, {})  # what SuperSuit's black_death does at the end
+    with pytest.raises(ValueError, match="'coop_0' is done"):
+        env.step({"coop_0": ZERO})
+
+
+def test_attention_cost_grows_with_radius():
+    env = darrms_env.parallel_env(n_coop=2, n_noncoop=0)
+    layout = {"starts": [[0, 0], [0, 300]], "goals": [[300, 0], [300, 300]]}
+    env.reset(seed=0, options=layout)
+    _, rew, *_ = env.step({"coop_0": np.array([0, 0, -1.0]), "coop_1": np.array([0, 0, 1.0])})
+    assert rew["coop_0"] - rew["coop_1"] == pytest.approx(env.config.attention_cost * (1 - (10 / 150) ** 2))
+
+
+def test_scripted_noncoop_drives_to_its_goal_and_is_seen():
+    env = darrms_env.parallel_env(n_coop=1, n_noncoop=1)
+    env.reset(seed=0, options={"starts": [[0, 0], [0, 100]], "goals": [[0, -300], [200, 100]]})
+    assert env.possible_agents == ["coop_0"]
+    for _ in range(60):
+        _, _, _, _, infos = env.step({"coop_0": from_physical(0.0, 0.0, 150.0, env.config)})
+    world = env.world_state
+    assert world["states"][1, 2] == pytest.approx(env.config.noncoop_speed, abs=0.1)
+    assert world["states"][1, 0] > 40
+    assert infos["coop_0"]["neighbor_ids"][0] == 1
+
+
+def test_external_noncoop_agents_act():
+    env = darrms_env.parallel_env(noncoop_behavior="external")
+    obs, _ = env.reset(seed=0)
+    assert "noncoop_0" in obs and env.observation_space("noncoop_0") == env.observation_space("coop_0")
+    _, _, _, _, infos = env.step({a: ZERO for a in env.agents})
+    assert infos["noncoop_0"]["is_noncoop"] == 1
+
+
+def test_observation_table_is_generated_from_the_space():
+    cfg = darrms_env.DarrmsConfig()
+    table = observation_table(cfg)
+    space = darrms_env.parallel_env().observation_space("coop_0")
+    assert f"Total size {space.shape[0]}" in table
+    assert f"| 5 | attention_radius | {cfg.r_min:g} | {cfg.r_max:g} |" in table
+
+
+def test_unknown_agent_space_lookup_and_bad_render_mode():
+    env = darrms_env.parallel_env()
+    with pytest.raises(ValueError, match="unknown agent 'noncoop_0'"):
+        env.observation_space("noncoop_0")
+    with pytest.raises(ValueError, match="render_mode='video'"):
+        darrms_env.parallel_env(render_mode="video")
+    with pytest.raises(ValueError, match="no agent takes actions"):
+        darrms_env.parallel_env(n_coop=0, n_noncoop=2)
+
+
+@pytest.mark.parametrize("n", [16, 64, 100, 256])
+def test_large_worlds_step_with_the_same_rules(n):
+    """The KD-tree path (64+ agents) must agree with the dense path's semantics."""
+    env = darrms_env.parallel_env(
+        n_coop=n - 1, scenario="random", arena_half_size=150 * np.sqrt(n / 4), collision_mode="count"
+    )
+    obs, infos = env.reset(seed=3)
+    for _ in range(5):
+        obs, _, _, _, infos = env.step({a: np.array([1.0, 0.0, 1.0]) for a in env.agents})
+    k = env.config.k_slots
+    world = env.world_state["states"]
+    for a in list(env.agents)[:20]:
+        ids = infos[a]["neighbor_ids"]
+        me = infos[a]["agent_id"]
+        d_true = np.linalg.norm(world[:, :2] - world[me, :2], axis=1)
+        d_true[me] = np.inf
+        expect = np.flatnonzero(d_true <= 150.0)
+        expect = expect[np.argsort(d_true[expect], kind="stable")][:k]
+        assert sorted(ids[ids >= 0].tolist()) == sorted(expect.tolist())
+        assert infos[a]["min_separation"] == pytest.approx(d_true.min(), rel=0.2)
