@@ -1,0 +1,312 @@
+"""The follower planner: shared dynamics, safety, fallbacks, counters and warm starts."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from darrms_env.config import DarrmsConfig
+from darrms_env.dynamics import ControlBounds, casadi_step_function, step, wrap_angle
+from policies import stackelberg as sk
+from policies.stackelberg import (
+    FollowerPlanner,
+    ObstacleSet,
+    Plan,
+    PlannerConfig,
+    rollout,
+    rollout_goal_seeking,
+    shift_plan,
+)
+
+ENV = DarrmsConfig()
+BOUNDS = ControlBounds.from_config(ENV)
+N = 20
+DT = 0.25
+
+
+@pytest.fixture(scope="module")
+def planner() -> FollowerPlanner:
+    return FollowerPlanner(ENV, PlannerConfig())
+
+
+def fresh(**changes) -> FollowerPlanner:
+    return FollowerPlanner(ENV, PlannerConfig(**changes))
+
+
+def head_on(speed: float = 10.0, start_x: float = 60.0) -> ObstacleSet:
+    """An obstacle on the follower's path, driving straight at it."""
+    t = DT * np.arange(N + 1)
+    pos = np.stack([start_x - speed * t, np.zeros(N + 1)], axis=1)
+    return ObstacleSet.from_trajectories([(pos, None)], N)
+
+
+def shifted_obstacles(obs: ObstacleSet, steps: int) -> ObstacleSet:
+    """The same constant-velocity obstacles ``steps`` knots later."""
+    vel = obs.positions[:, -1:] - obs.positions[:, -2:-1]
+    tail = obs.positions[:, -1:] + vel * np.arange(1, steps + 1)[None, :, None]
+    return ObstacleSet(np.concatenate([obs.positions[:, steps:], tail], axis=1), obs.sigma, obs.active)
+
+
+# --------------------------------------------------------------------------
+# one model, two languages
+# --------------------------------------------------------------------------
+finite = st.floats(-1e3, 1e3, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    x=finite,
+    y=finite,
+    v=st.floats(0.0, ENV.v_max),
+    th=st.floats(-10.0, 10.0),
+    a=st.floats(-20.0, 20.0),
+    w=st.floats(-5.0, 5.0),
+    dt=st.sampled_from([0.1, 0.25]),
+)
+def test_casadi_saturated_step_equals_numpy_step(x, y, v, th, a, w, dt):
+    f = casadi_step_function(BOUNDS, dt, saturated=True)
+    got = np.asarray(f(np.array([x, y, v, th]), np.array([a, w]))).ravel()
+    want = step(np.array([[x, y, v, th]]), np.array([[a, w]]), BOUNDS, dt)[0]
+    np.testing.assert_allclose(got[:3], want[:3], rtol=0, atol=1e-9)
+    assert abs(float(wrap_angle(got[3] - want[3]))) < 1e-9
+
+
+def test_planner_dynamics_rows_equal_numpy_model_within_bounds(planner):
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        x0 = np.array([*rng.uniform(-100, 100, 2), rng.uniform(0, ENV.v_max), rng.uniform(-np.pi, np.pi)])
+        controls = np.stack([rng.uniform(ENV.a_min, ENV.a_max, N), rng.uniform(-1, 1, N) * ENV.omega_max], axis=1)
+        states = np.empty((N + 1, 4))
+        states[0] = x0
+        for k in range(N):
+            # Within bounds means the env would not saturate: keep v inside [0, v_max].
+            v = states[k, 2]
+            controls[k, 0] = np.clip(controls[k, 0], -v / DT, (ENV.v_max - v) / DT)
+            states[k + 1] = step(states[k : k + 1], controls[k : k + 1], BOUNDS, DT)[0]
+        # The env wraps heading; the planner keeps it continuous.
+        states[:, 3] = np.unwrap(states[:, 3])
+        assert planner.dynamics_residual(states, controls) < 1e-9
+
+
+def test_planned_trajectory_replays_through_env_model(planner):
+    plan = planner.solve(np.array([0.0, 0.0, 8.0, 0.3]), np.array([120.0, 40.0]), head_on())
+    assert plan.success
+    replay = rollout(plan.states[0], plan.controls, BOUNDS, DT)
+    np.testing.assert_allclose(replay, plan.states, atol=1e-5)
+
+
+# --------------------------------------------------------------------------
+# behaviour
+# --------------------------------------------------------------------------
+def test_no_obstacles_heads_to_goal(planner):
+    x0, goal = np.array([0.0, 0.0, 5.0, 0.0]), np.array([0.0, 150.0])
+    plan = planner.solve(x0, goal)
+    assert plan.success and not plan.fallback
+    d0 = np.linalg.norm(goal - x0[:2])
+    d_end = np.linalg.norm(goal - plan.positions()[-1])
+    assert d0 - d_end > 0.6 * ENV.v_max * N * DT  # most of the top-speed distance
+    assert math.isinf(plan.min_clearance_m)
+    # Interior-point solvers relax bounds by ~1e-8; controls are clipped exactly.
+    assert np.all(plan.states[:, 2] >= -1e-6) and np.all(plan.states[:, 2] <= ENV.v_max + 1e-6)
+    assert np.all(np.abs(plan.controls[:, 1]) <= ENV.omega_max)
+    assert np.all((plan.controls[:, 0] >= ENV.a_min) & (plan.controls[:, 0] <= ENV.a_max))
+
+
+def test_plan_beats_goal_seeking_rollout_cost(planner):
+    x0, goal = np.array([0.0, 0.0, 5.0, 2.0]), np.array([100.0, -50.0])
+    plan = planner.solve(x0, goal)
+    states, controls = rollout_goal_seeking(x0, goal, BOUNDS, DT, N)
+    gamma = Plan(states, controls, DT, math.nan, success=False)
+    # Offer the rollout as the only warm plan: the solve can only improve on it.
+    assert planner.solve(x0, goal, warm=gamma).cost <= plan.cost + 1e-6 * abs(plan.cost)
+    w = planner._warm_vector(x0, gamma, *planner._check_obstacles(planner.empty_obstacles()))
+    p = planner._parameters(x0, goal, *planner._check_obstacles(planner.empty_obstacles()))
+    assert plan.cost <= float(planner._problem.cost_fn(w, p)) + 1e-9
+
+
+@pytest.mark.parametrize("sigma", [0.0, 2.0])
+def test_head_on_keeps_clearance_and_progresses(planner, sigma):
+    x0, goal = np.array([0.0, 0.0, 8.0, 0.0]), np.array([150.0, 0.0])
+    obs = head_on()
+    obs.sigma[:] = sigma
+    plan = planner.solve(x0, goal, obs)
+    assert plan.success and not plan.fallback
+    required = planner.cfg.d_safe_m + planner.cfg.kappa * sigma
+    assert plan.min_clearance_m >= required - 1e-3
+    assert plan.min_margin_m >= -1e-3
+    assert plan.max_slack < 1e-4
+    # Exact distances, recomputed here rather than trusted from the plan.
+    d = np.linalg.norm(plan.positions()[1:] - obs.positions[0, 1:], axis=1)
+    assert d.min() >= required - 1e-3
+    assert np.linalg.norm(goal - plan.positions()[-1]) < np.linalg.norm(goal - x0[:2]) - 20.0
+
+
+def test_inactive_slots_are_ignored(planner):
+    x0, goal = np.array([0.0, 0.0, 8.0, 0.0]), np.array([150.0, 0.0])
+    obs = head_on()
+    obs.active[:] = False
+    free = planner.solve(x0, goal)
+    masked = planner.solve(x0, goal, obs)
+    assert masked.cost == pytest.approx(free.cost, rel=1e-6)
+
+
+def test_all_backends_agree_and_stay_silent(capfd):
+    x0, goal = np.array([0.0, 0.0, 8.0, 0.0]), np.array([150.0, 0.0])
+    costs = {}
+    for backend in sk.BACKENDS:
+        p = fresh(backend=backend)
+        plan = p.solve(x0, goal, head_on())
+        assert plan.success, (backend, plan.status)
+        assert plan.min_clearance_m >= p.cfg.d_safe_m - 1e-3
+        costs[backend] = plan.cost
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""
+    ref = costs["ipopt"]
+    for backend, cost in costs.items():
+        assert cost == pytest.approx(ref, rel=1e-4), backend
+
+
+# --------------------------------------------------------------------------
+# failure paths
+# --------------------------------------------------------------------------
+def test_iteration_cap_gives_counted_fallback():
+    p = fresh(max_iter=1)
+    obs = head_on(start_x=30.0)
+    plan = p.solve(np.array([0.0, 0.0, 10.0, 0.0]), np.array([150.0, 0.0]), obs)
+    assert plan.fallback and not plan.success
+    assert p.stats.fallbacks == 1 and p.stats.solves == 1
+    # Brakes at a_min through the shared model and turns away from the obstacle.
+    assert np.all(np.diff(plan.states[:, 2]) <= 1e-12)
+    np.testing.assert_allclose(rollout(plan.states[0], plan.controls, BOUNDS, DT), plan.states, atol=1e-12)
+    assert plan.controls[0, 1] != 0.0
+    assert np.isfinite(plan.cost)
+
+
+def test_solver_exception_gives_counted_fallback(monkeypatch):
+    p = fresh()
+
+    class Boom:
+        def __call__(self, **kwargs):
+            raise RuntimeError("injected")
+
+        def stats(self):
+            return {}
+
+    monkeypatch.setattr(p._problem, "solver", Boom())
+    plan = p.solve(np.array([0.0, 0.0, 10.0, 0.0]), np.array([150.0, 0.0]), head_on())
+    assert plan.fallback and "injected" in plan.status
+    assert p.stats.fallbacks == 1
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"x0": np.array([0.0, np.nan, 1.0, 0.0])}, "x0"),
+        ({"x0": np.zeros(3)}, "x0"),
+        ({"goal_xy": np.array([np.inf, 0.0])}, "goal_xy"),
+        ({"goal_xy": np.zeros((2, 1))}, "goal_xy"),
+    ],
+)
+def test_bad_vectors_raise_naming_parameter(planner, kwargs, name):
+    args = {"x0": np.zeros(4), "goal_xy": np.ones(2)} | kwargs
+    with pytest.raises(ValueError, match=name):
+        planner.solve(args["x0"], args["goal_xy"])
+
+
+def test_bad_obstacles_raise(planner):
+    traj = (np.zeros((N + 1, 2)), None)
+    too_many = ObstacleSet.from_trajectories([traj] * (planner.cfg.max_obstacles + 1), N)
+    with pytest.raises(ValueError, match="at most max_obstacles = 4"):
+        planner.solve(np.zeros(4), np.ones(2), too_many)
+    wrong = ObstacleSet.from_trajectories([(np.zeros((N, 2)), None)], N - 1)
+    with pytest.raises(ValueError, match="obstacles"):
+        planner.solve(np.zeros(4), np.ones(2), wrong)
+    nan = ObstacleSet.from_trajectories([(np.full((N + 1, 2), np.nan), None)], N)
+    with pytest.raises(ValueError, match="obstacles"):
+        planner.solve(np.zeros(4), np.ones(2), nan)
+    bad_warm = Plan(np.zeros((N, 4)), np.zeros((N - 1, 2)), DT, 0.0, True)
+    with pytest.raises(ValueError, match="warm"):
+        planner.solve(np.zeros(4), np.ones(2), warm=bad_warm)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("backend", "snopt"), ("n_knots", 1), ("knot_dt_s", -0.1), ("max_obstacles", 2.5), ("slack_weight", math.nan)],
+)
+def test_bad_config_raises(field, value):
+    with pytest.raises(ValueError, match=field):
+        PlannerConfig(**{field: value})
+
+
+# --------------------------------------------------------------------------
+# counters and warm starts
+# --------------------------------------------------------------------------
+def test_bytes_are_the_vectors_really_exchanged():
+    p = fresh()
+    assert p.stats.bytes_processed == 0
+    p.solve(np.array([0.0, 0.0, 8.0, 0.0]), np.array([150.0, 0.0]))
+    lay = p._problem.layout
+    # p, primal guess in; primal solution and both multiplier vectors out (float64).
+    assert p.stats.bytes_processed == 8 * (lay.n_p + 2 * lay.n_w + lay.n_w + lay.n_g)
+    first = p.stats.bytes_processed
+    plan = p.solve(np.array([0.0, 0.0, 8.0, 0.0]), np.array([150.0, 0.0]), head_on())
+    assert p.stats.bytes_processed > first
+    p.solve(plan.states[4], np.array([150.0, 0.0]), shifted_obstacles(head_on(), 4), warm=shift_plan(plan, 4))
+    assert p.stats.solves == 3
+    assert p.stats.solver_iterations > 0
+    assert p.stats.as_dict()["solves"] == 3
+
+
+def test_solver_is_built_once_per_shape():
+    a, b = fresh(w_goal=2.0), fresh(d_safe_m=8.0)
+    assert a._problem is b._problem  # weights and distances are parameters, not structure
+    assert fresh(max_obstacles=2)._problem is not a._problem
+
+
+def test_warm_start_needs_fewer_iterations_than_cold(planner):
+    rng = np.random.default_rng(11)
+    cold_iters = warm_iters = 0
+    for _ in range(6):
+        x0 = np.array([0.0, 0.0, rng.uniform(4, 10), rng.normal(0, 0.3)])
+        goal = np.array([150.0, rng.normal(0, 20)])
+        obs = head_on(speed=rng.uniform(6, 10), start_x=rng.uniform(50, 80))
+        plan = planner.solve(x0, goal, obs)
+        x1 = plan.states[4] + np.array([0.2, -0.1, 0.05, 0.01])
+        later = shifted_obstacles(obs, 4)
+        cold = planner.solve(x1, goal, later)
+        warm = planner.solve(x1, goal, later, warm=shift_plan(plan, 4))
+        assert cold.success and warm.success
+        # Not always the same local optimum: a warm plan keeps its side of the obstacle.
+        assert warm.cost == pytest.approx(cold.cost, rel=0.05)
+        assert warm.min_margin_m >= -1e-3
+        cold_iters += cold.iterations
+        warm_iters += warm.iterations
+    assert warm_iters < cold_iters
+
+
+def test_shift_plan_moves_knots_and_coasts_at_the_tail(planner):
+    plan = planner.solve(np.array([0.0, 0.0, 8.0, 0.0]), np.array([150.0, 0.0]), head_on())
+    moved = shift_plan(plan, 4)
+    np.testing.assert_array_equal(moved.states[: N + 1 - 4], plan.states[4:])
+    np.testing.assert_array_equal(moved.controls[: N - 4], plan.controls[4:])
+    np.testing.assert_array_equal(moved.controls[N - 4 :], 0.0)
+    assert planner.dynamics_residual(moved.states, moved.controls) < 1e-6
+    assert moved.lam_x is not None and moved.lam_x.shape == plan.lam_x.shape
+    with pytest.raises(ValueError, match="steps"):
+        shift_plan(plan, -1)
+
+
+def test_goal_seeking_rollout_respects_bounds_and_model():
+    states, controls = rollout_goal_seeking(np.array([0.0, 0.0, 0.0, 3.0]), np.array([50.0, 50.0]), BOUNDS, 0.1, 100)
+    assert np.all((states[:, 2] >= 0) & (states[:, 2] <= ENV.v_max))
+    assert np.all(np.abs(controls[:, 1]) <= ENV.omega_max)
+    assert np.linalg.norm(states[-1, :2] - [50.0, 50.0]) < 0.5 * np.linalg.norm([50.0, 50.0])
+    env_states = np.empty_like(states)
+    env_states[0] = states[0]
+    for k in range(100):
+        env_states[k + 1] = step(env_states[k : k + 1], controls[k : k + 1], BOUNDS, 0.1)[0]
+    np.testing.assert_allclose(env_states[:, :3], states[:, :3], atol=1e-9)
