@@ -44,7 +44,23 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--seconds", type=_positive_float, default=0.5, help="seconds per env per round")
     tp.add_argument("--seed", type=int, default=0)
     tp.add_argument("--planner", action="store_true", help="also measure planner latency (solves, order of play)")
+    docs = sub.add_parser("docs", help="print the generated README tables, or rewrite them in a file")
+    docs.add_argument("--write", metavar="FILE", help="rewrite the generated blocks of FILE (e.g. README.md)")
     return parser
+
+
+def _docs(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from benchmarks import docs
+
+    if args.write:
+        changed = docs.write(Path(args.write))
+        print(f"{args.write}: {'updated' if changed else 'already current'}")
+    else:
+        for name, text in docs.blocks().items():
+            print(f"## {name}\n\n{text}\n")
+    return 0
 
 
 def _throughput(args: argparse.Namespace) -> int:
@@ -65,7 +81,7 @@ def _throughput(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handlers = {"throughput": _throughput}
+    handlers = {"throughput": _throughput, "docs": _docs}
     return handlers[args.command](args)
 
 

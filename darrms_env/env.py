@@ -161,7 +161,9 @@ class DarrmsParallelEnv(ParallelEnv):
         self._set_agents(list(self.possible_agents))
         sep = proximity.check(self._states[:, :2], self._states[:, :2], cfg.collision_distance, 0.0).min_separation
         zeros = np.zeros(cfg.n_agents, dtype=bool)
-        obs, infos = self._observe(self.agents, self._row[self._agent_idx], sep, zeros, zeros, zeros[: len(self.agents)])
+        obs, infos = self._observe(
+            self.agents, self._row[self._agent_idx], sep, zeros, zeros, zeros[: len(self.agents)]
+        )
         if self.render_mode == "human":
             self.render()
         return obs, infos
@@ -272,7 +274,9 @@ class DarrmsParallelEnv(ParallelEnv):
             if x.shape != (act.ACTION_DIM,):
                 raise ValueError(f"actions[{a!r}] has shape {x.shape}; allowed: ({act.ACTION_DIM},)")
             if not np.isfinite(x).all():
-                raise ValueError(f"actions[{a!r}] = {x.tolist()} contains NaN or inf; allowed: finite values in [-1, 1]")
+                raise ValueError(
+                    f"actions[{a!r}] = {x.tolist()} contains NaN or inf; allowed: finite values in [-1, 1]"
+                )
         raise AssertionError("unreachable: some action was malformed")
 
     def _observe(

@@ -20,7 +20,7 @@ from gymnasium import spaces
 from scipy.spatial import cKDTree
 
 from darrms_env.config import DarrmsConfig
-from darrms_env.dynamics import THETA, V, X, Y
+from darrms_env.dynamics import THETA, V
 
 GOAL_BOUND_M = 1.0e4  # goal offsets are clipped here so the Box stays finite
 KDTREE_MIN_AGENTS = 64  # below this a dense distance matrix is faster than a tree
