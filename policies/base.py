@@ -1,0 +1,75 @@
+"""What every scripted team policy is, and the compute it accounts for.
+
+A team policy drives the cooperative agents. It decides only from what each
+agent legitimately has: its own observation and info (own pose and goal,
+radius-limited neighbours) and messages from teammates inside its radius. It
+never reads the env's hidden state, which the benchmark checks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from darrms_env import DarrmsConfig
+
+Observations = dict[str, np.ndarray]
+Infos = dict[str, dict[str, Any]]
+Actions = dict[str, np.ndarray]
+
+
+@dataclass
+class ComputeAccounting:
+    """Counters of the work a policy really did (DESIGN §5); all deterministic.
+
+    Bytes are the ``nbytes`` of arrays the pipeline really took in or made:
+    attended observation entries, predictor states and outputs, teammates'
+    messages, and the NLP parameter and decision vectors of every solve.
+    """
+
+    perception_bytes: int = 0
+    prediction_bytes: int = 0
+    message_bytes: int = 0
+    planner_bytes: int = 0
+    solves: int = 0
+    solver_iterations: int = 0
+    fallbacks: int = 0
+    safety_overrides: int = 0
+    agent_steps: int = 0
+    interacting_agent_steps: int = 0
+
+    @property
+    def data_bytes(self) -> int:
+        return self.perception_bytes + self.prediction_bytes + self.message_bytes + self.planner_bytes
+
+    def as_dict(self) -> dict[str, int]:
+        return {**dataclasses.asdict(self), "data_bytes": self.data_bytes}
+
+
+@runtime_checkable
+class TeamPolicy(Protocol):
+    """The interface the benchmark drives."""
+
+    name: str
+    accounting: ComputeAccounting
+
+    def reset(self, env_config: DarrmsConfig, seed: int | None = None) -> None:
+        """Start an episode in a world built from ``env_config``."""
+
+    def act(self, observations: Observations, infos: Infos) -> Actions:
+        """Actions for the cooperative agents present in ``observations``."""
+
+
+def coop_agents(observations: Observations, infos: Infos) -> list[str]:
+    """The agents a team policy acts for: the cooperative ones, in a stable order."""
+    return [a for a in observations if not infos[a]["is_noncoop"]]
+
+
+def own_states(agents: list[str], infos: Infos) -> tuple[np.ndarray, np.ndarray]:
+    """``(n, 4)`` poses and ``(n, 2)`` goals of ``agents``, from their own infos."""
+    states = np.array([[infos[a]["x"], infos[a]["y"], infos[a]["v"], infos[a]["theta"]] for a in agents])
+    goals = np.array([[infos[a]["goal_x"], infos[a]["goal_y"]] for a in agents])
+    return states.reshape(-1, 4), goals.reshape(-1, 2)
