@@ -1,0 +1,165 @@
+"""Episode records on disk: one JSON line per finished episode, and resume.
+
+``records.jsonl`` is append-only. The runner's main process writes each record
+as one line, then flushes and fsyncs, so a killed run loses no finished
+episode. A kill can still tear the line being written; :func:`load_records`
+drops such a last line (it has no newline, or does not parse) and
+:func:`rewrite_records` puts the file back without it. A damaged line anywhere
+else is not a torn write, so it is an error rather than silently dropped.
+
+``run.json`` is the run's manifest. Its ``identity`` block (schema and planner
+versions, the task set's hash, the configs) must match on ``--resume``, so
+records of two different runs are never mixed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+RECORDS_FILE = "records.jsonl"
+MANIFEST_FILE = "run.json"
+
+
+class RunDirError(ValueError):
+    """The output directory cannot be used as asked (exists, mismatches, or is damaged)."""
+
+
+def to_json_value(value: Any) -> Any:
+    """Plain JSON types: numpy scalars and arrays unwrapped, NaN and inf made ``None``."""
+    if isinstance(value, Mapping):
+        return {str(k): to_json_value(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [to_json_value(v) for v in value]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        f = float(value)
+        return f if math.isfinite(f) else None
+    return value
+
+
+def dumps_line(record: Mapping[str, Any]) -> str:
+    """One record as one JSON line; refuses NaN/inf so nothing non-standard reaches disk."""
+    return json.dumps(to_json_value(record), allow_nan=False, separators=(",", ":")) + "\n"
+
+
+def record_key(record: Mapping[str, Any]) -> tuple[str, int, int, str]:
+    """What identifies an episode: (policy, scenario_index, seed, config_hash)."""
+    return (str(record["policy"]), int(record["scenario_index"]), int(record["seed"]), str(record["config_hash"]))
+
+
+def config_hash(config: Mapping[str, Any]) -> str:
+    """A short stable hash of a full config dict (sorted-key JSON, SHA-256)."""
+    text = json.dumps(to_json_value(config), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def load_records(path: Path) -> tuple[list[dict[str, Any]], list[str], bool]:
+    """Records, their raw lines (newline included), and whether a torn last line was dropped."""
+    if not path.exists():
+        return [], [], False
+    # Split on "\n" only: records are ASCII JSON, and any other line break would be data.
+    *complete, tail = path.read_text().split("\n")
+    lines = [line + "\n" for line in complete] + ([tail] if tail else [])
+    records: list[dict[str, Any]] = []
+    kept: list[str] = []
+    torn = False
+    for n, line in enumerate(lines):
+        last = n == len(lines) - 1
+        if not line.strip():
+            if last:
+                torn = True
+                continue
+            raise RunDirError(f"{path}: line {n + 1} is empty; the records file is damaged")
+        try:
+            rec = json.loads(line) if line.endswith("\n") or not last else None
+        except json.JSONDecodeError:
+            rec = None
+        if not isinstance(rec, dict):
+            if last:
+                torn = True  # a write cut short by a kill: that episode simply runs again
+                continue
+            raise RunDirError(f"{path}: line {n + 1} is not a JSON record; the records file is damaged")
+        records.append(rec)
+        kept.append(line)
+    return records, kept, torn
+
+
+def rewrite_records(path: Path, lines: Iterable[str]) -> None:
+    """Replace the records file atomically with ``lines`` (used to drop a torn last line)."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w") as f:
+        f.writelines(lines)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+class RecordWriter:
+    """Appends records durably: one ``write`` + flush + fsync per record."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._file = open(path, "a")  # noqa: SIM115 - closed in close()/__exit__
+
+    def append(self, record: Mapping[str, Any]) -> None:
+        self._file.write(dumps_line(record))
+        self._file.flush()
+        os.fsync(self._file.fileno())
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> RecordWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def write_json(path: Path, data: Mapping[str, Any]) -> None:
+    """Write a JSON document atomically, without NaN."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(to_json_value(data), indent=2, allow_nan=False) + "\n")
+    os.replace(tmp, path)
+
+
+def read_manifest(out_dir: Path) -> dict[str, Any] | None:
+    path = out_dir / MANIFEST_FILE
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise RunDirError(f"{path} is not valid JSON ({e}); cannot check what this run was") from None
+
+
+def check_manifest(stored: Mapping[str, Any] | None, identity: Mapping[str, Any], out_dir: Path) -> None:
+    """Raise :class:`RunDirError` unless the stored run's identity equals this one's."""
+    if stored is None:
+        raise RunDirError(
+            f"{out_dir / MANIFEST_FILE} is missing, so the records in {out_dir} cannot be matched to this run; "
+            "start a new run with a new --out"
+        )
+    old = stored.get("identity", {})
+    differing = sorted(k for k in set(old) | set(identity) if old.get(k) != to_json_value(identity.get(k)))
+    if differing:
+        details = "; ".join(f"{k}: stored {_short(old.get(k))}, now {_short(identity.get(k))}" for k in differing)
+        raise RunDirError(
+            f"--resume: {out_dir} holds a different run ({details}); rerun with the original options or use a new --out"
+        )
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    text = json.dumps(to_json_value(value), sort_keys=True)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
