@@ -101,10 +101,13 @@ class Predictor(Protocol):
 
     def reset(self) -> None: ...
 
-    def update(self, position_xy: np.ndarray, elapsed_s: float) -> None:
+    def update(self, position_xy: np.ndarray, elapsed_s: float, velocity_xy: np.ndarray | None = None) -> None:
         """Predict ``elapsed_s`` (> 0, time since the last update) forward, then fuse a position.
 
         The first call initialises; its ``elapsed_s`` is validated but unused.
+        ``velocity_xy`` (the sensor's velocity reading) seeds the velocity at
+        that first call, so one observation already predicts motion; later
+        calls fuse positions only.
         """
         ...
 
@@ -126,10 +129,10 @@ def _bad(name: str, value: object, allowed: str) -> ValueError:
     return ValueError(f"{name} = {value!r} is invalid; allowed: {allowed}")
 
 
-def _check_position(position_xy: np.ndarray) -> np.ndarray:
+def _check_position(position_xy: np.ndarray, name: str = "position_xy") -> np.ndarray:
     z = np.asarray(position_xy, dtype=float)
     if z.shape != (2,) or not np.all(np.isfinite(z)):
-        raise _bad("position_xy", position_xy, "a finite array of shape (2,), metres")
+        raise _bad(name, position_xy, "a finite array of shape (2,)")
     return z.copy()
 
 
@@ -170,8 +173,15 @@ class ConstantVelocityPredictor:
     measurement effectively sets it by finite difference.
     """
 
-    def __init__(self, meas_std_m: float = 0.5, accel_std_m_s2: float = 1.0, init_speed_std_m_s: float = 15.0):
+    def __init__(
+        self,
+        meas_std_m: float = 0.5,
+        accel_std_m_s2: float = 1.0,
+        init_speed_std_m_s: float = 15.0,
+        seeded_speed_std_m_s: float = 1.0,
+    ):
         self._r = _meas_var(meas_std_m)
+        self._seeded_vel_var = _check_positive("seeded_speed_std_m_s", seeded_speed_std_m_s) ** 2
         self._accel_var = _check_nonnegative("accel_std_m_s2", accel_std_m_s2) ** 2
         self._init_vel_var = _check_positive("init_speed_std_m_s", init_speed_std_m_s) ** 2
         self.reset()
@@ -191,13 +201,17 @@ class ConstantVelocityPredictor:
         q = Q_discrete_white_noise(dim=2, dt=dt_s, var=self._accel_var, block_size=2, order_by_dim=False)
         return f, q
 
-    def update(self, position_xy: np.ndarray, elapsed_s: float) -> None:
+    def update(self, position_xy: np.ndarray, elapsed_s: float, velocity_xy: np.ndarray | None = None) -> None:
         """Predict ``elapsed_s`` forward, then fuse the position (the first call initialises)."""
         z = _check_position(position_xy)
         dt_s = _check_positive("elapsed_s", elapsed_s)
         if self._n_updates == 0:
-            self._kf.x = np.array([z[0], z[1], 0.0, 0.0])
-            self._kf.P = np.diag([self._r, self._r, self._init_vel_var, self._init_vel_var])
+            if velocity_xy is None:
+                vel, var = np.zeros(2), self._init_vel_var
+            else:
+                vel, var = _check_position(velocity_xy, "velocity_xy"), self._seeded_vel_var
+            self._kf.x = np.array([z[0], z[1], vel[0], vel[1]])
+            self._kf.P = np.diag([self._r, self._r, var, var])
         else:
             f, q = self._transition(dt_s)
             self._kf.predict(F=f, Q=q)
@@ -436,14 +450,14 @@ class _WarmStartedPredictor:
         self._cv.reset()
         self._started = False
 
-    def update(self, position_xy: np.ndarray, elapsed_s: float) -> None:
+    def update(self, position_xy: np.ndarray, elapsed_s: float, velocity_xy: np.ndarray | None = None) -> None:
         """Predict ``elapsed_s`` forward, then fuse the position (the first call initialises)."""
         z = _check_position(position_xy)
         dt_s = _check_positive("elapsed_s", elapsed_s)
         if self._started:
             self._step(z, dt_s)
             return
-        self._cv.update(z, dt_s)
+        self._cv.update(z, dt_s, velocity_xy)
         if self._cv.n_updates >= self._warmup:
             self._start(*_polar_from_cv(self._cv._kf.x, self._cv._kf.P, self._omega_std))
             self._started = True

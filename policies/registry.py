@@ -6,8 +6,12 @@ from collections.abc import Callable
 
 from policies.base import TeamPolicy
 from policies.baselines import GoalSeekingPolicy
+from policies.darrms import DarrmsPolicy, FixedRadiusPolicy, FullAttentionPolicy
 
 POLICIES: dict[str, Callable[[], TeamPolicy]] = {
+    "fixed": FixedRadiusPolicy,
+    "darrms": DarrmsPolicy,
+    "full_attention": FullAttentionPolicy,
     "goal_seeking": GoalSeekingPolicy,
 }
 

@@ -307,3 +307,17 @@ def test_long_gaps_and_a_stopped_agent_keep_covariances_valid(kind: str) -> None
         assert np.all(np.isfinite(pred.mean)) and np.all(np.linalg.eigvalsh(pred.cov) > 0), i
         gap = int(rng.choice([1, 1, 5, 30]))
         i += gap
+
+
+@pytest.mark.parametrize("kind", ["cv", "ukf", "imm"])
+def test_seeded_velocity_predicts_motion_from_one_observation(kind):
+    """The sensor's velocity reading at first sight makes the very first prediction move."""
+    p = make_predictor(kind)
+    p.update(np.array([0.0, 0.0]), 0.1, velocity_xy=np.array([10.0, 0.0]))
+    pred = p.predict(10, 0.1)
+    assert pred.mean[-1, 0] == pytest.approx(10.0, abs=1e-6)
+    unseeded = make_predictor(kind)
+    unseeded.update(np.array([0.0, 0.0]), 0.1)
+    assert unseeded.predict(10, 0.1).sigma > 3 * pred.sigma
+    with pytest.raises(ValueError, match="velocity_xy"):
+        make_predictor(kind).update(np.zeros(2), 0.1, velocity_xy=np.array([np.nan, 0.0]))

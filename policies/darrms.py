@@ -1,0 +1,441 @@
+"""The DARRMS team policy (paper Algorithm 1, DESIGN §4) and its fixed-radius twins.
+
+Every replanning period ``T`` (and at once when an agent starts attending
+someone new) the team:
+
+1. observes, each agent within its own radius;
+2. predicts each attended non-cooperative agent with filterpy;
+3. measures sigma from the predicted covariance;
+4. builds the interaction set from the attention graph;
+5.-6. plays the Stackelberg game over the interacting followers in the order
+   of play chosen by exhaustive search or branch and bound;
+7. re-optimises every agent's radius by projected gradient descent.
+
+Agents outside the interaction set follow gamma_opt (goal seeking, no solve).
+A safety check runs every step and overrides a plan that would bring the agent
+within the collision distance of anyone it perceives; overrides are counted.
+
+Information: an agent uses its own pose and goal (its info), its radius-
+limited observation, and what attended teammates send (their goal and plan).
+Interaction components relay those messages along attention edges. The policy
+never reads the env's hidden state, so an agent outside every radius cannot
+change any decision (``tests/test_darrms.py`` checks this).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from darrms_env import ControlBounds, DarrmsConfig, decode, from_physical, goal_seeking_controls
+from policies.base import Actions, ComputeAccounting, Infos, Observations, coop_agents
+from policies.ordering import FollowerSpec, LeaderPrediction, OrderCache, choose_order
+from policies.prediction import Predictor, make_predictor
+from policies.radius import RadiusWeights, choose_radius
+from policies.stackelberg import FollowerPlanner, Plan, PlannerConfig, shift_plan
+
+RADIUS_MODES = ("adaptive", "fixed", "sensor")
+FLOAT_BYTES = 8
+
+
+@dataclass(frozen=True)
+class DarrmsParams:
+    """Knobs of the team policy; the defaults are the benchmark's."""
+
+    replan_period: int = 10  # T, steps (1 s at dt = 0.1 s)
+    radius_mode: str = "adaptive"  # 'fixed': baseline_radius; 'sensor': r_obs
+    fixed_radius_m: float | None = None  # for 'fixed'; None means the config's baseline_radius
+    predictor: str = "cv"
+    planner: PlannerConfig = field(default_factory=lambda: PlannerConfig(knot_dt_s=0.2))
+    radius: RadiusWeights = field(default_factory=RadiusWeights)
+    exhaustive_max: int = 3
+    node_cap: int = 64
+    safety_horizon_s: float = 2.0
+    safety_margin_m: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.radius_mode not in RADIUS_MODES:
+            raise ValueError(f"DarrmsParams 'radius_mode' = {self.radius_mode!r}; allowed: {list(RADIUS_MODES)}")
+        if not isinstance(self.replan_period, int) or self.replan_period < 1:
+            raise ValueError(f"DarrmsParams 'replan_period' = {self.replan_period!r}; allowed: integer >= 1 (steps)")
+        for name in ("safety_horizon_s", "safety_margin_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"DarrmsParams {name!r} = {value!r}; allowed: a finite number >= 0")
+
+
+@dataclass
+class _Neighbour:
+    """One perceived agent, in the world frame, from an agent's own observation."""
+
+    id: int
+    pos: np.ndarray
+    vel: np.ndarray
+    noncoop: bool
+
+
+@dataclass
+class _Track:
+    predictor: Predictor
+    last_step: int
+
+
+class DarrmsPolicy:
+    """Adaptive attention radius + Stackelberg planning for the cooperative team."""
+
+    name = "darrms"
+
+    def __init__(self, params: DarrmsParams | None = None) -> None:
+        self.params = params or DarrmsParams()
+        self.accounting = ComputeAccounting()
+        self._cfg: DarrmsConfig | None = None
+        self._planner: FollowerPlanner | None = None
+
+    # --- episode ----------------------------------------------------------------
+    def reset(self, env_config: DarrmsConfig, seed: int | None = None) -> None:
+        del seed  # the policy is deterministic given its observations
+        if self._planner is None or self._cfg != env_config:
+            self._planner = FollowerPlanner(env_config, self.params.planner)
+        self._cfg = env_config
+        self._bounds = ControlBounds.from_config(env_config)
+        self.accounting = ComputeAccounting()
+        self._planner.stats.__init__()  # counts restart with the episode
+        self._step = 0
+        self._radius: dict[str, float] = {}
+        self._plans: dict[str, tuple[Plan, int]] = {}
+        self._tracks: dict[tuple[str, int], _Track] = {}
+        self._partners: dict[str, frozenset[int]] = {}
+        self._interacting: set[str] = set()
+        self._names: dict[int, str] = {}
+        self._replan_now = True
+        self._order_cache = OrderCache()
+
+    def act(self, observations: Observations, infos: Infos) -> Actions:
+        cfg = self._require_reset()
+        agents = coop_agents(observations, infos)
+        if not agents:
+            self._step += 1
+            return {}
+        pose = {a: np.array([infos[a]["x"], infos[a]["y"], infos[a]["v"], infos[a]["theta"]]) for a in agents}
+        goal = {a: np.array([infos[a]["goal_x"], infos[a]["goal_y"]]) for a in agents}
+        seen = {a: self._perceive(observations[a], infos[a], pose[a]) for a in agents}
+        for a in agents:
+            self._radius.setdefault(a, self._initial_radius())
+            self.accounting.perception_bytes += infos[a]["perception_bytes"]
+        self._update_tracks(agents, seen)
+
+        tick = self._step % self.params.replan_period == 0
+        new_partner = any(frozenset(n.id for n in seen[a]) - self._partners.get(a, frozenset()) for a in agents)
+        if tick or new_partner or self._replan_now:
+            self._replan(agents, pose, goal, seen, infos)
+        if tick:
+            self._update_radii(agents, pose, seen)
+
+        actions = {}
+        self._replan_now = False
+        for a in agents:
+            u = self._control(a, pose[a], goal[a])
+            if self._unsafe(a, pose[a], u, seen[a]):
+                u = self._evade(pose[a], seen[a])
+                self.accounting.safety_overrides += 1
+                self._replan_now = True
+            actions[a] = from_physical(u[0], u[1], self._radius[a], cfg)
+        self.accounting.agent_steps += len(agents)
+        self.accounting.interacting_agent_steps += sum(a in self._interacting for a in agents)
+        self._step += 1
+        return actions
+
+    # --- 1. observe ---------------------------------------------------------------
+    def _perceive(self, obs: np.ndarray, info: dict[str, Any], pose: np.ndarray) -> list[_Neighbour]:
+        view = decode(obs)
+        c, s = math.cos(pose[3]), math.sin(pose[3])
+        rot = np.array([[c, -s], [s, c]])
+        own_vel = pose[2] * np.array([c, s])
+        out = []
+        for k in np.flatnonzero(view.present):
+            out.append(
+                _Neighbour(
+                    id=int(info["neighbor_ids"][k]),
+                    pos=pose[:2] + rot @ view.rel_pos[k].astype(float),
+                    vel=own_vel + rot @ view.rel_vel[k].astype(float),
+                    noncoop=bool(view.noncoop[k]),
+                )
+            )
+        return out
+
+    # --- 2.-3. predict and measure uncertainty -------------------------------------
+    def _update_tracks(self, agents: list[str], seen: dict[str, list[_Neighbour]]) -> None:
+        cfg = self._require_reset()
+        for a in agents:
+            for n in seen[a]:
+                if not n.noncoop:
+                    continue
+                key = (a, n.id)
+                track = self._tracks.get(key)
+                if track is None:
+                    track = _Track(make_predictor(self.params.predictor, meas_std_m=max(cfg.pos_noise_std, 1e-3)), -1)
+                    self._tracks[key] = track
+                    track.predictor.update(n.pos, cfg.dt, velocity_xy=n.vel)
+                else:
+                    track.predictor.update(n.pos, (self._step - track.last_step) * cfg.dt)
+                track.last_step = self._step
+                self.accounting.prediction_bytes += track.predictor.state_nbytes + n.pos.nbytes
+
+    def _leader(self, followers: list[str], leader_id: int) -> LeaderPrediction | None:
+        """The freshest follower's prediction of the leader, shared inside the component."""
+        tracks = [self._tracks[(a, leader_id)] for a in followers if (a, leader_id) in self._tracks]
+        tracks = [t for t in tracks if t.last_step == self._step]
+        if not tracks:
+            return None
+        track = tracks[0]
+        pcfg = self.params.planner
+        pred = track.predictor.predict(pcfg.n_knots, pcfg.knot_dt_s)
+        self.accounting.prediction_bytes += pred.nbytes
+        start = pred.mean[0] - pred.velocity * pcfg.knot_dt_s  # back to "now" from the first knot
+        positions = np.vstack([start, pred.mean])
+        sigma = np.concatenate([[pred.sigma_per_step[0]], pred.sigma_per_step])
+        return LeaderPrediction(positions, sigma)
+
+    # --- 4.-6. interaction set, order of play, Stackelberg solves --------------------
+    def _replan(
+        self,
+        agents: list[str],
+        pose: dict[str, np.ndarray],
+        goal: dict[str, np.ndarray],
+        seen: dict[str, list[_Neighbour]],
+        infos: Infos,
+    ) -> None:
+        ids = {a: int(infos[a]["agent_id"]) for a in agents}
+        self._names = {i: a for a, i in ids.items()}
+        components = _components(agents, ids, seen)
+        self._interacting = set()
+        for members, leaders in components:
+            if not leaders and len(members) < 2:
+                self._plans.pop(members[0], None)  # gamma_opt: no solve
+                continue
+            self._interacting.update(members)
+            leader = self._leader(members, min(leaders)) if leaders else None
+            self._play(members, ids, pose, goal, leader)
+        for a in agents:
+            self._partners[a] = frozenset(n.id for n in seen[a])
+
+    def _play(
+        self,
+        members: list[str],
+        ids: dict[str, int],
+        pose: dict[str, np.ndarray],
+        goal: dict[str, np.ndarray],
+        leader: LeaderPrediction | None,
+    ) -> None:
+        planner = self._planner
+        assert planner is not None
+        specs, warm = [], {}
+        for i, a in enumerate(members):
+            specs.append(FollowerSpec(id=ids[a], x0=_unwrapped(pose[a], self._plans.get(a)), goal=goal[a]))
+            if a in self._plans:
+                plan, start = self._plans[a]
+                warm[i] = shift_plan(plan, self._knots_since(start))
+        before = (planner.stats.solves, planner.stats.solver_iterations, planner.stats.fallbacks)
+        bytes_before = planner.stats.bytes_processed
+        result = choose_order(
+            planner,
+            specs,
+            leader,
+            warm=warm,
+            exhaustive_max=self.params.exhaustive_max,
+            node_cap=self.params.node_cap,
+            cache=self._order_cache,
+        )
+        self.accounting.solves += planner.stats.solves - before[0]
+        self.accounting.solver_iterations += planner.stats.solver_iterations - before[1]
+        self.accounting.fallbacks += planner.stats.fallbacks - before[2]
+        self.accounting.planner_bytes += planner.stats.bytes_processed - bytes_before
+        # Each follower receives the goal and plan of every other member (relayed along attention edges).
+        message = FLOAT_BYTES * (2 + 2 * (planner.n_knots + 1))
+        self.accounting.message_bytes += message * len(members) * (len(members) - 1)
+        if leader is not None:
+            self.accounting.message_bytes += (leader.positions.nbytes + leader.sigma.nbytes) * (len(members) - 1)
+        for i, plan in result.plans.items():
+            self._plans[members[i]] = (plan, self._step)
+
+    def _knots_since(self, start_step: int) -> int:
+        cfg = self._require_reset()
+        return int(round((self._step - start_step) * cfg.dt / self.params.planner.knot_dt_s))
+
+    # --- 7. the radius ---------------------------------------------------------------
+    def _initial_radius(self) -> float:
+        cfg = self._require_reset()
+        mode = self.params.radius_mode
+        if mode == "fixed":
+            return float(self.params.fixed_radius_m if self.params.fixed_radius_m is not None else cfg.baseline_radius)
+        if mode == "sensor":
+            return float(min(cfg.r_obs, cfg.r_max))
+        return float(cfg.r_max)  # DARRMS starts wide and shrinks once it has looked around
+
+    def _update_radii(self, agents: list[str], pose: dict[str, np.ndarray], seen: dict[str, list[_Neighbour]]) -> None:
+        if self.params.radius_mode != "adaptive":
+            return
+        cfg = self._require_reset()
+        pcfg = self.params.planner
+        for a in agents:
+            v_close = max((_closing_speed(pose[a], n) for n in seen[a]), default=0.0)
+            sigmas = [
+                self._tracks[(a, n.id)].predictor.predict(pcfg.n_knots, pcfg.knot_dt_s).sigma
+                for n in seen[a]
+                if n.noncoop and (a, n.id) in self._tracks
+            ]
+            result = choose_radius(
+                self.params.radius,
+                v_close=max(v_close, 0.0),
+                sigma=max(sigmas, default=0.0),
+                n=1 + len(seen[a]),
+                interacting=a in self._interacting,
+                v_self=float(pose[a][2]),
+                v_max=cfg.v_max,
+                r_min=cfg.r_min,
+                r_max=cfg.r_max,
+                r_prev=self._radius[a],
+            )
+            self._radius[a] = result.radius_m
+
+    # --- acting and the safety check ---------------------------------------------------
+    def _control(self, agent: str, pose: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        cfg = self._require_reset()
+        entry = self._plans.get(agent)
+        if entry is not None:
+            plan, start = entry
+            k = int((self._step - start) * cfg.dt / plan.knot_dt_s + 1e-9)
+            if k < plan.n_knots and not plan.fallback:
+                return plan.controls[k]
+        return goal_seeking_controls(pose[None], goal[None], cfg.v_max, self._bounds, cfg.dt)[0]
+
+    def _unsafe(self, agent: str, pose: np.ndarray, u: np.ndarray, seen: list[_Neighbour]) -> bool:
+        """Would the agent come within the collision distance (plus margin) of anyone it perceives?
+
+        Its own path and attended teammates' come from their plans (messages),
+        others' from constant velocity, over the safety horizon.
+        """
+        if not seen or self.params.safety_horizon_s == 0:
+            return False
+        cfg = self._require_reset()
+        steps = max(1, int(round(self.params.safety_horizon_s / cfg.dt)))
+        t = np.arange(1, steps + 1) * cfg.dt
+        mine = self._path(agent, pose, u, t)
+        limit = cfg.collision_distance + self.params.safety_margin_m
+        for n in seen:
+            mate = self._names.get(n.id)
+            theirs = self._planned(mate, t) if mate is not None else None
+            if theirs is None:
+                theirs = n.pos + t[:, None] * n.vel
+            if np.min(np.linalg.norm(mine - theirs, axis=1)) < limit:
+                return True
+        return False
+
+    def _path(self, agent: str, pose: np.ndarray, u: np.ndarray, t: np.ndarray) -> np.ndarray:
+        planned = self._planned(agent, t)
+        if planned is not None:
+            return planned
+        heading = np.array([math.cos(pose[3]), math.sin(pose[3])])
+        speeds = np.clip(pose[2] + u[0] * t, 0.0, self._bounds.v_max)
+        return pose[:2] + (np.cumsum(speeds) * (t[1] - t[0] if len(t) > 1 else t[0]))[:, None] * heading
+
+    def _planned(self, agent: str | None, t: np.ndarray) -> np.ndarray | None:
+        """An agent's planned positions ``t`` seconds from now, or ``None`` without a live plan."""
+        entry = self._plans.get(agent) if agent is not None else None
+        if entry is None or entry[0].fallback:
+            return None
+        cfg = self._require_reset()
+        plan, start = entry
+        knots = np.arange(plan.n_knots + 1) * plan.knot_dt_s
+        when = (self._step - start) * cfg.dt + t
+        if when[-1] > knots[-1]:
+            return None
+        pos = plan.positions()
+        return np.column_stack([np.interp(when, knots, pos[:, 0]), np.interp(when, knots, pos[:, 1])])
+
+    def _evade(self, pose: np.ndarray, seen: list[_Neighbour]) -> np.ndarray:
+        """Brake hard and turn away from the nearest perceived agent."""
+        cfg = self._require_reset()
+        nearest = min(seen, key=lambda n: float(np.linalg.norm(n.pos - pose[:2])))
+        d = nearest.pos - pose[:2]
+        cross = math.cos(pose[3]) * d[1] - math.sin(pose[3]) * d[0]
+        return np.array([cfg.a_min, -math.copysign(cfg.omega_max, cross)])
+
+    def _require_reset(self) -> DarrmsConfig:
+        if self._cfg is None:
+            raise RuntimeError(f"{type(self).__name__}.act() called before reset(env_config)")
+        return self._cfg
+
+
+def _unwrapped(pose: np.ndarray, entry: tuple[Plan, int] | None) -> np.ndarray:
+    """The pose with its heading unwrapped near the previous plan's, so warm starts stay close."""
+    if entry is None:
+        return pose
+    ref = entry[0].states[0, 3]
+    out = pose.copy()
+    out[3] = ref + math.remainder(pose[3] - ref, 2 * math.pi)
+    return out
+
+
+def _closing_speed(pose: np.ndarray, n: _Neighbour) -> float:
+    d = n.pos - pose[:2]
+    dist = float(np.linalg.norm(d))
+    own_vel = pose[2] * np.array([math.cos(pose[3]), math.sin(pose[3])])
+    return 0.0 if dist == 0 else float(-(n.vel - own_vel) @ d / dist)
+
+
+def _components(
+    agents: list[str], ids: dict[str, int], seen: dict[str, list[_Neighbour]]
+) -> list[tuple[list[str], list[int]]]:
+    """Connected components of the attention graph: (cooperative members, non-cooperative ids)."""
+    parent: dict[int, int] = {}
+
+    def find(x: int) -> int:
+        parent.setdefault(x, x)
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    noncoop: set[int] = set()
+    for a in agents:
+        find(ids[a])
+        for n in seen[a]:
+            parent[find(n.id)] = find(ids[a])
+            if n.noncoop:
+                noncoop.add(n.id)
+    groups: dict[int, tuple[list[str], list[int]]] = {}
+    for a in agents:
+        groups.setdefault(find(ids[a]), ([], []))[0].append(a)
+    for j in sorted(noncoop):
+        root = find(j)
+        if root in groups:
+            groups[root][1].append(j)
+    return list(groups.values())
+
+
+class FixedRadiusPolicy(DarrmsPolicy):
+    """The paper's baseline: the same planner at a fixed 100 m radius (the config's ``baseline_radius``)."""
+
+    name = "fixed"
+
+    def __init__(self, params: DarrmsParams | None = None) -> None:
+        super().__init__(_with_mode(params, "fixed"))
+
+
+class FullAttentionPolicy(DarrmsPolicy):
+    """The same planner attending everything the sensor sees (r = r_obs)."""
+
+    name = "full_attention"
+
+    def __init__(self, params: DarrmsParams | None = None) -> None:
+        super().__init__(_with_mode(params, "sensor"))
+
+
+def _with_mode(params: DarrmsParams | None, mode: str) -> DarrmsParams:
+    import dataclasses
+
+    return dataclasses.replace(params or DarrmsParams(), radius_mode=mode)
