@@ -164,8 +164,11 @@ def from_options(cfg: DarrmsConfig, options: dict[str, Any]) -> tuple[np.ndarray
     if "starts" not in options or "goals" not in options:
         raise ValueError("reset options must give both 'starts' and 'goals' (or neither)")
     n = cfg.n_agents
-    starts = np.array(options["starts"], dtype=np.float64)
-    goals = np.array(options["goals"], dtype=np.float64)
+    try:
+        starts = np.array(options["starts"], dtype=np.float64)
+        goals = np.array(options["goals"], dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"options['starts'] and options['goals'] must be numeric arrays of rows: {e}") from None
     if starts.ndim != 2 or starts.shape[0] != n or starts.shape[1] not in (2, 4):
         raise ValueError(f"options['starts'] has shape {starts.shape}; allowed: ({n}, 2) or ({n}, 4)")
     if goals.shape != (n, 2):

@@ -128,6 +128,7 @@ def test_user_layout_through_reset_options():
         ({"starts": np.zeros((3, 2))}, "both 'starts' and 'goals'"),
         ({"starts": [[0, 0], [1, 0], [50, 50]], "goals": np.zeros((3, 2))}, "would collide"),
         ({"starts": [[0, 0], [10, 0], [np.nan, 50]], "goals": np.zeros((3, 2))}, "finite"),
+        ({"starts": [[0, 0], [10, 0, 1, 0], [0, 50]], "goals": np.zeros((3, 2))}, "numeric arrays of rows"),
     ],
 )
 def test_bad_user_layouts_are_rejected(options, fragment):

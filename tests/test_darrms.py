@@ -1,0 +1,156 @@
+"""The team policies' decisions: information limits, radius behaviour, accounting, safety."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import darrms_env
+from policies.base import TeamPolicy
+from policies.darrms import DarrmsParams, DarrmsPolicy
+from policies.registry import POLICIES, make_policy
+from policies.stackelberg import PlannerConfig
+
+
+def _radius_of(action: np.ndarray, cfg: darrms_env.DarrmsConfig) -> float:
+    return float(darrms_env.to_physical(action[None], cfg)[0, 2])
+
+
+def _episode(policy: TeamPolicy, env, options=None, seed: int = 0, steps: int = 10_000):
+    obs, infos = env.reset(seed=seed, options=options)
+    policy.reset(env.config, seed)
+    trace = []
+    for _ in range(steps):
+        if not env.agents:
+            break
+        live = env.agents
+        actions = policy.act({a: obs[a] for a in live}, {a: infos[a] for a in live})
+        trace.append(actions)
+        obs, _, _, _, infos = env.step(actions)
+    return trace
+
+
+def test_every_registered_policy_is_a_team_policy():
+    for name in POLICIES:
+        assert isinstance(make_policy(name), TeamPolicy)
+    with pytest.raises(ValueError, match="known policies"):
+        make_policy("nope")
+
+
+LAYOUT = {
+    "starts": [[-150, 0], [150, 0], [0, -150], [400, 400]],
+    "goals": [[150, 0], [-150, 0], [0, 150], [400, 900]],
+}
+
+
+@pytest.mark.parametrize("name", ["darrms", "fixed"])
+def test_an_agent_outside_every_radius_changes_no_decision(name):
+    """Moving the non-cooperative agent around far away must leave every action unchanged."""
+    moved = {"starts": [*LAYOUT["starts"][:3], [-500, -420]], "goals": [*LAYOUT["goals"][:3], [-900, -420]]}
+    env = darrms_env.parallel_env()
+    a = _episode(make_policy(name), env, LAYOUT, steps=80)
+    b = _episode(make_policy(name), env, moved, steps=80)
+    assert len(a) == len(b) == 80
+    for x, y in zip(a, b, strict=True):
+        assert x.keys() == y.keys()
+        for agent in x:
+            np.testing.assert_array_equal(x[agent], y[agent])
+
+
+def test_the_same_move_inside_a_radius_does_change_decisions():
+    """Control for the test above: the policy does react to what it perceives."""
+    near = {"starts": [*LAYOUT["starts"][:3], [-100, 10]], "goals": [*LAYOUT["goals"][:3], [500, 10]]}
+    env = darrms_env.parallel_env()
+    a = _episode(make_policy("darrms"), env, LAYOUT, steps=40)
+    b = _episode(make_policy("darrms"), env, near, steps=40)
+    assert any(not np.array_equal(x["coop_0"], y["coop_0"]) for x, y in zip(a, b, strict=True))
+
+
+def test_fixed_radius_policy_always_attends_100_m():
+    env = darrms_env.parallel_env()
+    trace = _episode(make_policy("fixed"), env, steps=50)
+    radii = {round(_radius_of(act, env.config), 3) for step in trace for act in step.values()}
+    assert radii == {100.0}
+
+
+def test_darrms_shrinks_the_radius_when_calm_and_plans_nothing():
+    """Two agents far apart and driving apart: small radius, gamma_opt only, no solves."""
+    env = darrms_env.parallel_env(n_coop=2, n_noncoop=0)
+    layout = {"starts": [[0, 0], [0, 200]], "goals": [[-300, 0], [300, 200]]}
+    policy = DarrmsPolicy()
+    trace = _episode(policy, env, layout, steps=60)
+    final = _radius_of(trace[-1]["coop_0"], env.config)
+    assert final < 0.5 * env.config.baseline_radius
+    assert policy.accounting.solves == 0 and policy.accounting.interacting_agent_steps == 0
+
+
+def test_darrms_grows_the_radius_and_plays_when_a_noncoop_closes_in():
+    env = darrms_env.parallel_env(n_coop=1, n_noncoop=1)
+    layout = {"starts": [[0, 0, 10, 0], [120, 3, 10, np.pi]], "goals": [[400, 0], [-400, 3]]}
+    policy = DarrmsPolicy()
+    trace = _episode(policy, env, layout, steps=30)
+    radii = [_radius_of(step["coop_0"], env.config) for step in trace]
+    calm = _episode(
+        DarrmsPolicy(), env, {"starts": layout["starts"][:1] + [[0, 400, 10, 0]], "goals": layout["goals"]}, steps=30
+    )
+    calm_radii = [_radius_of(step["coop_0"], env.config) for step in calm]
+    assert radii[-1] > calm_radii[-1] + 20  # risk raised the radius
+    assert policy.accounting.solves > 0 and policy.accounting.interacting_agent_steps > 0
+    assert policy.accounting.prediction_bytes > 0 and policy.accounting.planner_bytes > 0
+
+
+def test_head_on_noncoop_is_avoided_without_collision():
+    env = darrms_env.parallel_env(n_coop=1, n_noncoop=1)
+    layout = {"starts": [[0, 0, 10, 0], [150, 1, 10, np.pi]], "goals": [[300, 0], [-300, 1]]}
+    _episode(DarrmsPolicy(), env, layout)
+    assert env.collisions == 0
+
+
+def test_failed_solves_fall_back_safely_and_are_counted(monkeypatch):
+    """A planner that fails every solve never crashes the episode; each failure is counted."""
+    params = DarrmsParams(planner=PlannerConfig(knot_dt_s=0.2, max_iter=1))
+    policy = DarrmsPolicy(params)
+    env = darrms_env.parallel_env()
+    trace = _episode(policy, env, steps=200)
+    assert len(trace) == 200 or not env.agents
+    assert policy.accounting.fallbacks > 0
+    assert policy.accounting.fallbacks <= policy.accounting.solves
+
+
+def test_safety_check_overrides_and_counts():
+    """An agent with no way to plan around a close head-on threat brakes and turns away."""
+    env = darrms_env.parallel_env(n_coop=1, n_noncoop=1)
+    layout = {"starts": [[0, 0, 12, 0], [14, 0, 10, np.pi]], "goals": [[300, 0], [-300, 0]]}
+    policy = DarrmsPolicy()
+    trace = _episode(policy, env, layout, steps=5)
+    assert policy.accounting.safety_overrides >= 1
+    accel = darrms_env.to_physical(trace[0]["coop_0"][None], env.config)[0, 0]
+    assert accel < 0
+
+
+def test_same_seed_same_decisions_and_counts():
+    env = darrms_env.parallel_env(noncoop_behavior="erratic")
+    p1, p2 = make_policy("darrms"), make_policy("darrms")
+    a, b = _episode(p1, env, seed=4), _episode(p2, env, seed=4)
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        for agent in x:
+            np.testing.assert_array_equal(x[agent], y[agent])
+    assert p1.accounting.as_dict() == p2.accounting.as_dict()
+
+
+def test_goal_seeking_ignores_everyone():
+    env = darrms_env.parallel_env()
+    policy = make_policy("goal_seeking")
+    trace = _episode(policy, env, steps=20)
+    assert {round(_radius_of(act, env.config), 3) for step in trace for act in step.values()} == {env.config.r_min}
+    assert policy.accounting.solves == 0 and policy.accounting.data_bytes == policy.accounting.perception_bytes
+
+
+def test_bad_params_are_rejected():
+    with pytest.raises(ValueError, match="radius_mode"):
+        DarrmsParams(radius_mode="huge")
+    with pytest.raises(ValueError, match="replan_period"):
+        DarrmsParams(replan_period=0)
+    with pytest.raises(RuntimeError, match="before reset"):
+        DarrmsPolicy().act({}, {})
