@@ -294,7 +294,7 @@ def run_episode(
     record = _build_record(task, env, policy, stats, coop_agent_steps, cpu_s)
     record["wall_time_s"] = time.perf_counter() - wall0
     if trace is not None:
-        record["trace"] = trace.as_dict(stats)
+        record["trace"] = trace.as_dict(stats, cfg, env.step_count)
     env.close()
     return rec_io.to_json_value(record)
 
@@ -376,7 +376,24 @@ class _Trace:
         self.radii.append(ws["radii"].tolist())
         self.alive.append(ws["alive"].tolist())
 
-    def as_dict(self, stats: _EpisodeStats) -> dict[str, Any]:
+    def collided(self, stats: _EpisodeStats, cfg: DarrmsConfig, steps: int) -> list[bool]:
+        """Cooperative agents from their infos; scripted ones left the world early and away from their goal."""
+        alive = np.asarray(self.alive, dtype=bool)
+        pos = np.asarray(self.positions)
+        out = []
+        for i, name in enumerate(self.names):
+            if name in stats.collided:
+                out.append(bool(stats.collided[name]))
+                continue
+            dead = np.flatnonzero(~alive[:, i])
+            if not len(dead) or (dead[0] == len(alive) - 1 and steps >= cfg.max_steps):
+                out.append(False)
+                continue
+            away = np.hypot(*(pos[dead[0], i] - np.asarray(self.goals[i]))) > cfg.goal_tolerance
+            out.append(bool(away))
+        return out
+
+    def as_dict(self, stats: _EpisodeStats, cfg: DarrmsConfig, steps: int) -> dict[str, Any]:
         return {
             "dt_s": self.dt,
             "names": self.names,
@@ -385,7 +402,7 @@ class _Trace:
             "positions": self.positions,
             "radii": self.radii,
             "alive": self.alive,
-            "collided": [bool(stats.collided.get(n, False)) for n in self.names],
+            "collided": self.collided(stats, cfg, steps),
         }
 
 

@@ -1,0 +1,295 @@
+"""Aggregate episode records into the paper's Table, with paired differences.
+
+Per policy (``summary["policies"][name]``):
+
+- ``episodes``; ``collisions`` (sum of colliding pairs, the non-cooperative
+  agent included) and ``collision_episodes``; ``success_rate`` (all
+  cooperative agents arrived, no collision);
+- ``time_to_goal_s``: mean over every cooperative agent that arrived;
+- ``makespan_s``: mean over episodes where every cooperative agent arrived;
+- ``attention_radius_m``, ``interaction_fraction``, ``data_kBps``: means of
+  the per-episode values (each scenario weighs the same);
+- ``solves``: mean per episode; ``fallbacks``, ``safety_overrides``: totals
+  (like collisions, they are events that should not happen);
+- ``planner_cpu_ms_per_s``: the **median** of the per-episode values (noisy);
+- ``min_separation_m``: the smallest separation seen in any episode.
+
+Paired (``summary["paired"][name]``, every policy against the first, the
+baseline): over scenarios both have run, per metric, ``n_pairs``, the two
+means, their ``ratio`` (policy / baseline), ``diff_mean`` (policy minus
+baseline) and ``diff_ci95``, a Student-t 95% interval on the per-scenario
+differences (scipy). ``time_to_goal_s`` pairs the per-episode mean over the
+agents that arrived, so scenarios where either policy got no agent home are
+left out of that metric (``n_pairs`` says how many remain).
+
+Missing values are ``None`` (JSON ``null``), never NaN.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import statistics
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from benchmarks.records import to_json_value, write_json
+
+# Summary metric -> the per-episode record field that is paired.
+PAIRED_METRICS = {
+    "time_to_goal_s": "mean_time_to_goal_s",
+    "data_kBps": "data_kBps",
+    "planner_cpu_ms_per_s": "planner_cpu_ms_per_s",
+}
+POLICY_KEYS = (
+    "episodes",
+    "collisions",
+    "collision_episodes",
+    "success_rate",
+    "time_to_goal_s",
+    "makespan_s",
+    "attention_radius_m",
+    "interaction_fraction",
+    "data_kBps",
+    "solves",
+    "fallbacks",
+    "safety_overrides",
+    "planner_cpu_ms_per_s",
+    "min_separation_m",
+)
+PAIRED_KEYS = ("n_pairs", "baseline_mean", "mean", "ratio", "diff_mean", "diff_ci95")
+CONFIDENCE = 0.95
+
+
+def _present(values: Iterable[Any]) -> list[float]:
+    out = []
+    for v in values:
+        if v is not None and math.isfinite(float(v)):
+            out.append(float(v))
+    return out
+
+
+def _mean(values: Iterable[Any]) -> float | None:
+    xs = _present(values)
+    return float(np.mean(xs)) if xs else None
+
+
+def policy_summary(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """The Table's column for one policy's records."""
+    n = len(records)
+    arrived = [t for r in records for t in r["time_to_goal_s"] if t is not None]
+    cpu = _present(r["planner_cpu_ms_per_s"] for r in records)
+    seps = _present(r["min_separation_m"] for r in records)
+    return {
+        "episodes": n,
+        "collisions": int(sum(r["collisions"] for r in records)),
+        "collision_episodes": int(sum(r["collisions"] > 0 for r in records)),
+        "success_rate": sum(bool(r["success"]) for r in records) / n if n else None,
+        "time_to_goal_s": _mean(arrived),
+        "makespan_s": _mean(r["makespan_s"] for r in records),
+        "attention_radius_m": _mean(r["attention_radius_mean_m"] for r in records),
+        "interaction_fraction": _mean(r["interaction_fraction"] for r in records),
+        "data_kBps": _mean(r["data_kBps"] for r in records),
+        "solves": _mean(r["solves"] for r in records),
+        "fallbacks": int(sum(r["fallbacks"] for r in records)),
+        "safety_overrides": int(sum(r["safety_overrides"] for r in records)),
+        "planner_cpu_ms_per_s": statistics.median(cpu) if cpu else None,
+        "min_separation_m": min(seps) if seps else None,
+    }
+
+
+def paired_difference(baseline: Sequence[float], other: Sequence[float]) -> dict[str, Any]:
+    """Means, ratio of means and the t-interval of ``other - baseline`` over matched pairs."""
+    b = np.asarray(baseline, dtype=float)
+    o = np.asarray(other, dtype=float)
+    n = len(b)
+    if n == 0:
+        return dict.fromkeys(PAIRED_KEYS) | {"n_pairs": 0}
+    d = o - b
+    mean_b, mean_o, mean_d = float(b.mean()), float(o.mean()), float(d.mean())
+    ci: list[float] | None = None
+    if n >= 2:
+        sem = float(stats.sem(d))
+        if sem > 0:
+            lo, hi = stats.t.interval(CONFIDENCE, n - 1, loc=mean_d, scale=sem)
+            ci = [float(lo), float(hi)]
+        else:  # every difference equal: the interval is that point
+            ci = [mean_d, mean_d]
+    return {
+        "n_pairs": n,
+        "baseline_mean": mean_b,
+        "mean": mean_o,
+        "ratio": mean_o / mean_b if mean_b != 0 else None,
+        "diff_mean": mean_d,
+        "diff_ci95": ci,
+    }
+
+
+def _pairs(
+    base: Sequence[Mapping[str, Any]], other: Sequence[Mapping[str, Any]], field: str
+) -> tuple[list[float], list[float]]:
+    by_scenario = {(r["scenario_index"], r["seed"]): r for r in base}
+    xs, ys = [], []
+    for r in sorted(other, key=lambda r: r["scenario_index"]):
+        b = by_scenario.get((r["scenario_index"], r["seed"]))
+        if b is None:
+            continue
+        x, y = b.get(field), r.get(field)
+        if x is None or y is None or not (math.isfinite(x) and math.isfinite(y)):
+            continue
+        xs.append(float(x))
+        ys.append(float(y))
+    return xs, ys
+
+
+def summarize(
+    records: Sequence[Mapping[str, Any]],
+    policies: Sequence[str] | None = None,
+    config: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """``summary.json``'s content: ``n_scenarios``, ``config``, ``policies``, ``paired``.
+
+    ``policies`` fixes the column order; the first is the baseline. By default
+    the order is that of first appearance in ``records``.
+    """
+    order = list(policies) if policies is not None else list(dict.fromkeys(r["policy"] for r in records))
+    by_policy: dict[str, list[Mapping[str, Any]]] = {p: [] for p in order}
+    for r in records:
+        if r["policy"] in by_policy:
+            by_policy[r["policy"]].append(r)
+    paired: dict[str, Any] = {}
+    if order:
+        base_name = order[0]
+        for name in order[1:]:
+            entry: dict[str, Any] = {"baseline": base_name}
+            for metric, field in PAIRED_METRICS.items():
+                entry[metric] = paired_difference(*_pairs(by_policy[base_name], by_policy[name], field))
+            paired[name] = entry
+    summary = {
+        "n_scenarios": len({r["scenario_index"] for r in records if r["policy"] in by_policy}),
+        "config": dict(config) if config is not None else {},
+        "policies": {p: policy_summary(rs) for p, rs in by_policy.items()},
+        "paired": paired,
+    }
+    return to_json_value(summary)
+
+
+# --- formats -------------------------------------------------------------------------------------
+def _fmt(value: Any, spec: str) -> str:
+    if value is None:
+        return "n/a"
+    return format(value, spec)
+
+
+TABLE_ROWS = (
+    ("Average attention radius (m)", lambda s: _fmt(s["attention_radius_m"], ".2f")),
+    ("Average time to destination (s)", lambda s: _fmt(s["time_to_goal_s"], ".3f")),
+    ("Average resource consumption rate (kB/s)", lambda s: _fmt(s["data_kBps"], ".2f")),
+    ("Makespan, all arrived (s)", lambda s: _fmt(s["makespan_s"], ".3f")),
+    ("Collisions (pairs / episodes with one)", lambda s: f"{s['collisions']} / {s['collision_episodes']}"),
+    ("Success rate", lambda s: _fmt(s["success_rate"], ".1%")),
+    ("Interaction fraction", lambda s: _fmt(s["interaction_fraction"], ".3f")),
+    ("Solves per episode", lambda s: _fmt(s["solves"], ".1f")),
+    ("Fallbacks (total)", lambda s: str(s["fallbacks"])),
+    ("Safety overrides (total)", lambda s: str(s["safety_overrides"])),
+    ("Planner CPU (ms per agent-second, median)", lambda s: _fmt(s["planner_cpu_ms_per_s"], ".3f")),
+    ("Minimum separation (m)", lambda s: _fmt(s["min_separation_m"], ".2f")),
+    ("Episodes", lambda s: str(s["episodes"])),
+)
+PAIRED_LABELS = {
+    "time_to_goal_s": "time to destination (s)",
+    "data_kBps": "resource consumption rate (kB/s)",
+    "planner_cpu_ms_per_s": "planner CPU (ms/s)",
+}
+
+
+def _md_table(header: list[str], rows: list[list[str]], align: str) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(align for _ in header) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return lines
+
+
+def format_markdown(summary: Mapping[str, Any]) -> str:
+    """The Table (rows = metrics, columns = policies), then the paired differences."""
+    names = list(summary["policies"])
+    cfg = summary.get("config", {})
+    lines = [
+        "# darrms-bench summary",
+        "",
+        f"{summary['n_scenarios']} scenarios, `{cfg.get('scenario', '?')}`, "
+        f"{cfg.get('n_coop', '?')} cooperative + {cfg.get('n_noncoop', '?')} non-cooperative "
+        f"(`{cfg.get('noncoop_behavior', '?')}`); baseline: `{names[0] if names else '-'}`.",
+        "",
+    ]
+    rows = [[label] + [cell(summary["policies"][p]) for p in names] for label, cell in TABLE_ROWS]
+    lines += _md_table(["Metric"] + [f"`{p}`" for p in names], rows, "---")
+    if summary["paired"]:
+        lines += ["", f"Paired differences against the baseline (policy minus baseline, {CONFIDENCE:.0%} CI):", ""]
+        prow = []
+        for name, entry in summary["paired"].items():
+            for metric, label in PAIRED_LABELS.items():
+                e = entry[metric]
+                ci = e["diff_ci95"]
+                prow.append(
+                    [
+                        f"`{name}` vs `{entry['baseline']}`",
+                        label,
+                        str(e["n_pairs"]),
+                        _fmt(e["baseline_mean"], ".4g"),
+                        _fmt(e["mean"], ".4g"),
+                        _fmt(e["ratio"], ".3f"),
+                        _fmt(e["diff_mean"], "+.4g"),
+                        f"[{ci[0]:+.4g}, {ci[1]:+.4g}]" if ci else "n/a",
+                    ]
+                )
+        header = ["Comparison", "Metric", "Pairs", "Baseline mean", "Policy mean", "Ratio", "Mean diff", "95% CI"]
+        lines += _md_table(header, prow, "---")
+    return "\n".join(lines) + "\n"
+
+
+def csv_rows(summary: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """One row per policy: its metrics, then its paired statistics against the baseline."""
+    rows = []
+    for i, (name, s) in enumerate(summary["policies"].items()):
+        row: dict[str, Any] = {"policy": name, "role": "baseline" if i == 0 else "compared"}
+        row.update({k: s.get(k) for k in POLICY_KEYS})
+        entry = summary["paired"].get(name, {})
+        for metric in PAIRED_METRICS:
+            e = entry.get(metric, {})
+            ci = e.get("diff_ci95") or [None, None]
+            row[f"{metric}_n_pairs"] = e.get("n_pairs")
+            row[f"{metric}_ratio"] = e.get("ratio")
+            row[f"{metric}_diff_mean"] = e.get("diff_mean")
+            row[f"{metric}_diff_ci95_low"] = ci[0]
+            row[f"{metric}_diff_ci95_high"] = ci[1]
+        rows.append(row)
+    return rows
+
+
+def write_summary(summary: Mapping[str, Any], out_dir: str | Path) -> dict[str, Path]:
+    """Write ``summary.md``, ``summary.csv`` and ``summary.json`` into ``out_dir``."""
+    out = Path(out_dir)
+    paths = {"md": out / "summary.md", "csv": out / "summary.csv", "json": out / "summary.json"}
+    paths["md"].write_text(format_markdown(summary))
+    rows = csv_rows(summary)
+    with open(paths["csv"], "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["policy"])
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: "" if v is None else v for k, v in row.items()})
+    write_json(paths["json"], summary)
+    return paths
+
+
+def key_ratios(summary: Mapping[str, Any]) -> dict[str, dict[str, float | None]]:
+    """``{policy: {metric: ratio}}`` for every compared policy, for the CLI's last JSON line."""
+    return {name: {m: entry[m]["ratio"] for m in PAIRED_METRICS} for name, entry in summary["paired"].items()}
+
+
+def load_summary(path: str | Path) -> dict[str, Any]:
+    return json.loads(Path(path).read_text())
