@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 
 def _parse_counts(text: str) -> tuple[int, ...]:
@@ -46,7 +48,259 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--planner", action="store_true", help="also measure planner latency (solves, order of play)")
     docs = sub.add_parser("docs", help="print the generated README tables, or rewrite them in a file")
     docs.add_argument("--write", metavar="FILE", help="rewrite the generated blocks of FILE (e.g. README.md)")
+    _add_run_parser(sub)
+    _add_render_parser(sub)
     return parser
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a non-negative integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a non-negative integer")
+    return value
+
+
+def _key_value(text: str) -> tuple[str, object]:
+    key, sep, raw = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"--set {text!r}: expected KEY=VALUE, e.g. max_steps=600")
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw  # a bare string, e.g. scenario=random
+    return key.strip(), value
+
+
+def _add_world_options(p: argparse.ArgumentParser, default_family: str | None) -> None:
+    from darrms_env.config import SCENARIOS
+
+    family_default = f" (default {default_family})" if default_family else " (default circle_crossing)"
+    p.add_argument("--scenario-family", choices=SCENARIOS, default=default_family, help="scenario" + family_default)
+    p.add_argument(
+        "--noncoop-behavior",
+        choices=("straight", "erratic"),
+        help="scripted non-cooperative behaviour (default straight); 'external' needs a learner, not a team policy",
+    )
+    p.add_argument("--n-coop", type=_positive_int, help="cooperative agents (default 3)")
+    p.add_argument("--n-noncoop", type=_non_negative_int, help="non-cooperative agents (default 1)")
+    p.add_argument(
+        "--set",
+        dest="env_set",
+        type=_key_value,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="any other DarrmsConfig field, repeatable (e.g. --set max_steps=600 --set pos_noise_std=0)",
+    )
+
+
+def _add_run_parser(sub: argparse._SubParsersAction) -> None:
+    run = sub.add_parser(
+        "run",
+        help="the paired benchmark: every policy on the same seeded scenarios",
+        description="Run every policy on the same seeded scenarios, append one JSON record per episode to "
+        "OUT/records.jsonl, then write OUT/summary.{md,csv,json} and plots. The first policy is the baseline.",
+    )
+    run.add_argument(
+        "--scenarios", type=_positive_int, default=20, help="scenarios per policy (default 20; the paper ran 500)"
+    )
+    run.add_argument(
+        "--policies", default="fixed,darrms", help="comma-separated policies, baseline first (default fixed,darrms)"
+    )
+    _add_world_options(run, None)
+    run.add_argument("--seed", type=int, default=0, help="base seed; scenario i gets derive_seed(seed, i)")
+    run.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, help="parallel episodes")
+    run.add_argument("--backend", choices=("local", "ray"), default="local", help="process pool or Ray")
+    run.add_argument("--address", help="Ray cluster address, passed to ray.init (only with --backend ray)")
+    run.add_argument("--out", help="output directory (default runs/<UTC timestamp>)")
+    run.add_argument("--resume", action="store_true", help="finish the run in --out, skipping recorded episodes")
+    run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    run.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _add_render_parser(sub: argparse._SubParsersAction) -> None:
+    render = sub.add_parser(
+        "render",
+        help="a GIF/MP4 of one scenario and a trajectory figure like the paper's Fig. 3",
+        description="Play one scenario with one policy; write the video (OUT) and a trajectory PNG.",
+    )
+    render.add_argument("--policy", required=True, help="policy name (see darrms-bench run --policies)")
+    render.add_argument("--seed", type=int, default=0, help="episode seed, as in a record's 'seed' field")
+    render.add_argument(
+        "--scenario-index",
+        type=_non_negative_int,
+        help="treat --seed as a run's base seed and render its scenario I (the seed a benchmark used)",
+    )
+    _add_world_options(render, "symmetric")
+    render.add_argument("--out", required=True, help="FILE.gif or FILE.mp4")
+    render.add_argument("--figure", help="trajectory PNG (default: --out with .png)")
+    render.add_argument("--fps", type=_positive_float, default=10.0, help="frames per second of the video")
+    render.add_argument("--every", type=_positive_int, default=2, help="one frame every N steps (default 2)")
+
+
+def _fail(command: str, message: str) -> int:
+    print(f"darrms-bench {command}: error: {message}", file=sys.stderr)
+    return 2
+
+
+def _env_overrides(args: argparse.Namespace) -> dict[str, object]:
+    overrides: dict[str, object] = dict(args.env_set)
+    named = {
+        "scenario": args.scenario_family,
+        "noncoop_behavior": args.noncoop_behavior,
+        "n_coop": args.n_coop,
+        "n_noncoop": args.n_noncoop,
+    }
+    overrides.update({k: v for k, v in named.items() if v is not None})
+    return overrides
+
+
+def _writable_dir_problem(path: Path) -> str | None:
+    import tempfile
+
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=path).close()
+    except OSError as e:
+        return f"--out {str(path)!r} is not a writable directory ({e.strerror or e})"
+    return None
+
+
+def _run(args: argparse.Namespace) -> int:
+    from datetime import datetime, timezone
+
+    from benchmarks import runner
+    from benchmarks.records import RunDirError
+
+    names = [p.strip() for p in args.policies.split(",") if p.strip()]
+    if not names:
+        return _fail("run", "--policies is empty; give e.g. fixed,darrms")
+    if len(set(names)) != len(names):
+        return _fail("run", f"--policies {args.policies!r} names a policy twice")
+    for name in names:
+        problem = runner.policy_problem(name)
+        if problem:
+            return _fail("run", problem)
+    if args.address and args.backend != "ray":
+        return _fail("run", "--address is for --backend ray")
+    if args.backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            return _fail("run", "--backend ray needs Ray, which is not installed: pip install 'darrms-env[ray]'")
+    if args.resume and not args.out:
+        return _fail("run", "--resume needs --out DIR, the directory of the run to finish")
+    overrides = _env_overrides(args)
+    try:
+        tasks = runner.make_tasks(names, args.scenarios, args.seed, overrides)
+    except ValueError as e:
+        return _fail("run", str(e))
+    out = Path(args.out or f"runs/{datetime.now(timezone.utc).strftime('%Y%m%d-%H%M%S')}")
+    problem = _writable_dir_problem(out)
+    if problem:
+        return _fail("run", problem)
+    run_info = {
+        "argv": list(sys.argv[1:]) if args.argv is None else list(args.argv),
+        "policies": names,
+        "scenarios": args.scenarios,
+        "seed": args.seed,
+        "env_overrides": overrides,
+        "workers": args.workers,
+        "backend": args.backend,
+    }
+    try:
+        records = runner.run_benchmark(
+            tasks,
+            out,
+            workers=args.workers,
+            backend=args.backend,
+            address=args.address,
+            resume=args.resume,
+            progress=not args.no_progress,
+            run_info=run_info,
+        )
+    except RunDirError as e:
+        return _fail("run", str(e))
+    except runner.BackendUnavailable as e:
+        return _fail("run", str(e))
+    except runner.EpisodeError as e:
+        print(f"darrms-bench run: {e}", file=sys.stderr)
+        print(
+            f"darrms-bench run: finished episodes are kept in {out}; fix the policy, then rerun with "
+            f"--resume --out {out}",
+            file=sys.stderr,
+        )
+        return 1
+    except KeyboardInterrupt:
+        print(
+            f"darrms-bench run: interrupted; finished episodes are kept in {out}; continue with --resume --out {out}",
+            file=sys.stderr,
+        )
+        return 130
+    return _report(records, names, tasks[0].config, out, plots=not args.no_plots)
+
+
+def _report(records: list[dict], names: list[str], config: object, out: Path, plots: bool) -> int:
+    from benchmarks.summary import format_markdown, key_ratios, summarize, write_summary
+
+    summary = summarize(records, names, config=config.to_dict())
+    paths = write_summary(summary, out)
+    plot_paths: list[str] = []
+    if plots:
+        from benchmarks.plots import write_plots
+
+        plot_paths = [str(p) for p in write_plots(records, out, names, config.collision_distance)]
+    print(format_markdown(summary))
+    final = {
+        "summary": str(paths["json"]),
+        "summary_md": str(paths["md"]),
+        "records": str(out / "records.jsonl"),
+        "plots": plot_paths,
+        "n_scenarios": summary["n_scenarios"],
+        "episodes": len(records),
+        "baseline": names[0],
+        "ratios": key_ratios(summary),
+        "collisions": {p: s["collisions"] for p, s in summary["policies"].items()},
+    }
+    print(json.dumps(final))
+    return 0
+
+
+def _render(args: argparse.Namespace) -> int:
+    from benchmarks import runner
+    from benchmarks.video import render_scenario, video_problem
+
+    problem = runner.policy_problem(args.policy) or video_problem(args.out)
+    if problem:
+        return _fail("render", problem)
+    overrides = _env_overrides(args)
+    try:
+        cfg = runner.make_tasks([args.policy], 1, args.seed, overrides)[0].config
+    except ValueError as e:
+        return _fail("render", str(e))
+    index = args.scenario_index
+    seed = runner.derive_seed(args.seed, index) if index is not None else args.seed
+    out = Path(args.out)
+    figure = Path(args.figure) if args.figure else out.with_suffix(".png")
+    for target in {out.parent, figure.parent}:
+        problem = _writable_dir_problem(target)
+        if problem:
+            return _fail("render", problem.replace("--out", "output"))
+    result = render_scenario(
+        args.policy, seed, out, overrides, scenario_index=index or 0, fps=args.fps, every=args.every, figure_path=figure
+    )
+    rec = result["record"]
+    print(
+        f"{args.policy} on {cfg.scenario}, seed {seed}: {rec['arrived']}/{rec['n_coop']} arrived, "
+        f"{rec['collisions']} collisions, {rec['sim_time_s']:.1f} s simulated; "
+        f"{result['frames']} frames -> {out}; trajectories -> {figure}"
+    )
+    summary = {k: rec[k] for k in ("policy", "seed", "scenario", "arrived", "collisions", "success", "steps")}
+    print(json.dumps({"video": str(out), "figure": str(figure), "frames": result["frames"], **summary}))
+    return 0
 
 
 def _docs(args: argparse.Namespace) -> int:
@@ -81,7 +335,8 @@ def _throughput(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handlers = {"throughput": _throughput, "docs": _docs}
+    args.argv = None if argv is None else list(argv)
+    handlers = {"throughput": _throughput, "docs": _docs, "run": _run, "render": _render}
     return handlers[args.command](args)
 
 
