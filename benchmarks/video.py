@@ -32,14 +32,18 @@ NONCOOP_COLOUR = "#d62728"
 COOP_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
 
 
+def _has_module(name: str) -> bool:
+    return importlib.util.find_spec(name) is not None
+
+
 def video_problem(path: str | Path) -> str | None:
     """Why ``path`` cannot be written as a video here, or ``None``."""
     suffix = Path(path).suffix.lower()
     if suffix not in VIDEO_SUFFIXES:
         return f"--out {str(path)!r}: the file must end in .gif or .mp4"
-    if importlib.util.find_spec("imageio") is None:
+    if not _has_module("imageio"):
         return "writing videos needs imageio: pip install 'darrms-env[video]'"
-    if suffix == ".mp4" and importlib.util.find_spec("imageio_ffmpeg") is None:
+    if suffix == ".mp4" and not _has_module("imageio_ffmpeg"):
         return (
             f"--out {str(path)!r}: MP4 needs imageio's ffmpeg plugin, which is not installed; "
             "pip install imageio-ffmpeg (or 'darrms-env[video]'), or write a .gif instead"

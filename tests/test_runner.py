@@ -1,0 +1,183 @@
+"""The episode runner: records, seeds, determinism, pools, resume and failures."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from benchmarks import records as rec_io
+from benchmarks.runner import (
+    RECORD_FIELDS,
+    TIMING_FIELDS,
+    EpisodeError,
+    EpisodeTask,
+    derive_seed,
+    make_tasks,
+    run_benchmark,
+    run_episode,
+    strip_timing,
+)
+from policies.baselines import GoalSeekingPolicy
+
+FAIL_SCENARIO = 2
+
+
+class RaisingPolicy(GoalSeekingPolicy):
+    """Goal-seeking, except that it raises on scenario FAIL_SCENARIO of base seed 0 (a policy bug)."""
+
+    name = "raising"
+
+    def reset(self, env_config, seed=None):
+        super().reset(env_config, seed)
+        self._bad = seed == derive_seed(0, FAIL_SCENARIO)
+
+    def act(self, observations, infos):
+        if self._bad:
+            raise ZeroDivisionError("planner bug")
+        return super().act(observations, infos)
+
+
+RAISING = f"{__name__}:RaisingPolicy"
+
+
+def test_seed_is_a_function_of_base_seed_and_index_only():
+    seeds = [derive_seed(7, i) for i in range(50)]
+    assert len(set(seeds)) == 50
+    assert seeds == [derive_seed(7, i) for i in range(50)]
+    assert derive_seed(8, 0) != derive_seed(7, 0)
+    assert all(0 <= s < 2**53 for s in seeds)
+    # The documented formula: the first word of SeedSequence(base).spawn(i + 1)[i], cut to 53 bits.
+    child = np.random.SeedSequence(7).spawn(4)[3]
+    assert seeds[3] == int(child.generate_state(1, np.uint64)[0] >> np.uint64(11))
+    tasks = make_tasks(["goal_seeking", "fixed"], 3, base_seed=7)
+    by_index = {}
+    for t in tasks:
+        by_index.setdefault(t.scenario_index, set()).add(t.seed)
+    assert all(len(s) == 1 for s in by_index.values()), "policies must share each scenario's seed"
+
+
+def test_record_schema_and_values():
+    task = make_tasks(["goal_seeking"], 1, base_seed=3)[0]
+    rec = run_episode(task)
+    assert tuple(rec) == RECORD_FIELDS
+    json.dumps(rec, allow_nan=False)  # strict JSON, no NaN/inf
+    assert set(TIMING_FIELDS) <= set(rec)
+    assert rec["n_coop"] == 3 and len(rec["time_to_goal_s"]) == 3 and len(rec["collided"]) == 3
+    assert rec["arrived"] == sum(t is not None for t in rec["time_to_goal_s"])
+    assert rec["success"] == (rec["arrived"] == 3 and rec["collisions"] == 0)
+    assert rec["sim_time_s"] == pytest.approx(rec["steps"] * 0.1)
+    assert rec["attention_radius_mean_m"] == pytest.approx(10.0)  # goal-seeking attends R_min
+    assert rec["radius_p5_m"] <= rec["radius_p50_m"] <= rec["radius_p95_m"]
+    assert len(rec["radius_trace"]) == int(np.ceil(rec["sim_time_s"] - 1e-9))
+    assert rec["data_kBps"] == pytest.approx(rec["perception_kBps"])
+    assert rec["data_kBps"] > 0 and rec["planner_cpu_ms_per_s"] >= 0
+    for t, collided in zip(rec["time_to_goal_s"], rec["collided"], strict=True):
+        assert (t is None) or not collided
+
+
+def test_same_seed_same_record_except_timing():
+    task = EpisodeTask(0, derive_seed(11, 0), "goal_seeking", {"scenario": "random", "noncoop_behavior": "erratic"})
+    a, b = run_episode(task), run_episode(task)
+    assert strip_timing(a) == strip_timing(b)
+    other = run_episode(EpisodeTask(1, derive_seed(11, 1), "goal_seeking", dict(task.env_overrides)))
+    assert strip_timing(other) != strip_timing(a)
+
+
+def test_trace_holds_every_world_agent():
+    task = EpisodeTask(0, 5, "goal_seeking", {"scenario": "symmetric"}, record_trace=True)
+    rec = run_episode(task)
+    trace = rec["trace"]
+    pos = np.asarray(trace["positions"])
+    assert pos.shape == (rec["steps"] + 1, 4, 2)
+    assert trace["noncoop"] == [False, False, False, True]
+    assert np.asarray(trace["alive"]).shape == (rec["steps"] + 1, 4)
+
+
+def _sorted(records):
+    return sorted((strip_timing(r) for r in records), key=lambda r: (r["scenario_index"], r["policy"]))
+
+
+def test_one_worker_and_two_workers_give_the_same_records(tmp_path):
+    tasks = make_tasks(["goal_seeking"], 6, base_seed=1, env_overrides={"scenario": "random"})
+    inline = run_benchmark(tasks, tmp_path / "w1", workers=1, progress=False)
+    pooled = run_benchmark(tasks, tmp_path / "w2", workers=2, progress=False)
+    assert _sorted(inline) == _sorted(pooled)
+    lines = (tmp_path / "w2" / rec_io.RECORDS_FILE).read_text().splitlines()
+    assert len(lines) == 6
+    assert _sorted(json.loads(line) for line in lines) == _sorted(pooled)
+
+
+def test_existing_records_need_resume_and_a_matching_run(tmp_path):
+    tasks = make_tasks(["goal_seeking"], 2)
+    run_benchmark(tasks, tmp_path, progress=False)
+    with pytest.raises(rec_io.RunDirError, match="--resume"):
+        run_benchmark(tasks, tmp_path, progress=False)
+    with pytest.raises(rec_io.RunDirError, match="different run"):
+        run_benchmark(make_tasks(["goal_seeking"], 2, base_seed=9), tmp_path, resume=True, progress=False)
+    assert len(run_benchmark(tasks, tmp_path, resume=True, progress=False)) == 2
+
+
+def test_resume_drops_a_torn_last_line_and_keeps_the_rest_byte_identical(tmp_path):
+    tasks = make_tasks(["goal_seeking"], 5)
+    run_benchmark(tasks, tmp_path, progress=False)
+    path = tmp_path / rec_io.RECORDS_FILE
+    lines = path.read_text().splitlines(keepends=True)
+    kept = "".join(lines[:2])
+    path.write_text(kept + lines[2][:40])  # a write cut by a kill
+    records = run_benchmark(tasks, tmp_path, resume=True, progress=False)
+    text = path.read_text()
+    assert text.startswith(kept)
+    assert len(text.splitlines()) == 5 == len(records)
+    assert len({rec_io.record_key(r) for r in records}) == 5
+
+
+def test_a_damaged_middle_line_is_an_error_not_dropped(tmp_path):
+    tasks = make_tasks(["goal_seeking"], 3)
+    run_benchmark(tasks, tmp_path, progress=False)
+    path = tmp_path / rec_io.RECORDS_FILE
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text(lines[0] + "{not json\n" + lines[1])
+    with pytest.raises(rec_io.RunDirError, match="line 2"):
+        run_benchmark(tasks, tmp_path, resume=True, progress=False)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_raising_policy_stops_the_run_naming_the_task_and_keeps_finished_records(tmp_path, workers):
+    tasks = make_tasks([RAISING], 4)
+    with pytest.raises(EpisodeError) as info:
+        run_benchmark(tasks, tmp_path, workers=workers, progress=False)
+    message = str(info.value)
+    assert f"scenario_index={FAIL_SCENARIO}" in message and "ZeroDivisionError: planner bug" in message
+    assert "traceback from the worker" in message
+    saved, _, torn = rec_io.load_records(tmp_path / rec_io.RECORDS_FILE)
+    assert not torn
+    assert {r["scenario_index"] for r in saved} >= ({0, 1} if workers == 1 else set())
+    assert FAIL_SCENARIO not in {r["scenario_index"] for r in saved}
+
+
+def test_ray_backend_gives_the_same_records(tmp_path):
+    ray = pytest.importorskip("ray")
+    tasks = make_tasks(["goal_seeking"], 3, base_seed=4)
+    inline = run_benchmark(tasks, tmp_path / "inline", workers=1, progress=False)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = run_benchmark(tasks, tmp_path / "ray", workers=2, backend="ray", progress=False)
+        with pytest.raises(EpisodeError, match=r"episode failed \(policy="):
+            run_benchmark(make_tasks([RAISING], 4), tmp_path / "ray_fail", backend="ray", progress=False)
+    finally:
+        ray.shutdown()
+    assert _sorted(remote) == _sorted(inline)
+    assert len((tmp_path / "ray" / rec_io.RECORDS_FILE).read_text().splitlines()) == 3
+
+
+def test_bad_arguments_fail_before_any_episode(tmp_path):
+    with pytest.raises(ValueError, match="external"):
+        make_tasks(["goal_seeking"], 2, env_overrides={"noncoop_behavior": "external"})
+    with pytest.raises(ValueError, match="unknown config parameter"):
+        make_tasks(["goal_seeking"], 2, env_overrides={"nope": 1})
+    with pytest.raises(ValueError, match="n_scenarios"):
+        make_tasks(["goal_seeking"], 0)
+    with pytest.raises(ValueError, match="backend"):
+        run_benchmark(make_tasks(["goal_seeking"], 1), tmp_path, backend="dask")
