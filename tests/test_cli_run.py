@@ -1,0 +1,211 @@
+"""`darrms-bench run` and `render` as users call them: outputs, bad options, and a killed run resumed."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks import cli
+from benchmarks import records as rec_io
+from benchmarks.plots import PLOT_FILES
+from benchmarks.runner import TIMING_FIELDS, EpisodeTask, run_episode, strip_timing
+from policies.baselines import GoalSeekingPolicy
+
+DESIGN_SUMMARY_KEYS = {"n_scenarios", "config", "policies", "paired"}
+DESIGN_POLICY_KEYS = {
+    "episodes",
+    "collisions",
+    "success_rate",
+    "time_to_goal_s",
+    "makespan_s",
+    "attention_radius_m",
+    "interaction_fraction",
+    "data_kBps",
+    "solves",
+    "fallbacks",
+    "safety_overrides",
+    "planner_cpu_ms_per_s",
+}
+DESIGN_PAIRED_METRICS = {"time_to_goal_s", "data_kBps", "planner_cpu_ms_per_s"}
+
+
+class WideGoalSeeking(GoalSeekingPolicy):
+    """Goal-seeking at the largest radius: more perceived, so more bytes (a test-only second policy)."""
+
+    name = "wide"
+
+    def act(self, observations, infos):
+        actions = super().act(observations, infos)
+        for a in actions:
+            actions[a] = np.array([actions[a][0], actions[a][1], 1.0], dtype=np.float32)
+        return actions
+
+
+WIDE = f"{__name__}:WideGoalSeeking"
+
+
+def _exit_code(argv):
+    try:
+        return cli.main(argv)
+    except SystemExit as e:  # argparse's own errors
+        return e.code
+
+
+def test_run_end_to_end(tmp_path, capsys):
+    out = tmp_path / "bench"
+    argv = ["run", "--policies", f"goal_seeking,{WIDE}", "--scenarios", "4", "--out", str(out)]
+    assert cli.main(argv + ["--workers", "2", "--no-progress", "--set", "max_steps=600"]) == 0
+    stdout = capsys.readouterr().out
+    lines = (out / "records.jsonl").read_text().splitlines()
+    assert len(lines) == 8
+    records = [json.loads(line) for line in lines]
+    assert {(r["policy"], r["scenario_index"]) for r in records} == {
+        (p, i) for p in ("goal_seeking", WIDE) for i in range(4)
+    }
+    for name in ("summary.md", "summary.csv", "summary.json", "run.json", *PLOT_FILES):
+        assert (out / name).stat().st_size > 0, name
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) == DESIGN_SUMMARY_KEYS
+    assert summary["n_scenarios"] == 4 and summary["config"]["max_steps"] == 600
+    assert list(summary["policies"]) == ["goal_seeking", WIDE]
+    for s in summary["policies"].values():
+        assert set(s) >= DESIGN_POLICY_KEYS and s["episodes"] == 4
+    paired = summary["paired"][WIDE]
+    assert paired["baseline"] == "goal_seeking" and set(paired) >= DESIGN_PAIRED_METRICS
+    assert paired["data_kBps"]["n_pairs"] == 4 and paired["data_kBps"]["ratio"] > 1  # wider sees more
+    assert summary["policies"][WIDE]["attention_radius_m"] == pytest.approx(150.0)
+    # The table on stdout, then one JSON line for scripts.
+    assert "Average resource consumption rate (kB/s)" in stdout
+    final = json.loads(stdout.strip().splitlines()[-1])
+    assert final["summary"] == str(out / "summary.json")
+    assert final["ratios"][WIDE]["data_kBps"] == pytest.approx(paired["data_kBps"]["ratio"])
+    manifest = json.loads((out / "run.json").read_text())
+    assert manifest["identity"]["n_tasks"] == 8 and manifest["args"]["scenarios"] == 4
+
+
+def test_render_writes_a_gif_and_a_trajectory_figure(tmp_path, capsys):
+    gif = tmp_path / "sym.gif"
+    assert cli.main(["render", "--policy", "goal_seeking", "--out", str(gif), "--every", "10"]) == 0
+    assert gif.stat().st_size > 0 and gif.read_bytes()[:6] == b"GIF89a"
+    assert (tmp_path / "sym.png").stat().st_size > 10_000
+    final = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert final["scenario"] == "symmetric" and final["frames"] >= 10
+
+
+def test_render_mp4_without_ffmpeg_suggests_gif(tmp_path, capsys, monkeypatch):
+    from benchmarks import video
+
+    monkeypatch.setattr(video, "_has_module", lambda name: name != "imageio_ffmpeg")
+    assert _exit_code(["render", "--policy", "goal_seeking", "--out", str(tmp_path / "a.mp4")]) == 2
+    err = capsys.readouterr().err
+    assert "imageio-ffmpeg" in err and ".gif" in err
+
+
+def _bad_option_cases(tmp_path: Path):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    return {
+        "unknown policy": (["--policies", "goal_seeking,nope"], "known policies"),
+        "duplicate policy": (["--policies", "goal_seeking,goal_seeking"], "twice"),
+        "zero scenarios": (["--scenarios", "0"], "positive integer"),
+        "negative scenarios": (["--scenarios", "-3"], "positive integer"),
+        "zero workers": (["--workers", "0"], "positive integer"),
+        "bad backend": (["--backend", "dask"], "invalid choice"),
+        "external noncoop": (["--noncoop-behavior", "external"], "invalid choice"),
+        "external via --set": (["--set", "noncoop_behavior=external"], "external"),
+        "unknown parameter": (["--set", "bogus=1"], "unknown config parameter"),
+        "bad --set": (["--set", "novalue"], "KEY=VALUE"),
+        "out of range": (["--set", "dt=5"], "'dt'"),
+        "zero coop": (["--n-coop", "0"], "positive integer"),
+        "unwritable out": (["--out", str(a_file / "sub")], "not a writable directory"),
+        "address without ray": (["--address", "auto"], "--backend ray"),
+        "resume without out": (["--resume"], "--resume needs --out"),
+    }
+
+
+def test_bad_options_exit_2_with_a_message(tmp_path, capsys):
+    for case, (extra, message) in _bad_option_cases(tmp_path).items():
+        argv = ["run", "--policies", "goal_seeking", "--scenarios", "1", *extra]
+        if "--out" not in extra and "--resume" not in extra:
+            argv += ["--out", str(tmp_path / "o")]
+        assert _exit_code(argv) == 2, case
+        err = capsys.readouterr().err
+        assert message in err, (case, err)
+        assert "Traceback" not in err, case
+    assert not (tmp_path / "o" / "records.jsonl").exists()
+
+
+def test_ray_requested_but_missing(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # makes `import ray` fail
+    argv = ["run", "--policies", "goal_seeking", "--scenarios", "1", "--backend", "ray", "--out", str(tmp_path)]
+    assert _exit_code(argv) == 2
+    assert "pip install 'darrms-env[ray]'" in capsys.readouterr().err
+
+
+def test_existing_records_without_resume_exit_2(tmp_path, capsys):
+    argv = ["run", "--policies", "goal_seeking", "--scenarios", "2", "--out", str(tmp_path), "--no-plots"]
+    assert cli.main(argv + ["--no-progress"]) == 0
+    capsys.readouterr()
+    assert _exit_code(argv) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert _exit_code(argv + ["--resume", "--seed", "5"]) == 2  # a different run in that directory
+    assert "different run" in capsys.readouterr().err
+
+
+def _complete_lines(path: Path) -> list[str]:
+    if not path.exists():
+        return []
+    return [line + "\n" for line in path.read_text().split("\n")[:-1]]
+
+
+def test_a_killed_run_resumes_without_losing_or_repeating_episodes(tmp_path, capsys):
+    out = tmp_path / "killed"
+    n = 80
+    argv = ["run", "--policies", "goal_seeking", "--scenarios", str(n), "--out", str(out), "--no-plots"]
+    env = {**os.environ, "SDL_VIDEODRIVER": "dummy", "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "benchmarks.cli", *argv, "--workers", "1", "--no-progress"],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    records = out / "records.jsonl"
+    deadline = time.monotonic() + 60
+    try:
+        while len(_complete_lines(records)) < 2:
+            assert proc.poll() is None, proc.stderr.read().decode()
+            assert time.monotonic() < deadline, "the run never wrote two records"
+            time.sleep(0.01)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.stderr.close()
+    before = _complete_lines(records)
+    assert 2 <= len(before) < n, "the run must be cut part-way"
+    with open(records, "a") as f:  # and a torn write on top of it
+        f.write('{"schema_version": 1, "planner_ver')
+    assert cli.main([*argv, "--resume", "--workers", "2"]) == 0  # a pool and a progress bar this time
+    after = records.read_text()
+    assert after.startswith("".join(before)), "records present before the kill must be kept byte for byte"
+    final = [json.loads(line) for line in after.splitlines()]
+    keys = [(r["policy"], r["scenario_index"]) for r in final]
+    assert len(final) == n and len(set(keys)) == n
+    assert sorted(i for _, i in keys) == list(range(n))
+    # A resumed episode is the episode a fresh run would have produced.
+    last = final[-1]
+    fresh = run_episode(EpisodeTask(last["scenario_index"], last["seed"], "goal_seeking", {}))
+    assert strip_timing(fresh) == strip_timing(last) and set(TIMING_FIELDS) <= set(last)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["policies"]["goal_seeking"]["episodes"] == n
+    assert len(json.loads((out / "run.json").read_text())["resumed_utc"]) == 1
+    assert rec_io.load_records(records)[2] is False
