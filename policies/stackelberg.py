@@ -31,8 +31,8 @@ constraint multipliers); a plan that needed slack reports it through
 
 The dynamics come from :func:`darrms_env.dynamics.rk4`, the same code the
 simulator runs; only the step length and the weights are NLP parameters, so
-one compiled solver per ``(n_knots, max_obstacles, backend, max_iter, tol)``
-serves every follower, config and episode.
+one compiled solver per ``(n_knots, number of obstacles, backend, max_iter,
+tol, jit)`` serves every follower, config and episode.
 """
 
 from __future__ import annotations
@@ -51,8 +51,6 @@ from darrms_env.config import DarrmsConfig
 from darrms_env.dynamics import CONTROL_DIM, STATE_DIM, ControlBounds, casadi_math, rk4, saturate
 
 BACKENDS = ("ipopt", "fatrop", "sqpmethod")
-FAR_AWAY_M = 1.0e4
-"""Where unused obstacle slots sit; their required distance is 0 anyway."""
 
 
 # --------------------------------------------------------------------------
@@ -69,8 +67,9 @@ class PlannerConfig:
             of 2 m plus a 2 m margin).
         kappa: inflation of the required distance per metre of the leader's
             prediction sigma: ``d_safe_m + kappa * sigma``.
-        max_obstacles: fixed number of obstacle slots (earlier players) the
-            compiled solver has; more raise ``ValueError``.
+        max_obstacles: most earlier players one problem may avoid; more
+            raise ``ValueError``. A solver is compiled per count of active
+            obstacles 0..max_obstacles, so empty slots cost nothing.
         w_goal: weight per knot on the pseudo-Huber distance to the goal [1/m].
         w_terminal: extra weight on the last knot's distance to the goal [1/m].
         goal_delta_m: pseudo-Huber smoothing length.
@@ -85,6 +84,8 @@ class PlannerConfig:
             ``ipopt`` or ``sqpmethod`` (with qrqp).
         max_iter: iteration cap of the NLP solver.
         tol: convergence tolerance of the NLP solver.
+        jit: compile the NLP's functions to C (needs a C compiler; a few
+            seconds per problem shape, once per process).
     """
 
     n_knots: int = 20
@@ -98,10 +99,11 @@ class PlannerConfig:
     w_accel: float = 0.05
     w_turn: float = 0.5
     w_speed: float = 0.01
-    slack_weight: float = 1000.0
+    slack_weight: float = 300.0
     backend: str = "fatrop"
     max_iter: int = 100
     tol: float = 1.0e-6
+    jit: bool = False
 
     def __post_init__(self) -> None:
         _check_int("n_knots", self.n_knots, 2, 500)
@@ -121,6 +123,8 @@ class PlannerConfig:
             ("tol", 1e-12),
         ):
             _check_real(name, getattr(self, name), low)
+        if not isinstance(self.jit, bool):
+            raise ValueError(f"planner parameter 'jit' = {self.jit!r} is not allowed; allowed: True or False")
         if self.backend not in BACKENDS:
             raise ValueError(
                 f"planner parameter 'backend' = {self.backend!r} is not allowed; allowed: {list(BACKENDS)}"
@@ -175,8 +179,7 @@ class ObstacleSet:
 
     ``positions`` is ``(M, N+1, 2)``, ``sigma`` is ``(M, N+1)`` metres of
     position uncertainty per knot (0 for a teammate's plan), ``active`` is
-    ``(M,)`` booleans. Slots beyond ``M`` up to ``max_obstacles`` are padded
-    by the planner.
+    ``(M,)`` booleans; inactive trajectories are ignored.
     """
 
     positions: np.ndarray
@@ -474,7 +477,7 @@ class _Symbols:
 class _Compiled:
     """One built solver plus the cost and seed functions of the same problem shape."""
 
-    def __init__(self, n_knots: int, n_obs: int, backend: str, max_iter: int, tol: float) -> None:
+    def __init__(self, n_knots: int, n_obs: int, backend: str, max_iter: int, tol: float, jit: bool = False) -> None:
         import casadi as ca
 
         self.backend = backend
@@ -487,6 +490,9 @@ class _Compiled:
         if self.lbg.size != lay.n_g:
             raise RuntimeError(f"constraint rows {self.lbg.size} do not match the layout's {lay.n_g}")
         opts = _solver_options(backend, max_iter, tol)
+        if jit:
+            # C code of the NLP's functions, compiled once per shape (a few seconds, needs a C compiler).
+            opts.update({"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}})
         if backend == "fatrop":
             opts["equality"] = [bool(lo == hi) for lo, hi in zip(lbg, ubg, strict=True)]
         self.solver = ca.nlpsol("follower", backend, {"x": w, "p": p, "f": J, "g": g}, opts)
@@ -565,7 +571,8 @@ class _Compiled:
                     for j in range(lay.n_obs):
                         col = j * (lay.n_knots + 1) + k
                         d2 = (st[0] - sym.obs[0, col]) ** 2 + (st[1] - sym.obs[1, col]) ** 2
-                        wc[lay.s_idx[k - 1, j]] = ca.fmax((sym.r2[col] - d2) * sym.row_scale[col], 0.0)
+                        need = (sym.r2[col] - d2) * sym.row_scale[col]
+                        wc[lay.s_idx[k - 1, j]] = ca.fmax(need, 0.0)
             wcol = ca.vertcat(*wc)
             cols.append(wcol)
             costs.append(cost_fn(wcol, p))
@@ -582,9 +589,10 @@ def _solver_options(backend: str, max_iter: int, tol: float) -> dict[str, Any]:
     where ``regularize`` stalled, and qrqp's active set is warm-started from
     the shifted multipliers.
     """
+    common = {"print_time": False, "calc_lam_p": False}  # lam_p costs an extra gradient per solve
     if backend == "ipopt":
         return {
-            "print_time": False,
+            **common,
             "ipopt.print_level": 0,
             "ipopt.sb": "yes",
             "ipopt.max_iter": max_iter,
@@ -597,7 +605,7 @@ def _solver_options(backend: str, max_iter: int, tol: float) -> dict[str, Any]:
         }
     if backend == "fatrop":
         return {
-            "print_time": False,
+            **common,
             "structure_detection": "auto",
             "expand": True,
             "fatrop.print_level": 0,
@@ -605,7 +613,7 @@ def _solver_options(backend: str, max_iter: int, tol: float) -> dict[str, Any]:
             "fatrop.tol": tol,
         }
     return {
-        "print_time": False,
+        **common,
         "print_header": False,
         "print_iteration": False,
         "print_status": False,
@@ -622,19 +630,41 @@ def _solver_options(backend: str, max_iter: int, tol: float) -> dict[str, Any]:
 _CACHE: dict[tuple, _Compiled] = {}
 
 
-def compiled_problem(n_knots: int, max_obstacles: int, backend: str, max_iter: int, tol: float) -> _Compiled:
+def compiled_problem(
+    n_knots: int, n_obstacles: int, backend: str, max_iter: int, tol: float, jit: bool = False
+) -> _Compiled:
     """The solver for one problem shape, built on first use and cached for the process."""
-    key = (n_knots, max_obstacles, backend, max_iter, tol)
+    key = (n_knots, n_obstacles, backend, max_iter, tol, jit)
     if key not in _CACHE:
         _CACHE[key] = _Compiled(*key)
     return _CACHE[key]
+
+
+@dataclass(frozen=True)
+class _Shape:
+    """A compiled problem with this planner's bound vectors."""
+
+    problem: _Compiled
+    lbx: np.ndarray
+    ubx: np.ndarray
+
+    @property
+    def layout(self) -> _Layout:
+        return self.problem.layout
 
 
 # --------------------------------------------------------------------------
 # the planner
 # --------------------------------------------------------------------------
 class FollowerPlanner:
-    """Solves one follower's trajectory problem against earlier players' trajectories."""
+    """Solves one follower's trajectory problem against earlier players' trajectories.
+
+    One compiled solver per number of active obstacles (0 to
+    ``cfg.max_obstacles``), built on first use and shared by every planner of
+    the same ``(n_knots, backend, max_iter, tol, jit)``: a blind solve does not
+    carry the rows and slacks of four empty slots (27 % faster with one
+    obstacle than with four padded slots).
+    """
 
     def __init__(self, env_cfg: DarrmsConfig, cfg: PlannerConfig | None = None) -> None:
         if not isinstance(env_cfg, DarrmsConfig):
@@ -643,19 +673,7 @@ class FollowerPlanner:
         self.cfg = cfg if cfg is not None else PlannerConfig()
         self.bounds = ControlBounds.from_config(env_cfg)
         self.stats = PlannerStats()
-        self._problem = compiled_problem(
-            self.cfg.n_knots, self.cfg.max_obstacles, self.cfg.backend, self.cfg.max_iter, self.cfg.tol
-        )
-        lay = self._problem.layout
-        self._lbx = np.full(lay.n_w, -np.inf)
-        self._ubx = np.full(lay.n_w, np.inf)
-        self._lbx[lay.x_idx[1:, 2]] = 0.0
-        self._ubx[lay.x_idx[1:, 2]] = self.bounds.v_max
-        self._lbx[lay.u_idx[:, 0]] = self.bounds.a_min
-        self._ubx[lay.u_idx[:, 0]] = self.bounds.a_max
-        self._lbx[lay.u_idx[:, 1]] = -self.bounds.omega_max
-        self._ubx[lay.u_idx[:, 1]] = self.bounds.omega_max
-        self._lbx[lay.s_idx.ravel()] = 0.0
+        self._shapes: dict[int, _Shape] = {}
 
     @property
     def n_knots(self) -> int:
@@ -664,6 +682,25 @@ class FollowerPlanner:
     def empty_obstacles(self) -> ObstacleSet:
         return ObstacleSet.empty(self.cfg.n_knots)
 
+    def shape(self, n_obstacles: int) -> _Shape:
+        """The compiled problem for ``n_obstacles`` active obstacles (built on first use)."""
+        if n_obstacles not in self._shapes:
+            c = self.cfg
+            problem = compiled_problem(c.n_knots, n_obstacles, c.backend, c.max_iter, c.tol, c.jit)
+            lay = problem.layout
+            lbx, ubx = np.full(lay.n_w, -np.inf), np.full(lay.n_w, np.inf)
+            lbx[lay.x_idx[1:, 2]], ubx[lay.x_idx[1:, 2]] = 0.0, self.bounds.v_max
+            lbx[lay.u_idx[:, 0]], ubx[lay.u_idx[:, 0]] = self.bounds.a_min, self.bounds.a_max
+            lbx[lay.u_idx[:, 1]], ubx[lay.u_idx[:, 1]] = -self.bounds.omega_max, self.bounds.omega_max
+            lbx[lay.s_idx.ravel()] = 0.0
+            self._shapes[n_obstacles] = _Shape(problem, lbx, ubx)
+        return self._shapes[n_obstacles]
+
+    def warm_up(self) -> None:
+        """Build every shape now rather than on first use (e.g. before timing)."""
+        for m in range(self.cfg.max_obstacles + 1):
+            self.shape(m)
+
     # --- public ----------------------------------------------------------
     def solve(
         self,
@@ -671,37 +708,38 @@ class FollowerPlanner:
         goal_xy: np.ndarray,
         obstacles: ObstacleSet | None = None,
         warm: Plan | Sequence[Plan] | None = None,
+        n_starts: int = 1,
     ) -> Plan:
         """Plan from ``x0`` toward ``goal_xy`` around ``obstacles``.
 
         ``warm`` is a plan (typically the previous one through
         :func:`shift_plan`) or several; the solver starts from the cheapest of
-        them and of its own goal-seeking seeds.
+        them and of its own goal-seeking seeds. ``n_starts > 1`` solves from
+        that many of the cheapest starts and keeps the best plan, a guard
+        against local optima (each start is one counted solve).
 
         Raises ``ValueError`` for bad inputs (NaN, wrong shapes, too many
         obstacles). A solver failure or exception never raises: it returns a
         flagged fallback plan (``fallback=True``) and counts it.
         """
+        _check_int("n_starts", n_starts, 1, 64)
         x0 = self._check_vector("x0", x0, STATE_DIM)
         goal_xy = self._check_vector("goal_xy", goal_xy, 2)
         obstacles = obstacles if obstacles is not None else self.empty_obstacles()
         obs_pos, r2 = self._check_obstacles(obstacles)
+        sh = self.shape(obs_pos.shape[0])
         p = self._parameters(x0, goal_xy, obs_pos, r2)
-        guess, duals = self._initial_guess(x0, warm, obs_pos, r2, p)
-        self.stats.solves += 1
-        try:
-            out, solver_stats = self._call(guess, p, duals)
-        except Exception as exc:  # noqa: BLE001 - a solver crash must not end the episode
-            return self._fallback(x0, obs_pos, r2, p, f"exception: {type(exc).__name__}: {exc}")
-        w_opt = out["x"]
-        iters = int(solver_stats.get("iter_count", 0))
-        self.stats.solver_iterations += iters
-        status = str(solver_stats.get("return_status", ""))
-        if not solver_stats.get("success", False) or not np.all(np.isfinite(w_opt)):
-            return self._fallback(x0, obs_pos, r2, p, f"solver failed: {status}", iters)
-        plan = self._plan_from(w_opt, float(out["f"]), obs_pos, r2, iters, status)
-        plan.lam_x, plan.lam_g = out["lam_x"], out["lam_g"]
-        return plan
+        best: Plan | None = None
+        failure, failed_iters = "", 0
+        for guess, duals in self._starts(sh, x0, warm, obs_pos, r2, p)[:n_starts]:
+            plan, failure_now, iters = self._solve_from(sh, guess, duals, p, obs_pos, r2)
+            if plan is None:
+                failure, failed_iters = failure_now, failed_iters + iters
+            elif best is None or plan.cost < best.cost:
+                best = plan
+        if best is None:
+            return self._fallback(sh, x0, obs_pos, r2, p, failure, failed_iters)
+        return best
 
     def goal_seeking_plan(self, x0: np.ndarray, goal_xy: np.ndarray) -> Plan:
         """The gamma_opt rollout over the planner's horizon, as an unsolved plan (no solve made)."""
@@ -710,18 +748,44 @@ class FollowerPlanner:
 
     def dynamics_residual(self, states: np.ndarray, controls: np.ndarray) -> float:
         """Largest ``|x_{k+1} - rk4(x_k, u_k)|`` of the planner's own dynamics rows on a trajectory."""
-        lay = self._problem.layout
+        sh = self.shape(0)
+        lay = sh.layout
         w = np.zeros(lay.n_w)
         w[lay.x_idx] = states
         w[lay.u_idx] = controls
         empty = self._check_obstacles(self.empty_obstacles())
         p = self._parameters(np.asarray(states[0], dtype=float), np.zeros(2), *empty)
-        g = np.asarray(self._problem.g_fn(w, p)).ravel()
+        g = np.asarray(sh.problem.g_fn(w, p)).ravel()
         return float(np.abs(g[lay.gap_rows]).max())
 
     # --- internals -------------------------------------------------------
+    def _solve_from(
+        self,
+        sh: _Shape,
+        guess: np.ndarray,
+        duals: tuple[np.ndarray, np.ndarray] | None,
+        p: np.ndarray,
+        obs_pos: np.ndarray,
+        r2: np.ndarray,
+    ) -> tuple[Plan | None, str, int]:
+        """One counted solve: the plan, or ``None`` with the reason and iterations spent."""
+        self.stats.solves += 1
+        try:
+            out, solver_stats = self._call(sh, guess, p, duals)
+        except Exception as exc:  # noqa: BLE001 - a solver crash must not end the episode
+            return None, f"exception: {type(exc).__name__}: {exc}", 0
+        w_opt = out["x"]
+        iters = int(solver_stats.get("iter_count", 0))
+        self.stats.solver_iterations += iters
+        status = str(solver_stats.get("return_status", ""))
+        if not solver_stats.get("success", False) or not np.all(np.isfinite(w_opt)):
+            return None, f"solver failed: {status}", iters
+        plan = self._plan_from(sh, w_opt, float(out["f"]), obs_pos, r2, iters, status)
+        plan.lam_x, plan.lam_g = out["lam_x"], out["lam_g"]
+        return plan, "", iters
+
     def _call(
-        self, guess: np.ndarray, p: np.ndarray, duals: tuple[np.ndarray, np.ndarray] | None
+        self, sh: _Shape, guess: np.ndarray, p: np.ndarray, duals: tuple[np.ndarray, np.ndarray] | None
     ) -> tuple[dict[str, Any], dict[str, Any]]:
         """One solver call; counts the bytes of every vector passed in and kept from it.
 
@@ -729,55 +793,57 @@ class FollowerPlanner:
         warm-started, and the primal solution and multipliers returned (kept on
         the plan as the next warm start). The constant bound templates are not.
         """
-        args = {
-            "x0": guess,
-            "p": p,
-            "lbx": self._lbx,
-            "ubx": self._ubx,
-            "lbg": self._problem.lbg,
-            "ubg": self._problem.ubg,
-        }
+        args = {"x0": guess, "p": p, "lbx": sh.lbx, "ubx": sh.ubx, "lbg": sh.problem.lbg, "ubg": sh.problem.ubg}
         sent = [guess, p]
         if duals is not None:
             args["lam_x0"], args["lam_g0"] = duals
             sent += list(duals)
         self.stats.bytes_processed += sum(a.nbytes for a in sent)
-        sol = self._problem.solver(**args)
+        sol = sh.problem.solver(**args)
         out = {key: np.asarray(sol[key], dtype=float).ravel() for key in ("x", "lam_x", "lam_g")}
         out["f"] = float(sol["f"])
         self.stats.bytes_processed += sum(out[key].nbytes for key in ("x", "lam_x", "lam_g"))
-        return out, self._problem.solver.stats()
+        return out, sh.problem.solver.stats()
 
-    def _initial_guess(
-        self, x0: np.ndarray, warm: Plan | Sequence[Plan] | None, obs_pos: np.ndarray, r2: np.ndarray, p: np.ndarray
-    ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
-        """The cheapest of the seed candidates and the warm plans, by the true penalised cost.
+    def _starts(
+        self,
+        sh: _Shape,
+        x0: np.ndarray,
+        warm: Plan | Sequence[Plan] | None,
+        obs_pos: np.ndarray,
+        r2: np.ndarray,
+        p: np.ndarray,
+    ) -> list[tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None]]:
+        """Seed candidates and warm plans, cheapest first by the true penalised cost.
 
         A goal-seeking guess that runs through an obstacle leaves the solver in
         a slack-paying local minimum; seeds aimed off to either side let it
-        start in the cheaper homotopy class. Returns the primal guess and,
-        when a warm plan wins and carries them, its multipliers.
+        start in the cheaper homotopy class. A warm plan wins ties (it usually
+        sits next to a solution) and brings its multipliers along when they fit.
         """
-        lay = self._problem.layout
-        seeds, seed_costs = self._problem.seed_fn(p)
+        lay = sh.layout
+        seeds, seed_costs = sh.problem.seed_fn(p)
         seeds, seed_costs = np.asarray(seeds), np.asarray(seed_costs).ravel()
-        best = int(np.argmin(seed_costs))
-        guess, best_cost, duals = seeds[:, best].copy(), float(seed_costs[best]), None
-        for plan in _as_plans(warm):
-            w = self._warm_vector(x0, plan, obs_pos, r2)
+        ranked: list[tuple[float, int, int, np.ndarray, tuple[np.ndarray, np.ndarray] | None]] = [
+            (float(c), 1, i, seeds[:, i], None) for i, c in enumerate(seed_costs)
+        ]
+        for i, plan in enumerate(_as_plans(warm)):
+            w = self._warm_vector(sh, x0, plan, obs_pos, r2)
             if w is None:
                 continue
-            cost = float(self._problem.cost_fn(w, p))
-            if cost <= best_cost:  # a warm plan wins ties: it usually sits near a solution
-                guess, best_cost, duals = w, cost, None
-                lam_x, lam_g = plan.lam_x, plan.lam_g
-                if lam_x is not None and lam_g is not None and lam_x.shape == (lay.n_w,) and lam_g.shape == (lay.n_g,):
-                    duals = (lam_x, lam_g)
-        return guess, duals
+            duals = None
+            lam_x, lam_g = plan.lam_x, plan.lam_g
+            if lam_x is not None and lam_g is not None and lam_x.shape == (lay.n_w,) and lam_g.shape == (lay.n_g,):
+                duals = (lam_x, lam_g)
+            ranked.append((float(sh.problem.cost_fn(w, p)), 0, i, w, duals))
+        ranked.sort(key=lambda r: r[:3])
+        return [(w, duals) for _, _, _, w, duals in ranked]
 
-    def _warm_vector(self, x0: np.ndarray, plan: Plan, obs_pos: np.ndarray, r2: np.ndarray) -> np.ndarray | None:
+    def _warm_vector(
+        self, sh: _Shape, x0: np.ndarray, plan: Plan, obs_pos: np.ndarray, r2: np.ndarray
+    ) -> np.ndarray | None:
         """A warm plan as a decision vector starting at ``x0``; ``None`` if it holds NaN."""
-        n, lay = self.cfg.n_knots, self._problem.layout
+        n, lay = self.cfg.n_knots, sh.layout
         if plan.states.shape != (n + 1, STATE_DIM) or plan.controls.shape != (n, CONTROL_DIM):
             raise ValueError(
                 f"planner parameter 'warm' has states {plan.states.shape} and controls {plan.controls.shape}; "
@@ -789,7 +855,7 @@ class FollowerPlanner:
         states = plan.states.copy()
         states[0] = x0
         w[lay.x_idx] = states
-        w[lay.u_idx] = np.clip(plan.controls, self._lbx[lay.u_idx], self._ubx[lay.u_idx])
+        w[lay.u_idx] = np.clip(plan.controls, sh.lbx[lay.u_idx], sh.ubx[lay.u_idx])
         w[lay.s_idx] = _needed_slack(states, obs_pos, r2).T
         return w
 
@@ -808,7 +874,7 @@ class FollowerPlanner:
         return arr
 
     def _check_obstacles(self, obstacles: ObstacleSet) -> tuple[np.ndarray, np.ndarray]:
-        """Padded ``(M_max, N+1, 2)`` positions and ``(M_max, N+1)`` required squared distances."""
+        """The active obstacles' ``(M, N+1, 2)`` positions and ``(M, N+1)`` required squared distances."""
         n1 = self.cfg.n_knots + 1
         m_max = self.cfg.max_obstacles
         pos = np.asarray(obstacles.positions, dtype=float)
@@ -828,20 +894,16 @@ class FollowerPlanner:
             raise ValueError(
                 "planner parameter 'obstacles' has non-finite positions or sigma; allowed: finite, sigma >= 0"
             )
-        pos_full = np.full((m_max, n1, 2), FAR_AWAY_M)
-        r2_full = np.zeros((m_max, n1))
-        pos_full[:m] = pos
-        r2_full[:m] = act[:, None] * (self.cfg.d_safe_m + self.cfg.kappa * sig) ** 2
-        return pos_full, r2_full
+        return pos[act], (self.cfg.d_safe_m + self.cfg.kappa * sig[act]) ** 2
 
     def _plan_from(
-        self, w: np.ndarray, cost: float, obs_pos: np.ndarray, r2: np.ndarray, iters: int, status: str
+        self, sh: _Shape, w: np.ndarray, cost: float, obs_pos: np.ndarray, r2: np.ndarray, iters: int, status: str
     ) -> Plan:
-        lay = self._problem.layout
+        lay = sh.layout
         states = w[lay.x_idx]
         # Interior-point bound relaxation leaves controls ~1e-8 outside; the env would clip them anyway.
-        controls = np.clip(w[lay.u_idx], self._lbx[lay.u_idx], self._ubx[lay.u_idx])
-        slack = w[lay.s_idx] if lay.n_obs else np.zeros((self.cfg.n_knots, 0))
+        controls = np.clip(w[lay.u_idx], sh.lbx[lay.u_idx], sh.ubx[lay.u_idx])
+        slack = w[lay.s_idx]
         clearance, margin = _clearance(states, obs_pos, r2)
         return Plan(
             states=states,
@@ -857,38 +919,43 @@ class FollowerPlanner:
         )
 
     def _fallback(
-        self, x0: np.ndarray, obs_pos: np.ndarray, r2: np.ndarray, p: np.ndarray, status: str, iters: int = 0
+        self,
+        sh: _Shape,
+        x0: np.ndarray,
+        obs_pos: np.ndarray,
+        r2: np.ndarray,
+        p: np.ndarray,
+        status: str,
+        iters: int = 0,
     ) -> Plan:
-        """Brake at a_min and turn away from the nearest active obstacle, through the shared model."""
+        """Brake at a_min and turn away from the nearest obstacle, through the shared model."""
         self.stats.fallbacks += 1
         n, dt = self.cfg.n_knots, self.cfg.knot_dt_s
-        active = r2[:, 1:].max(axis=1) > 0 if r2.size else np.zeros(0, dtype=bool)
         states = np.empty((n + 1, STATE_DIM))
         controls = np.empty((n, CONTROL_DIM))
         states[0] = x0
         for k in range(n):
             omega = 0.0
-            if np.any(active):
-                rel = obs_pos[active, k, :] - states[k, :2]
+            if obs_pos.shape[0]:
+                rel = obs_pos[:, k, :] - states[k, :2]
                 j = int(np.argmin(np.einsum("ij,ij->i", rel, rel)))
                 bearing = math.atan2(rel[j, 1], rel[j, 0]) - states[k, 3]
                 bearing = (bearing + math.pi) % (2 * math.pi) - math.pi
                 omega = -self.bounds.omega_max if bearing >= 0 else self.bounds.omega_max
             controls[k] = saturate(states[k], np.array([self.bounds.a_min, omega]), self.bounds, dt)
             states[k + 1] = _step_one(states[k], controls[k], self.bounds, dt)
-        lay = self._problem.layout
+        lay = sh.layout
         w = np.zeros(lay.n_w)
         w[lay.x_idx] = states
         w[lay.u_idx] = controls
-        clearance, margin = _clearance(states, obs_pos, r2)
         w[lay.s_idx] = _needed_slack(states, obs_pos, r2).T
-        cost = float(self._problem.cost_fn(w, p))
+        clearance, margin = _clearance(states, obs_pos, r2)
         slack = w[lay.s_idx]
         return Plan(
             states=states,
             controls=controls,
             knot_dt_s=dt,
-            cost=cost,
+            cost=float(sh.problem.cost_fn(w, p)),
             success=False,
             fallback=True,
             iterations=iters,
@@ -914,26 +981,31 @@ def _as_plans(warm: Plan | Sequence[Plan] | None) -> list[Plan]:
 def _needed_slack(states: np.ndarray, obs_pos: np.ndarray, r2: np.ndarray) -> np.ndarray:
     """``(M, N)`` smallest slack that satisfies each safety row at knots 1..N."""
     d2 = ((states[None, 1:, :2] - obs_pos[:, 1:, :]) ** 2).sum(axis=2)
-    return np.maximum((r2[:, 1:] - d2) * _row_scale(r2[:, 1:]), 0.0)
+    need = (r2[:, 1:] - d2) * _row_scale(r2[:, 1:])
+    return np.maximum(need, 0.0)
 
 
 def _row_scale(r2: np.ndarray) -> np.ndarray:
-    """``1 / (2 r)`` for active rows (0 for inactive): the squared-distance row then has
-    unit slope at the boundary, so its slack is in metres and its curvature ``1/r`` stays
-    small next to the L1 weight (a raw squared row, with multipliers near ``slack_weight``,
-    made the Lagrangian so indefinite that IPOPT stalled)."""
+    """``1 / (2 r)`` per safety row, so the squared-distance row has unit slope at the boundary.
+
+    Its slack is then in metres and its curvature ``1/r`` stays small next to
+    the L1 weight: a raw squared row, with multipliers near ``slack_weight``,
+    made the Lagrangian so indefinite that IPOPT stalled. A row with r = 0
+    (``d_safe_m = 0`` and no sigma) asks for nothing; it gets the scale of a
+    1 km requirement, which keeps it strictly satisfied with an O(1) gradient
+    rather than degenerate (a zero scale would copy the slack's own bound).
+    """
     r = np.sqrt(r2)
-    return np.divide(0.5, r, out=np.zeros_like(r), where=r > 0)
+    return np.divide(0.5, r, out=np.full_like(r, 0.5e-3), where=r > 0)
 
 
 def _clearance(states: np.ndarray, obs_pos: np.ndarray, r2: np.ndarray) -> tuple[float, float]:
-    """Smallest distance and smallest margin to active slots over knots 1..N."""
-    active = r2[:, 1:] > 0
-    if not np.any(active):
+    """Smallest distance and smallest margin to the obstacles over knots 1..N."""
+    if obs_pos.shape[0] == 0:
         return math.inf, math.inf
     d = np.sqrt(((states[None, 1:, :2] - obs_pos[:, 1:, :]) ** 2).sum(axis=2))
     margin = d - np.sqrt(r2[:, 1:])
-    return float(d[active].min()), float(margin[active].min())
+    return float(d.min()), float(margin.min())
 
 
 def _check_int(name: str, value: Any, low: int, high: int) -> None:

@@ -123,9 +123,10 @@ def test_plan_beats_goal_seeking_rollout_cost(planner):
     gamma = Plan(states, controls, DT, math.nan, success=False)
     # Offer the rollout as the only warm plan: the solve can only improve on it.
     assert planner.solve(x0, goal, warm=gamma).cost <= plan.cost + 1e-6 * abs(plan.cost)
-    w = planner._warm_vector(x0, gamma, *planner._check_obstacles(planner.empty_obstacles()))
-    p = planner._parameters(x0, goal, *planner._check_obstacles(planner.empty_obstacles()))
-    assert plan.cost <= float(planner._problem.cost_fn(w, p)) + 1e-9
+    empty = planner._check_obstacles(planner.empty_obstacles())
+    w = planner._warm_vector(planner.shape(0), x0, gamma, *empty)
+    p = planner._parameters(x0, goal, *empty)
+    assert plan.cost <= float(planner.shape(0).problem.cost_fn(w, p)) + 1e-9
 
 
 @pytest.mark.parametrize("sigma", [0.0, 2.0])
@@ -196,7 +197,7 @@ def test_solver_exception_gives_counted_fallback(monkeypatch):
         def stats(self):
             return {}
 
-    monkeypatch.setattr(p._problem, "solver", Boom())
+    monkeypatch.setattr(p.shape(1).problem, "solver", Boom())
     plan = p.solve(np.array([0.0, 0.0, 10.0, 0.0]), np.array([150.0, 0.0]), head_on())
     assert plan.fallback and "injected" in plan.status
     assert p.stats.fallbacks == 1
@@ -249,7 +250,7 @@ def test_bytes_are_the_vectors_really_exchanged():
     p = fresh()
     assert p.stats.bytes_processed == 0
     p.solve(np.array([0.0, 0.0, 8.0, 0.0]), np.array([150.0, 0.0]))
-    lay = p._problem.layout
+    lay = p.shape(0).layout
     # p, primal guess in; primal solution and both multiplier vectors out (float64).
     assert p.stats.bytes_processed == 8 * (lay.n_p + 2 * lay.n_w + lay.n_w + lay.n_g)
     first = p.stats.bytes_processed
@@ -262,9 +263,11 @@ def test_bytes_are_the_vectors_really_exchanged():
 
 
 def test_solver_is_built_once_per_shape():
-    a, b = fresh(w_goal=2.0), fresh(d_safe_m=8.0)
-    assert a._problem is b._problem  # weights and distances are parameters, not structure
-    assert fresh(max_obstacles=2)._problem is not a._problem
+    a, b = fresh(w_goal=2.0), fresh(d_safe_m=8.0, max_obstacles=2)
+    # Weights, distances, bounds and the slot limit are parameters, not structure.
+    assert a.shape(1).problem is b.shape(1).problem
+    assert a.shape(1).problem is not a.shape(2).problem
+    assert fresh(n_knots=10).shape(1).problem is not a.shape(1).problem
 
 
 def test_warm_start_needs_fewer_iterations_than_cold(planner):

@@ -1,0 +1,404 @@
+"""Order of play for the followers of the Stackelberg game (DESIGN.md §4, step 6).
+
+The non-cooperative agent is the leader, player 0: its predicted trajectory
+(with per-knot sigma) is fixed, or absent. Followers then plan one at a time,
+each against every earlier player: the leader and the planned position
+trajectories of the followers before it (sigma 0). An order is scored by the
+sum of the followers' plan costs.
+
+The search tree's nodes are prefixes of an order. A node ``(prefix, j)`` is
+follower ``j``'s plan against ``prefix``; it is solved once and memoised, so a
+prefix shared by many orders costs one solve and ``solves`` counts honestly.
+Each node is warm-started from ``j``'s plan at the parent prefix (the same
+problem minus the last obstacle), from ``j``'s blind plan and from the
+caller's warm plan, whichever the planner finds cheapest. Those candidates
+depend on the node only, so exhaustive search and branch and bound solve
+every shared node identically and can be compared exactly.
+
+Branch and bound follows Branch-and-Play (Hu et al. 2024, "Who Plays
+First?"): the lower bound of a prefix is its players' costs plus the unplaced
+players' "blind" costs (planned against the leader only). Adding obstacles
+can only raise an exact optimum, so this is a valid bound at exact
+optimality. With a local NLP solver it holds to solver tolerance (costs agree
+to ~1e-6 relative) unless the blind solve lands in a worse local optimum than
+a later, more constrained one. Two measures keep that rare: blind nodes are
+solved from the two cheapest starts (one start left 31 of 720 nodes below
+their blind cost, two left none), and the bound uses the cheapest cost seen
+for a follower at any node, which repairs it whenever the search meets such
+a case.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from policies.stackelberg import FollowerPlanner, ObstacleSet, Plan
+
+BOUNDS = ("blind", "sibling")
+BLIND_STARTS = 2
+"""Starts per blind solve: the bound needs good blind optima (one start left 31 of 720 nodes below their blind cost)."""
+DEFAULT_NODE_CAP = 64
+"""Expansions allowed per branch-and-bound decision (a 5-follower tree has 206 internal nodes)."""
+
+
+@dataclass
+class FollowerSpec:
+    """One follower in the interaction set: its id, state ``(x, y, v, theta)``, goal and optional warm plan."""
+
+    id: int
+    x0: np.ndarray
+    goal: np.ndarray
+    warm: Plan | None = None
+
+    def __post_init__(self) -> None:
+        self.x0 = _finite_vector(f"follower {self.id} x0", self.x0, 4)
+        self.goal = _finite_vector(f"follower {self.id} goal", self.goal, 2)
+
+
+@dataclass
+class LeaderPrediction:
+    """The leader's predicted positions ``(N+1, 2)`` and per-knot position sigma ``(N+1,)`` in metres."""
+
+    positions: np.ndarray
+    sigma: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.positions = np.asarray(self.positions, dtype=float)
+        self.sigma = np.asarray(self.sigma, dtype=float)
+        n1 = self.positions.shape[0] if self.positions.ndim == 2 else -1
+        if n1 < 2 or self.positions.shape != (n1, 2) or self.sigma.shape != (n1,):
+            raise ValueError(
+                f"ordering parameter 'leader' has positions {self.positions.shape} and sigma {self.sigma.shape}; "
+                "allowed: (N+1, 2) and (N+1,)"
+            )
+        if not (np.all(np.isfinite(self.positions)) and np.all(np.isfinite(self.sigma))) or np.any(self.sigma < 0):
+            raise ValueError(
+                "ordering parameter 'leader' has non-finite values or negative sigma; allowed: finite, sigma >= 0"
+            )
+
+
+@dataclass
+class OrderResult:
+    """The chosen order of play and what it took.
+
+    ``order`` holds indices into the ``followers`` sequence, first player
+    first; ``plans`` maps those indices to their plans along that order.
+    ``solves`` is the planner solves made for this decision, ``nodes_expanded``
+    the search-tree nodes whose children were generated, and ``capped`` says
+    the node cap stopped the search before it proved the order optimal.
+    """
+
+    order: tuple[int, ...]
+    plans: dict[int, Plan]
+    total_cost: float
+    solves: int
+    nodes_expanded: int
+    capped: bool = False
+    method: str = ""
+    fallbacks: int = 0
+    order_costs: dict[tuple[int, ...], float] = field(default_factory=dict)
+    """Every order's total cost (exhaustive search only)."""
+
+    def order_ids(self, followers: Sequence[FollowerSpec]) -> tuple[int, ...]:
+        return tuple(followers[i].id for i in self.order)
+
+
+@dataclass
+class OrderCache:
+    """Keeps the previous order while the interaction set (the follower ids) is unchanged."""
+
+    orders: dict[frozenset[int], tuple[int, ...]] = field(default_factory=dict)
+    hits: int = 0
+
+    def get(self, followers: Sequence[FollowerSpec]) -> tuple[int, ...] | None:
+        """The cached order as indices into ``followers``, or ``None``."""
+        ids = _ids(followers)
+        order_ids = self.orders.get(frozenset(ids))
+        if order_ids is None:
+            return None
+        where = {fid: i for i, fid in enumerate(ids)}
+        return tuple(where[fid] for fid in order_ids)
+
+    def put(self, followers: Sequence[FollowerSpec], order: tuple[int, ...]) -> None:
+        self.orders[frozenset(_ids(followers))] = tuple(followers[i].id for i in order)
+
+    def clear(self) -> None:
+        self.orders.clear()
+
+
+# --------------------------------------------------------------------------
+# the memoised game tree
+# --------------------------------------------------------------------------
+class _GameTree:
+    """Plans of ``(prefix, follower)`` nodes, each solved at most once."""
+
+    def __init__(
+        self,
+        planner: FollowerPlanner,
+        followers: Sequence[FollowerSpec],
+        leader: LeaderPrediction | None,
+        warm: Mapping[int, Plan] | None,
+        blind_starts: int = BLIND_STARTS,
+        search_warm: bool = True,
+    ) -> None:
+        _check_inputs(planner, followers, leader)
+        self.blind_starts = blind_starts
+        # In a search, a node starts from j's plans at the parent prefix and at the root
+        # (solved on demand, so every search solves a node identically); replaying one
+        # known order only uses the caller's warm plans.
+        self.search_warm = search_warm
+        self.planner = planner
+        self.followers = list(followers)
+        self.leader = leader
+        self.warm = {i: f.warm if f.warm is not None else (warm or {}).get(f.id) for i, f in enumerate(followers)}
+        self.memo: dict[tuple[tuple[int, ...], int], Plan] = {}
+        self.floor: dict[int, float] = {}
+        self._solves_at_start = planner.stats.solves
+
+    @property
+    def solves(self) -> int:
+        return self.planner.stats.solves - self._solves_at_start
+
+    def plan(self, prefix: tuple[int, ...], j: int) -> Plan:
+        """Follower ``j``'s plan against the leader and the followers in ``prefix``, in that order."""
+        key = (prefix, j)
+        if key not in self.memo:
+            candidates = []
+            if prefix and self.search_warm:
+                candidates.append(self.plan(prefix[:-1], j))
+                if prefix[:-1]:
+                    candidates.append(self.plan((), j))
+            if self.warm[j] is not None:
+                candidates.append(self.warm[j])
+            f = self.followers[j]
+            # A lone follower has no bound to protect: one start will do.
+            starts = self.blind_starts if not prefix and len(self.followers) > 1 else 1
+            plan = self.planner.solve(f.x0, f.goal, self._obstacles(prefix, j), candidates or None, n_starts=starts)
+            self.memo[key] = plan
+            self.floor[j] = min(self.floor.get(j, math.inf), plan.cost)
+        return self.memo[key]
+
+    def cost(self, order: tuple[int, ...]) -> float:
+        """Sum of plan costs along a (partial) order."""
+        return sum(self.plan(order[:i], order[i]).cost for i in range(len(order)))
+
+    def lower_bound(self, prefix: tuple[int, ...]) -> float:
+        """Placed players' costs plus the unplaced players' cheapest costs seen (blind ones at first)."""
+        rest = [j for j in range(len(self.followers)) if j not in prefix]
+        return self.cost(prefix) + sum(self.floor.get(j, self.plan((), j).cost) for j in rest)
+
+    def result(self, order: tuple[int, ...], nodes: int, capped: bool, method: str) -> OrderResult:
+        plans = {j: self.plan(order[:i], j) for i, j in enumerate(order)}
+        return OrderResult(
+            order=order,
+            plans=plans,
+            total_cost=self.cost(order),
+            solves=self.solves,
+            nodes_expanded=nodes,
+            capped=capped,
+            method=method,
+            fallbacks=sum(p.fallback for p in plans.values()),
+        )
+
+    def _obstacles(self, prefix: tuple[int, ...], j: int) -> ObstacleSet:
+        n = self.planner.n_knots
+        trajs: list[tuple[np.ndarray, np.ndarray | None]] = [
+            (self.plan(prefix[:i], prefix[i]).positions(), None) for i in range(len(prefix))
+        ]
+        slots = self.planner.cfg.max_obstacles - (self.leader is not None)
+        if len(trajs) > slots:
+            # More earlier players than slots: keep those that come closest to j's own blind path.
+            ref = self.plan((), j).positions()
+            gaps = [float(np.min(np.linalg.norm(p - ref, axis=1))) for p, _ in trajs]
+            keep = sorted(np.argsort(gaps, kind="stable")[: max(slots, 0)])
+            trajs = [trajs[i] for i in keep]
+        if self.leader is not None:
+            trajs.insert(0, (self.leader.positions, self.leader.sigma))
+        return ObstacleSet.from_trajectories(trajs, n)
+
+
+# --------------------------------------------------------------------------
+# searches
+# --------------------------------------------------------------------------
+def exhaustive_order(
+    planner: FollowerPlanner,
+    followers: Sequence[FollowerSpec],
+    leader: LeaderPrediction | None = None,
+    warm: Mapping[int, Plan] | None = None,
+) -> OrderResult:
+    """The best order over all permutations, with shared prefixes solved once.
+
+    A tree of F followers costs ``sum_{d=1..F} F!/(F-d)!`` solves (3: 15, 4: 64).
+    Ties keep the lexicographically first order.
+    """
+    tree = _GameTree(planner, followers, leader, warm)
+    n = len(tree.followers)
+    if n == 0:
+        return tree.result((), 0, False, "exhaustive")
+    costs = {order: tree.cost(order) for order in itertools.permutations(range(n))}
+    best = min(costs, key=lambda order: (costs[order], order))
+    internal = sum(math.perm(n, d) for d in range(n))  # prefixes of length 0..F-1
+    result = tree.result(best, internal, False, "exhaustive")
+    result.order_costs = costs
+    return result
+
+
+def branch_and_bound_order(
+    planner: FollowerPlanner,
+    followers: Sequence[FollowerSpec],
+    leader: LeaderPrediction | None = None,
+    node_cap: int = DEFAULT_NODE_CAP,
+    warm: Mapping[int, Plan] | None = None,
+    bound: str = "blind",
+) -> OrderResult:
+    """Branch-and-Play: depth-first, best child first, pruned by the blind-cost bound.
+
+    The root's children are the blind plans. The first incumbent is the order
+    of blind costs, cheapest first (on 40 random crossing cases it led to
+    fewer solves than largest first: 37.7 against 41.0 for four followers).
+    Children are visited best first by their bound and pruned against the
+    incumbent.
+
+    ``bound="blind"`` (default) is Branch-and-Play's bound: placed costs plus
+    the unplaced players' blind costs. ``bound="sibling"`` also uses, once a
+    node's children are solved, every unplaced player's plan against that
+    node's prefix (any completion places it after the prefix, facing the same
+    obstacles and more). It is far tighter (four followers: 37.7 solves
+    against 57.5, exhaustive 68) but leans on monotonicity at every depth,
+    which a local solver breaks more often than at the root: on 20 random
+    four-follower crossings, 19 of 960 deep nodes came out cheaper than their
+    parent (by up to 8.6 %), and one decision missed the optimum by 0.55 %.
+    The blind bound, with its two-start blind solves, matched exhaustive
+    search on every case measured; so it is the default.
+
+    At most ``node_cap`` nodes are expanded (the root counts as one); a capped
+    search returns the best order found, with ``capped=True``.
+    ``node_cap=0`` returns the greedy order unchanged.
+    """
+    if isinstance(node_cap, bool) or not isinstance(node_cap, int) or node_cap < 0:
+        raise ValueError(f"ordering parameter 'node_cap' = {node_cap!r} is not allowed; allowed: integer >= 0")
+    if bound not in BOUNDS:
+        raise ValueError(f"ordering parameter 'bound' = {bound!r} is not allowed; allowed: {list(BOUNDS)}")
+    tree = _GameTree(planner, followers, leader, warm)
+    n = len(tree.followers)
+    if n == 0:
+        return tree.result((), 0, False, "branch_and_bound")
+    blind = [tree.plan((), j).cost for j in range(n)]
+    greedy = tuple(sorted(range(n), key=lambda j: (blind[j], j)))
+    search = _BranchAndBound(tree, node_cap, greedy, tree.cost(greedy), bound == "sibling")
+    if n > 1:
+        search.visit(())
+    return tree.result(search.best_order, search.expanded, search.capped, "branch_and_bound")
+
+
+class _BranchAndBound:
+    def __init__(
+        self, tree: _GameTree, node_cap: int, order: tuple[int, ...], cost: float, sibling_bound: bool
+    ) -> None:
+        self.tree = tree
+        self.sibling_bound = sibling_bound
+        self.node_cap = node_cap
+        self.best_order, self.best_cost = order, cost
+        self.expanded = 0
+        self.capped = False
+
+    def visit(self, prefix: tuple[int, ...]) -> None:
+        if self.expanded >= self.node_cap:
+            self.capped = True
+            return
+        self.expanded += 1
+        tree, n = self.tree, len(self.tree.followers)
+        rest = [j for j in range(n) if j not in prefix]
+        for j in rest:  # solve every child first: siblings warm-start the next level
+            tree.plan(prefix, j)
+        # Every completion of a child places each other sibling after `prefix`, so it
+        # costs at least that sibling's plan against `prefix` (same obstacles and more).
+        sibling_bound = tree.cost(prefix) + sum(tree.plan(prefix, j).cost for j in rest)
+        children = sorted((tree.lower_bound((*prefix, j)), j) for j in rest)
+        for blind_bound, j in children:
+            child = (*prefix, j)
+            if len(child) == n:
+                if blind_bound < self.best_cost:  # a leaf's bound is its exact cost
+                    self.best_order, self.best_cost = child, blind_bound
+                continue
+            bound = max(blind_bound, sibling_bound) if self.sibling_bound else blind_bound
+            if bound >= self.best_cost:
+                if bound == blind_bound:
+                    break  # children are sorted by their blind bound: the rest cannot do better
+                continue
+            self.visit(child)
+            if self.capped:
+                return
+
+
+def choose_order(
+    planner: FollowerPlanner,
+    followers: Sequence[FollowerSpec],
+    leader: LeaderPrediction | None = None,
+    warm: Mapping[int, Plan] | None = None,
+    exhaustive_max: int = 3,
+    node_cap: int = DEFAULT_NODE_CAP,
+    cache: OrderCache | None = None,
+) -> OrderResult:
+    """Exhaustive search for up to ``exhaustive_max`` followers, branch and bound beyond.
+
+    With a ``cache``, an interaction set seen before (same follower ids)
+    keeps its order: only that order is re-planned (F solves, method
+    ``"cached"``). Clear the cache to force a new search.
+    """
+    if isinstance(exhaustive_max, bool) or not isinstance(exhaustive_max, int) or exhaustive_max < 0:
+        raise ValueError(
+            f"ordering parameter 'exhaustive_max' = {exhaustive_max!r} is not allowed; allowed: integer >= 0"
+        )
+    cached = cache.get(followers) if cache is not None else None
+    if cached is not None:
+        tree = _GameTree(planner, followers, leader, warm, blind_starts=1, search_warm=False)
+        cache.hits += 1
+        return tree.result(cached, 0, False, "cached")
+    if len(followers) <= exhaustive_max:
+        result = exhaustive_order(planner, followers, leader, warm)
+    else:
+        result = branch_and_bound_order(planner, followers, leader, node_cap, warm)
+    if cache is not None:
+        cache.put(followers, result.order)
+    return result
+
+
+# --------------------------------------------------------------------------
+# validation
+# --------------------------------------------------------------------------
+def _ids(followers: Sequence[FollowerSpec]) -> list[int]:
+    return [f.id for f in followers]
+
+
+def _check_inputs(planner: FollowerPlanner, followers: Sequence[FollowerSpec], leader: LeaderPrediction | None) -> None:
+    if not isinstance(planner, FollowerPlanner):
+        raise ValueError(f"ordering parameter 'planner' is a {type(planner).__name__}; allowed: FollowerPlanner")
+    for f in followers:
+        if not isinstance(f, FollowerSpec):
+            raise ValueError(f"ordering parameter 'followers' holds a {type(f).__name__}; allowed: FollowerSpec")
+    ids = _ids(followers)
+    if len(set(ids)) != len(ids):
+        raise ValueError(f"ordering parameter 'followers' has duplicate ids {ids}; allowed: distinct ids")
+    if leader is not None:
+        if not isinstance(leader, LeaderPrediction):
+            raise ValueError(f"ordering parameter 'leader' is a {type(leader).__name__}; allowed: LeaderPrediction")
+        if leader.positions.shape[0] != planner.n_knots + 1:
+            raise ValueError(
+                f"ordering parameter 'leader' has {leader.positions.shape[0]} knots; "
+                f"allowed: the planner's n_knots + 1 = {planner.n_knots + 1}"
+            )
+        if planner.cfg.max_obstacles < 1:
+            raise ValueError("ordering parameter 'leader' needs an obstacle slot; allowed: max_obstacles >= 1")
+
+
+def _finite_vector(name: str, value: object, size: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (size,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"ordering parameter {name!r} = {arr.tolist()!r}; allowed: {size} finite numbers")
+    return arr

@@ -1,0 +1,178 @@
+"""Order of play: exhaustive search, Branch-and-Play, node cap, cache and validation."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from benchmarks.planner_latency import crossing_case
+from darrms_env.config import DarrmsConfig
+from policies.ordering import (
+    FollowerSpec,
+    LeaderPrediction,
+    OrderCache,
+    branch_and_bound_order,
+    choose_order,
+    exhaustive_order,
+)
+from policies.stackelberg import FollowerPlanner, PlannerConfig
+
+N = 20
+# Plans are solved to tol 1e-6 and every shared node is solved identically in both
+# searches, so equal orders give equal totals (gaps seen: <= 5e-11). 1e-3 leaves room
+# for a blind bound broken by a local optimum, which the searches have not met yet.
+REL_TOL = 1e-3
+
+
+@pytest.fixture(scope="module")
+def planner() -> FollowerPlanner:
+    p = FollowerPlanner(DarrmsConfig(), PlannerConfig())
+    p.warm_up()
+    return p
+
+
+def cases(n_followers: int, count: int, seed: int):
+    rng = np.random.default_rng(seed)
+    return [crossing_case(rng, n_followers) for _ in range(count)]
+
+
+@pytest.mark.parametrize(("n_followers", "seed"), [(3, 101), (4, 202)])
+def test_branch_and_bound_matches_exhaustive_with_fewer_solves(planner, n_followers, seed):
+    solves = {"exhaustive": [], "blind": [], "sibling": []}
+    spread, sibling_gap = [], []
+    for followers, leader in cases(n_followers, 20, seed):
+        ex = exhaustive_order(planner, followers, leader)
+        bb = branch_and_bound_order(planner, followers, leader)  # bound="blind"
+        sib = branch_and_bound_order(planner, followers, leader, bound="sibling")
+        assert bb.total_cost <= ex.total_cost * (1 + REL_TOL)
+        for result in (bb, sib):
+            assert result.total_cost >= ex.total_cost * (1 - 1e-9)  # exhaustive is the optimum of this tree
+            assert not result.capped
+            assert result.solves <= ex.solves  # every node B&B solves is a node of the exhaustive tree
+        if bb.order == ex.order:
+            for j, plan in ex.plans.items():
+                np.testing.assert_array_equal(bb.plans[j].states, plan.states)
+        solves["exhaustive"].append(ex.solves)
+        solves["blind"].append(bb.solves)
+        solves["sibling"].append(sib.solves)
+        sibling_gap.append(sib.total_cost / ex.total_cost - 1)
+        costs = np.array(list(ex.order_costs.values()))
+        spread.append(costs.max() / costs.min() - 1)
+    mean = {k: np.mean(v) for k, v in solves.items()}
+    assert mean["blind"] < mean["exhaustive"]
+    assert mean["sibling"] < mean["blind"]
+    # The sibling bound is a heuristic under local optima: close, not exact.
+    assert max(sibling_gap) < 0.02
+    # The crossings really interact: the order matters in most cases.
+    assert np.mean(np.array(spread) > 1e-3) >= 0.5
+
+
+def test_exhaustive_counts_every_node_once(planner):
+    ((followers, leader),) = cases(3, 1, 5)
+    before = planner.stats.solves
+    ex = exhaustive_order(planner, followers, leader)
+    # 3 blind nodes (2 starts each) + 6 + 6 deeper nodes, shared prefixes solved once.
+    assert ex.solves == 3 * 2 + 6 + 6 == planner.stats.solves - before
+    assert ex.nodes_expanded == 1 + 3 + 6
+    assert len(ex.order_costs) == 6
+    assert sorted(ex.order) == [0, 1, 2] and set(ex.plans) == {0, 1, 2}
+    assert ex.total_cost == pytest.approx(sum(p.cost for p in ex.plans.values()))
+
+
+def test_plans_avoid_leader_and_earlier_followers(planner):
+    ((followers, leader),) = cases(3, 1, 7)
+    result = exhaustive_order(planner, followers, leader)
+    cfg = planner.cfg
+    earlier = []
+    for j in result.order:
+        pos = result.plans[j].positions()
+        d_leader = np.linalg.norm(pos[1:] - leader.positions[1:], axis=1)
+        assert np.all(d_leader >= cfg.d_safe_m + cfg.kappa * leader.sigma[1:] - 1e-3)
+        for other in earlier:
+            assert np.linalg.norm(pos[1:] - other[1:], axis=1).min() >= cfg.d_safe_m - 1e-3
+        earlier.append(pos)
+
+
+@pytest.mark.parametrize("cap", [0, 1, 3])
+def test_node_cap_is_honoured(planner, cap):
+    ((followers, leader),) = cases(4, 1, 11)
+    full = exhaustive_order(planner, followers, leader)
+    result = branch_and_bound_order(planner, followers, leader, node_cap=cap)
+    assert result.nodes_expanded <= cap
+    assert result.capped
+    assert sorted(result.order) == [0, 1, 2, 3] and set(result.plans) == {0, 1, 2, 3}
+    assert result.total_cost >= full.total_cost * (1 - 1e-9)
+    assert result.total_cost == pytest.approx(sum(p.cost for p in result.plans.values()))
+
+
+def test_choose_order_dispatches_and_keeps_order_while_set_unchanged(planner):
+    ((followers, leader),) = cases(4, 1, 13)
+    assert choose_order(planner, followers[:2], leader).method == "exhaustive"
+    cache = OrderCache()
+    first = choose_order(planner, followers, leader, cache=cache)
+    assert first.method == "branch_and_bound"
+    # Same interaction set, listed in another order: the order (by id) is kept, F solves.
+    shuffled = [followers[i] for i in (2, 0, 3, 1)]
+    again = choose_order(planner, shuffled, leader, cache=cache)
+    assert again.method == "cached" and cache.hits == 1
+    assert again.solves == 4
+    assert again.order_ids(shuffled) == first.order_ids(followers)
+    # A changed set searches again.
+    smaller = choose_order(planner, followers[:3], leader, cache=cache)
+    assert smaller.method == "exhaustive"
+
+
+def test_without_leader_and_degenerate_sizes(planner):
+    ((followers, _),) = cases(3, 1, 17)
+    ex = exhaustive_order(planner, followers, None)
+    bb = branch_and_bound_order(planner, followers, None)
+    assert bb.total_cost <= ex.total_cost * (1 + REL_TOL)
+    empty = choose_order(planner, [], None)
+    assert empty.order == () and empty.solves == 0
+    one = choose_order(planner, followers[:1], None)
+    assert one.order == (0,) and one.solves == 1
+
+
+def test_warm_plans_by_id_are_used(planner):
+    ((followers, leader),) = cases(3, 1, 19)
+    first = exhaustive_order(planner, followers, leader)
+    warm = {followers[j].id: plan for j, plan in first.plans.items()}
+    again = exhaustive_order(planner, followers, leader, warm=warm)
+    assert again.total_cost <= first.total_cost * (1 + REL_TOL)
+
+
+def test_bad_inputs_raise(planner):
+    ((followers, leader),) = cases(2, 1, 23)
+    with pytest.raises(ValueError, match="x0"):
+        FollowerSpec(9, np.array([0.0, np.nan, 1.0, 0.0]), np.zeros(2))
+    with pytest.raises(ValueError, match="goal"):
+        FollowerSpec(9, np.zeros(4), np.zeros(3))
+    with pytest.raises(ValueError, match="duplicate ids"):
+        exhaustive_order(planner, [followers[0], followers[0]], leader)
+    with pytest.raises(ValueError, match="leader"):
+        exhaustive_order(planner, followers, LeaderPrediction(np.zeros((N, 2)), np.zeros(N)))
+    with pytest.raises(ValueError, match="leader"):
+        LeaderPrediction(np.zeros((N + 1, 2)), -np.ones(N + 1))
+    with pytest.raises(ValueError, match="node_cap"):
+        branch_and_bound_order(planner, followers, leader, node_cap=-1)
+    with pytest.raises(ValueError, match="bound"):
+        branch_and_bound_order(planner, followers, leader, bound="tight")
+    with pytest.raises(ValueError, match="exhaustive_max"):
+        choose_order(planner, followers, leader, exhaustive_max=-2)
+
+
+def test_more_players_than_slots_keeps_the_nearest(planner):
+    small = FollowerPlanner(DarrmsConfig(), PlannerConfig(max_obstacles=2))
+    ((followers, leader),) = cases(4, 1, 29)
+    result = branch_and_bound_order(small, followers, leader)
+    assert sorted(result.order) == [0, 1, 2, 3]
+    assert all(np.isfinite(p.cost) for p in result.plans.values())
+
+
+def test_order_costs_cover_all_permutations(planner):
+    ((followers, leader),) = cases(3, 1, 31)
+    ex = exhaustive_order(planner, followers, leader)
+    assert set(ex.order_costs) == set(itertools.permutations(range(3)))
+    assert ex.total_cost == min(ex.order_costs.values())
