@@ -28,6 +28,7 @@ import importlib
 import json
 import logging
 import math
+import signal
 import time
 import traceback
 from collections.abc import Callable, Iterable, Sequence
@@ -536,8 +537,14 @@ def _prepare_out_dir(
     return existing
 
 
+def _ignore_sigint() -> None:
+    # Ctrl-C reaches the whole process group; only the main process should act on it, so that
+    # the episodes already running finish and are saved before the run stops.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _run_local(pending: list[EpisodeTask], workers: int, sink: Callable[[dict[str, Any]], None]) -> None:
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(pending)))
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(pending)), initializer=_ignore_sigint)
     futures: dict[Future, EpisodeTask] = {pool.submit(execute_task, t): t for t in pending}
     consumed: set[Future] = set()
     try:

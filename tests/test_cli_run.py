@@ -100,6 +100,14 @@ def test_render_writes_a_gif_and_a_trajectory_figure(tmp_path, capsys):
     assert final["scenario"] == "symmetric" and final["frames"] >= 10
 
 
+def test_render_mp4_when_ffmpeg_is_installed(tmp_path):
+    pytest.importorskip("imageio_ffmpeg")
+    mp4 = tmp_path / "run.mp4"
+    argv = ["render", "--policy", "goal_seeking", "--out", str(mp4), "--every", "20"]
+    assert cli.main(argv + ["--scenario-family", "random", "--scenario-index", "3"]) == 0
+    assert mp4.stat().st_size > 1000 and (tmp_path / "run.png").exists()
+
+
 def test_render_mp4_without_ffmpeg_suggests_gif(tmp_path, capsys, monkeypatch):
     from benchmarks import video
 
