@@ -16,11 +16,12 @@ The NLP, in stage order (so that fatrop can detect the OCP structure)::
          (||p_k - o_jk||^2 - r_jk^2) / (2 r_jk) + s_kj >= 0,   r_jk = d_safe + kappa * sigma_jk
          a_min <= a <= a_max,  |omega| <= omega_max,  0 <= v <= v_max,  s >= 0
 
-for the active slots j (inactive slots' rows are multiplied by 0). Dividing the
-squared-distance row by ``2 r`` leaves its feasible set alone but gives it unit
-slope at the boundary, so the slack is in metres; with the raw squared row the
-multipliers near ``slack_weight`` made the Lagrangian so indefinite that IPOPT
-stalled for 100 iterations on colliding initial guesses.
+for every active obstacle j (inactive ones are dropped; there is one compiled
+solver per obstacle count). Dividing the squared-distance row by ``2 r`` leaves
+its feasible set alone but gives it unit slope at the boundary, so the slack is
+in metres; with the raw squared row the multipliers near ``slack_weight`` made
+the Lagrangian so indefinite that IPOPT stalled for 100 iterations on
+colliding initial guesses.
 
 ``huber`` is the pseudo-Huber distance ``sqrt(|e|^2 + delta^2) - delta``: it is
 smooth at the goal and grows linearly far from it, so a goal 300 m away does
@@ -30,9 +31,23 @@ constraint multipliers); a plan that needed slack reports it through
 ``max_slack`` and a negative ``min_margin_m``.
 
 The dynamics come from :func:`darrms_env.dynamics.rk4`, the same code the
-simulator runs; only the step length and the weights are NLP parameters, so
+simulator runs; the step length, bounds and weights are NLP parameters, so
 one compiled solver per ``(n_knots, number of obstacles, backend, max_iter,
 tol, jit)`` serves every follower, config and episode.
+
+Initial guesses matter more than the backend: every solve starts from the
+cheapest (by the true penalised cost) of eleven goal-seeking rollouts aimed
+off to either side of the goal, at two speeds or braking, and of the warm
+plans given. A single goal-seeking guess through an obstacle left 10-20 % of
+random crossing solves in slack-paying local minima or at the iteration cap.
+
+Backends (benchmarks/planner_latency.py): fatrop is the default, the fastest
+(about 1-2 ms for a warm solve) and, with IPOPT, the most robust (no fallback
+in 430 search-tree solves, where sqpmethod fell back 8 times). fatrop's
+``structure_detection="auto"`` needs the decision vector in stage order, each
+stage's gap row ``x_{k+1} - F(x_k, u_k)`` (that sign; the other one only
+fails at solve time) before its path rows, and an ``equality`` flag per row;
+slacks ride along as stage controls. It ignores dual warm starts.
 """
 
 from __future__ import annotations
@@ -778,6 +793,9 @@ class FollowerPlanner:
         iters = int(solver_stats.get("iter_count", 0))
         self.stats.solver_iterations += iters
         status = str(solver_stats.get("return_status", ""))
+        unified = str(solver_stats.get("unified_return_status", ""))
+        if unified and not status.isalpha():  # fatrop reports an integer flag
+            status = f"{status} ({unified})"
         if not solver_stats.get("success", False) or not np.all(np.isfinite(w_opt)):
             return None, f"solver failed: {status}", iters
         plan = self._plan_from(sh, w_opt, float(out["f"]), obs_pos, r2, iters, status)

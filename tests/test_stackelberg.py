@@ -164,6 +164,8 @@ def test_all_backends_agree_and_stay_silent(capfd):
         assert plan.success, (backend, plan.status)
         assert plan.min_clearance_m >= p.cfg.d_safe_m - 1e-3
         costs[backend] = plan.cost
+        failed = fresh(backend=backend, max_iter=1).solve(x0, goal, head_on(start_x=30.0))
+        assert failed.fallback and failed.status.startswith("solver failed")
     out, err = capfd.readouterr()
     assert out == "" and err == ""
     ref = costs["ipopt"]
@@ -201,6 +203,17 @@ def test_solver_exception_gives_counted_fallback(monkeypatch):
     plan = p.solve(np.array([0.0, 0.0, 10.0, 0.0]), np.array([150.0, 0.0]), head_on())
     assert plan.fallback and "injected" in plan.status
     assert p.stats.fallbacks == 1
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    x0=st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=4, max_size=4).filter(
+        lambda v: not all(math.isfinite(c) for c in v)
+    )
+)
+def test_any_non_finite_x0_raises_naming_it(planner, x0):
+    with pytest.raises(ValueError, match="'x0'.*not finite"):
+        planner.solve(np.array(x0), np.array([10.0, 0.0]))
 
 
 @pytest.mark.parametrize(
