@@ -11,7 +11,9 @@ follower ``j``'s plan against ``prefix``; it is solved once and memoised, so a
 prefix shared by many orders costs one solve and ``solves`` counts honestly.
 Each node is warm-started from ``j``'s plan at the parent prefix (the same
 problem minus the last obstacle), from ``j``'s blind plan and from the
-caller's warm plan, whichever the planner finds cheapest. Those candidates
+caller's warm plan (``FollowerSpec.warm``, else ``warm[j]`` keyed by index
+into ``followers`` like ``OrderResult.plans``, so a shifted previous result
+can be passed straight back), whichever the planner finds cheapest. Those candidates
 depend on the node only, so exhaustive search and branch and bound solve
 every shared node identically and can be compared exactly.
 
@@ -155,7 +157,7 @@ class _GameTree:
         self.planner = planner
         self.followers = list(followers)
         self.leader = leader
-        self.warm = {i: f.warm if f.warm is not None else (warm or {}).get(f.id) for i, f in enumerate(followers)}
+        self.warm = _warm_by_index(followers, warm)
         self.memo: dict[tuple[tuple[int, ...], int], Plan] = {}
         self.floor: dict[int, float] = {}
         self._solves_at_start = planner.stats.solves
@@ -395,6 +397,19 @@ def _check_inputs(planner: FollowerPlanner, followers: Sequence[FollowerSpec], l
             )
         if planner.cfg.max_obstacles < 1:
             raise ValueError("ordering parameter 'leader' needs an obstacle slot; allowed: max_obstacles >= 1")
+
+
+def _warm_by_index(followers: Sequence[FollowerSpec], warm: Mapping[int, Plan] | None) -> dict[int, Plan | None]:
+    """Each follower's caller warm plan: its spec's, else ``warm[index]`` (the keys of ``OrderResult.plans``)."""
+    warm = warm or {}
+    for key, plan in warm.items():
+        if isinstance(key, bool) or not isinstance(key, int) or not 0 <= key < len(followers):
+            raise ValueError(
+                f"ordering parameter 'warm' has key {key!r}; allowed: follower indices 0..{len(followers) - 1}"
+            )
+        if not isinstance(plan, Plan):
+            raise ValueError(f"ordering parameter 'warm' maps {key} to a {type(plan).__name__}; allowed: Plan")
+    return {i: f.warm if f.warm is not None else warm.get(i) for i, f in enumerate(followers)}
 
 
 def _finite_vector(name: str, value: object, size: int) -> np.ndarray:

@@ -135,12 +135,15 @@ def test_without_leader_and_degenerate_sizes(planner):
     assert one.order == (0,) and one.solves == 1
 
 
-def test_warm_plans_by_id_are_used(planner):
+def test_warm_plans_by_index_are_used(planner):
     ((followers, leader),) = cases(3, 1, 19)
     first = exhaustive_order(planner, followers, leader)
-    warm = {followers[j].id: plan for j, plan in first.plans.items()}
-    again = exhaustive_order(planner, followers, leader, warm=warm)
+    iters = planner.stats.solver_iterations
+    again = exhaustive_order(planner, followers, leader, warm=first.plans)  # keyed by index, as returned
     assert again.total_cost <= first.total_cost * (1 + REL_TOL)
+    assert planner.stats.solver_iterations > iters
+    with pytest.raises(ValueError, match="warm"):
+        exhaustive_order(planner, followers, leader, warm={7: first.plans[0]})
 
 
 def test_bad_inputs_raise(planner):
