@@ -75,7 +75,7 @@ def _key_value(text: str) -> tuple[str, object]:
 
 
 def _add_world_options(p: argparse.ArgumentParser, default_family: str | None) -> None:
-    from darrms_env.config import SCENARIOS
+    from darrms_env import SCENARIOS
 
     family_default = f" (default {default_family})" if default_family else " (default circle_crossing)"
     p.add_argument("--scenario-family", choices=SCENARIOS, default=default_family, help="scenario" + family_default)

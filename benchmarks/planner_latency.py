@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from darrms_env.config import DarrmsConfig
+from darrms_env import DarrmsConfig
 from policies.ordering import (
     FollowerSpec,
     LeaderPrediction,

@@ -9,8 +9,8 @@ Public API (``policies`` and user code use only these names)::
 """
 
 from darrms_env.actions import ACTION_DIM, from_physical, to_physical
-from darrms_env.config import DarrmsConfig, make_config, parameter_table
-from darrms_env.control import goal_seeking_controls
+from darrms_env.config import NONCOOP_BEHAVIORS, SCENARIOS, DarrmsConfig, make_config, parameter_table
+from darrms_env.control import casadi_law, goal_seeking_control, goal_seeking_controls
 from darrms_env.dynamics import (
     CONTROL_DIM,
     STATE_DIM,
@@ -38,6 +38,8 @@ __version__ = "0.1.0"
 
 __all__ = [
     "ACTION_DIM",
+    "NONCOOP_BEHAVIORS",
+    "SCENARIOS",
     "CONTROL_DIM",
     "EGO_DIM",
     "INFO_KEYS",
@@ -52,6 +54,8 @@ __all__ = [
     "decode",
     "env",
     "from_physical",
+    "casadi_law",
+    "goal_seeking_control",
     "goal_seeking_controls",
     "make_config",
     "observation_table",

@@ -1,32 +1,81 @@
-"""The cheap goal-seeking controller: the scripted non-cooperative agents use it,
-and so does gamma_opt, the strategy of agents that interact with nobody."""
+"""The cheap goal-seeking law, gamma_opt, written once for numpy and CasADi.
+
+The scripted non-cooperative agents drive by it, agents that interact with
+nobody follow it, and the planner rolls it out (symbolically) for its seeds.
+"""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+from typing import Any
+
 import numpy as np
 
-from darrms_env.dynamics import THETA, ControlBounds, V, X, Y, wrap_angle
+from darrms_env import dynamics
+from darrms_env.dynamics import ControlBounds
 
-HEADING_GAIN = 2.0  # 1/s: turn rate per radian of heading error (saturates at omega_max)
+LAW_NUMPY = SimpleNamespace(
+    cos=np.cos,
+    sin=np.sin,
+    fmin=np.minimum,
+    fmax=np.maximum,
+    atan2=np.arctan2,
+    sqrt=np.sqrt,
+    fabs=np.abs,
+    if_else=np.where,
+)
+"""The math the goal-seeking law needs, for numpy; :func:`casadi_law` is its twin."""
+
+
+def casadi_law() -> SimpleNamespace:
+    import casadi as ca
+
+    return SimpleNamespace(
+        **vars(dynamics.casadi_math()),
+        atan2=ca.atan2,
+        sqrt=ca.sqrt,
+        fabs=ca.fabs,
+        if_else=lambda c, a, b: ca.if_else(c, a, b),
+    )
+
+
+def goal_seeking_control(
+    state: Any,
+    goal_xy: Any,
+    bounds: Any,
+    m: Any = LAW_NUMPY,
+    heading_offset: Any = 0.0,
+    speed_frac: Any = 1.0,
+    heading_gain: float = 2.0,
+    speed_gain: float = 1.0,
+) -> tuple[Any, Any]:
+    """``(a, omega)`` that turns toward the goal and drives at ``speed_frac * v_max`` (gamma_opt).
+
+    Written against a math namespace so numpy (the policy) and CasADi (the
+    planner's seed candidates) run the same law. Speed drops in sharp turns
+    so the agent does not orbit a goal it cannot turn onto. ``heading_offset``
+    biases the aim to one side, which gives the planner seeds that pass an
+    obstacle left or right.
+    """
+    x, y, v, th = state[0], state[1], state[2], state[3]
+    dx, dy = goal_xy[0] - x, goal_xy[1] - y
+    e = m.atan2(dy, dx) + heading_offset - th
+    err = m.atan2(m.sin(e), m.cos(e))
+    omega = m.fmin(m.fmax(heading_gain * err, -bounds.omega_max), bounds.omega_max)
+    dist = m.sqrt(dx * dx + dy * dy)
+    v_cruise = speed_frac * bounds.v_max
+    # A turning radius v/omega_max that fits inside the goal distance.
+    v_turn = m.fmax(bounds.omega_max * dist / 2.0, 1.0)
+    v_target = m.if_else(m.fabs(err) < 0.5, v_cruise, m.fmin(v_cruise, v_turn))
+    a = m.fmin(m.fmax(speed_gain * (v_target - v), bounds.a_min), bounds.a_max)
+    return a, omega
 
 
 def goal_seeking_controls(
-    states: np.ndarray,
-    goals: np.ndarray,
-    cruise_speed: np.ndarray | float,
-    bounds: ControlBounds,
-    dt_s: float,
+    states: np.ndarray, goals: np.ndarray, cruise_speed: np.ndarray | float, bounds: ControlBounds
 ) -> np.ndarray:
-    """``(n, 2)`` controls ``(a, omega)`` that turn toward the goal and hold cruise speed.
-
-    Speed drops with the heading error so a badly aimed agent turns tightly
-    instead of orbiting its goal.
-    """
-    dx = goals[:, 0] - states[:, X]
-    dy = goals[:, 1] - states[:, Y]
-    err = wrap_angle(np.arctan2(dy, dx) - states[:, THETA])
-    # np.minimum/np.maximum rather than np.clip: several times cheaper on tiny arrays.
-    omega = np.minimum(np.maximum(HEADING_GAIN * err, -bounds.omega_max), bounds.omega_max)
-    v_target = np.asarray(cruise_speed) * np.maximum(np.cos(err), 0.2)
-    accel = np.minimum(np.maximum((v_target - states[:, V]) / dt_s, bounds.a_min), bounds.a_max)
-    return np.column_stack([accel, omega])
+    """``(n, 2)`` controls ``(a, omega)`` for ``(n, 4)`` states: the law, vectorised over agents."""
+    a, omega = goal_seeking_control(
+        states.T, goals.T, bounds, speed_frac=np.asarray(cruise_speed, dtype=float) / bounds.v_max
+    )
+    return np.column_stack([a, omega])

@@ -35,7 +35,7 @@ class NoncoopDriver:
                 self._speed_offset = self._rng.normal(0.0, cfg.erratic_speed_std, cfg.n_noncoop)
                 self._turn_offset = self._rng.normal(0.0, cfg.erratic_turn_std, cfg.n_noncoop)
             cruise = np.clip(cruise + self._speed_offset, 0.0, cfg.v_max)
-        u = goal_seeking_controls(states, goals, cruise, self._bounds, cfg.dt)
+        u = goal_seeking_controls(states, goals, cruise, self._bounds)
         if cfg.noncoop_behavior == "erratic":
             u[:, 1] += self._turn_offset
         return u

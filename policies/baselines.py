@@ -33,7 +33,7 @@ class GoalSeekingPolicy:
         if not agents:
             return {}
         states, goals = own_states(agents, infos)
-        u = goal_seeking_controls(states, goals, cfg.v_max, self._bounds, cfg.dt)
+        u = goal_seeking_controls(states, goals, cfg.v_max, self._bounds)
         actions = from_physical(u[:, 0], u[:, 1], np.full(len(agents), cfg.r_min), cfg)
         self.accounting.agent_steps += len(agents)
         self.accounting.perception_bytes += sum(infos[a]["perception_bytes"] for a in agents)

@@ -310,7 +310,7 @@ class DarrmsPolicy:
             k = int((self._step - start) * cfg.dt / plan.knot_dt_s + 1e-9)
             if k < plan.n_knots and not plan.fallback:
                 return plan.controls[k]
-        return goal_seeking_controls(pose[None], goal[None], cfg.v_max, self._bounds, cfg.dt)[0]
+        return goal_seeking_controls(pose[None], goal[None], cfg.v_max, self._bounds)[0]
 
     def _unsafe(self, agent: str, pose: np.ndarray, u: np.ndarray, seen: list[_Neighbour]) -> bool:
         """Would the agent come within the collision distance (plus margin) of anyone it perceives?

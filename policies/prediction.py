@@ -21,7 +21,7 @@ Kalman filter (whose large initial velocity covariance makes its second update
 a finite-difference velocity estimate) and switch to the polar state after
 ``warmup_updates`` measurements; until then they predict with that filter.
 
-:func:`sigma_unseen` gives the uncertainty to use when nothing is attended.
+:func:`policies.radius.sigma_unseen` gives the risk to use when nothing is attended.
 
 Defaults were tuned on a 10 m/s agent with 0.5 m noise at 10 Hz (see
 ``tests/test_prediction.py`` for measured errors): "imm" is as accurate as
@@ -632,23 +632,3 @@ def make_predictor(kind: str, meas_std_m: float = 0.5, **kw: float) -> Predictor
     if kind not in _KINDS:
         raise ValueError(f"kind = {kind!r} is invalid; allowed: one of {list(PREDICTOR_KINDS)}")
     return _KINDS[kind](meas_std_m=meas_std_m, **kw)
-
-
-def sigma_unseen(
-    radius_m: float | np.ndarray, v_self: float, v_max: float, horizon_s: float, d_safe_m: float
-) -> float | np.ndarray:
-    """Risk of what lies unseen beyond ``radius_m`` (DESIGN §4.3), metres.
-
-    A worst-case agent just outside the radius, closing at ``v_max + v_self``
-    for ``horizon_s``, gets ``(v_max + v_self) * horizon_s + d_safe_m -
-    radius_m`` inside the safety distance; never negative, non-increasing in
-    the radius and zero once the radius covers that reach. Vectorised over
-    ``radius_m``.
-    """
-    for name, value in (("v_self", v_self), ("v_max", v_max), ("horizon_s", horizon_s), ("d_safe_m", d_safe_m)):
-        _check_nonnegative(name, value)
-    r = np.asarray(radius_m, dtype=float)
-    if not (np.all(np.isfinite(r)) and np.all(r >= 0)):
-        raise _bad("radius_m", radius_m, "non-negative finite radii, metres")
-    out = np.maximum(0.0, (v_max + v_self) * horizon_s + d_safe_m - r)
-    return float(out) if out.ndim == 0 else out

@@ -62,8 +62,17 @@ from typing import Any
 
 import numpy as np
 
-from darrms_env.config import DarrmsConfig
-from darrms_env.dynamics import CONTROL_DIM, STATE_DIM, ControlBounds, casadi_math, rk4, saturate
+from darrms_env import (
+    CONTROL_DIM,
+    STATE_DIM,
+    ControlBounds,
+    DarrmsConfig,
+    casadi_law,
+    casadi_math,
+    goal_seeking_control,
+    rk4,
+    saturate,
+)
 
 BACKENDS = ("ipopt", "fatrop", "sqpmethod")
 
@@ -245,59 +254,6 @@ class PlannerStats:
 # --------------------------------------------------------------------------
 # the cheap strategy gamma_opt, also the blind initial guess
 # --------------------------------------------------------------------------
-LAW_NUMPY = SimpleNamespace(
-    cos=np.cos,
-    sin=np.sin,
-    fmin=np.minimum,
-    fmax=np.maximum,
-    atan2=np.arctan2,
-    sqrt=np.sqrt,
-    fabs=np.abs,
-    if_else=np.where,
-)
-"""The math the goal-seeking law needs, for numpy; :func:`_law_casadi` is its twin."""
-
-
-def _law_casadi() -> SimpleNamespace:
-    import casadi as ca
-
-    return SimpleNamespace(
-        **vars(casadi_math()), atan2=ca.atan2, sqrt=ca.sqrt, fabs=ca.fabs, if_else=lambda c, a, b: ca.if_else(c, a, b)
-    )
-
-
-def goal_seeking_control(
-    state: Any,
-    goal_xy: Any,
-    bounds: Any,
-    m: Any = LAW_NUMPY,
-    heading_offset: Any = 0.0,
-    speed_frac: Any = 1.0,
-    heading_gain: float = 2.0,
-    speed_gain: float = 1.0,
-) -> tuple[Any, Any]:
-    """``(a, omega)`` that turns toward the goal and drives at ``speed_frac * v_max`` (gamma_opt).
-
-    Written against a math namespace so numpy (the policy) and CasADi (the
-    planner's seed candidates) run the same law. Speed drops in sharp turns
-    so the agent does not orbit a goal it cannot turn onto. ``heading_offset``
-    biases the aim to one side, which gives the planner seeds that pass an
-    obstacle left or right.
-    """
-    x, y, v, th = state[0], state[1], state[2], state[3]
-    dx, dy = goal_xy[0] - x, goal_xy[1] - y
-    e = m.atan2(dy, dx) + heading_offset - th
-    err = m.atan2(m.sin(e), m.cos(e))
-    omega = m.fmin(m.fmax(heading_gain * err, -bounds.omega_max), bounds.omega_max)
-    dist = m.sqrt(dx * dx + dy * dy)
-    v_cruise = speed_frac * bounds.v_max
-    # A turning radius v/omega_max that fits inside the goal distance.
-    v_turn = m.fmax(bounds.omega_max * dist / 2.0, 1.0)
-    v_target = m.if_else(m.fabs(err) < 0.5, v_cruise, m.fmin(v_cruise, v_turn))
-    a = m.fmin(m.fmax(speed_gain * (v_target - v), bounds.a_min), bounds.a_max)
-    return a, omega
-
-
 def rollout(x0: np.ndarray, controls: np.ndarray, bounds: ControlBounds, dt_s: float) -> np.ndarray:
     """Roll controls out through the shared model; saturated, heading NOT wrapped.
 
@@ -563,7 +519,7 @@ class _Compiled:
         """
         import casadi as ca
 
-        lay, m, law = self.layout, casadi_math(), _law_casadi()
+        lay, m, law = self.layout, casadi_math(), casadi_law()
         variants = [(o, f) for f in SEED_SPEED_FRACS for o in SEED_HEADING_OFFSETS] + [(0.0, 0.0)]
         cols, costs = [], []
         for offset, frac in variants:

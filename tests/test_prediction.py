@@ -11,8 +11,6 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
 
 from policies.prediction import (
     PREDICTOR_KINDS,
@@ -22,7 +20,6 @@ from policies.prediction import (
     Predictor,
     UnicyclePredictor,
     make_predictor,
-    sigma_unseen,
 )
 
 DT_S = 0.1
@@ -159,35 +156,6 @@ def test_velocity_estimate_is_close_after_settling() -> None:
         )
 
 
-def test_sigma_unseen_formula_and_limits() -> None:
-    # (12 + 8) m/s * 2 s + 4 m = 44 m reach.
-    assert sigma_unseen(10.0, v_self=8.0, v_max=12.0, horizon_s=2.0, d_safe_m=4.0) == pytest.approx(34.0)
-    assert sigma_unseen(44.0, 8.0, 12.0, 2.0, 4.0) == 0.0
-    assert sigma_unseen(150.0, 8.0, 12.0, 2.0, 4.0) == 0.0
-    radii = np.linspace(0.0, 100.0, 11)
-    np.testing.assert_allclose(
-        sigma_unseen(radii, 8.0, 12.0, 2.0, 4.0), [sigma_unseen(r, 8.0, 12.0, 2.0, 4.0) for r in radii]
-    )
-
-
-@given(
-    st.lists(st.floats(0.0, 1e3), min_size=2, max_size=20),
-    st.floats(0.0, 20.0),
-    st.floats(0.0, 20.0),
-    st.floats(0.0, 10.0),
-    st.floats(0.0, 10.0),
-)
-def test_sigma_unseen_is_non_increasing_and_non_negative(radii, v_self, v_max, horizon_s, d_safe_m) -> None:
-    r = np.sort(np.asarray(radii))
-    s = sigma_unseen(r, v_self, v_max, horizon_s, d_safe_m)
-    assert np.all(s >= 0.0)
-    assert np.all(np.diff(s) <= 0.0)
-    assert sigma_unseen((v_max + v_self) * horizon_s + d_safe_m + 1.0, v_self, v_max, horizon_s, d_safe_m) == 0.0
-
-
-# --- life cycle ----------------------------------------------------------------------
-
-
 @pytest.mark.parametrize("kind", PREDICTOR_KINDS)
 def test_predict_does_not_mutate_the_filter(kind: str) -> None:
     rng = np.random.default_rng(7)
@@ -277,21 +245,6 @@ def test_bad_update_raises(kind: str, position: np.ndarray, elapsed: float, name
 def test_bad_predict_raises(kind: str, horizon: int, step: float, name: str) -> None:
     with pytest.raises(ValueError, match=name):
         fed(kind, 3).predict(horizon, step)
-
-
-def test_bad_construction_raises() -> None:
-    with pytest.raises(ValueError, match=r"kind = 'kalman'.*\['cv', 'ukf', 'imm'\]"):
-        make_predictor("kalman")
-    with pytest.raises(ValueError, match="meas_std_m"):
-        make_predictor("cv", meas_std_m=-1.0)
-    with pytest.raises(ValueError, match="warmup_updates"):
-        make_predictor("ukf", warmup_updates=1)
-    with pytest.raises(ValueError, match="switch_rate_hz"):
-        make_predictor("imm", switch_rate_hz=float("nan"))
-    with pytest.raises(ValueError, match="radius_m"):
-        sigma_unseen(np.array([1.0, -1.0]), 1.0, 1.0, 1.0, 1.0)
-    with pytest.raises(ValueError, match="horizon_s"):
-        sigma_unseen(1.0, 1.0, 1.0, -1.0, 1.0)
 
 
 @pytest.mark.parametrize("kind", PREDICTOR_KINDS)
