@@ -49,8 +49,10 @@ class DarrmsParams:
     radius_mode: str = "adaptive"  # 'fixed': baseline_radius; 'sensor': r_obs
     fixed_radius_m: float | None = None  # for 'fixed'; None means the config's baseline_radius
     predictor: str = "cv"
+    # 20 knots of 0.2 s: a 4 s horizon whose knots fall on env steps (dt = 0.1 s).
     planner: PlannerConfig = field(default_factory=lambda: PlannerConfig(knot_dt_s=0.2))
-    radius: RadiusWeights = field(default_factory=RadiusWeights)
+    # While interacting an agent attends as far as it plans: the planner's horizon.
+    radius: RadiusWeights = field(default_factory=lambda: RadiusWeights(horizon_star_s=4.0))
     exhaustive_max: int = 3
     node_cap: int = 64
     safety_horizon_s: float = 2.0
