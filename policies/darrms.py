@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from darrms_env import ControlBounds, DarrmsConfig, decode, from_physical, goal_seeking_controls
+from darrms_env import ControlBounds, DarrmsConfig, decode, from_physical, goal_seeking_controls, step
 from policies.base import Actions, ComputeAccounting, Infos, Observations, coop_agents
 from policies.ordering import FollowerSpec, LeaderPrediction, OrderCache, choose_order
 from policies.prediction import Predictor, make_predictor
@@ -140,8 +140,9 @@ class DarrmsPolicy:
         self._replan_now = False
         for a in agents:
             u = self._control(a, pose[a], goal[a])
-            if self._unsafe(a, pose[a], u, seen[a]):
-                u = self._evade(pose[a], seen[a])
+            evasive = self._safety_check(a, pose[a], u, seen[a])
+            if evasive is not None:
+                u = evasive
                 self.accounting.safety_overrides += 1
                 self._replan_now = True
             actions[a] = from_physical(u[0], u[1], self._radius[a], cfg)
@@ -314,35 +315,38 @@ class DarrmsPolicy:
                 return plan.controls[k]
         return goal_seeking_controls(pose[None], goal[None], cfg.v_max, self._bounds)[0]
 
-    def _unsafe(self, agent: str, pose: np.ndarray, u: np.ndarray, seen: list[_Neighbour]) -> bool:
-        """Would the agent come within the collision distance (plus margin) of anyone it perceives?
+    def _safety_check(self, agent: str, pose: np.ndarray, u: np.ndarray, seen: list[_Neighbour]) -> np.ndarray | None:
+        """``None`` if the agent's path keeps clear of everyone it perceives; else the best evasive control.
 
         Its own path and attended teammates' come from their plans (messages),
-        others' from constant velocity, over the safety horizon.
+        others' from constant velocity, over the safety horizon. When the
+        path comes within the collision distance plus a margin, the constant
+        control among {brake, hold, accelerate} x {left, straight, right} that
+        keeps the largest clearance takes over; braking alone would leave the
+        agent in the way of a non-cooperative agent that drives at it.
         """
         if not seen or self.params.safety_horizon_s == 0:
-            return False
+            return None
         cfg = self._require_reset()
         steps = max(1, int(round(self.params.safety_horizon_s / cfg.dt)))
         t = np.arange(1, steps + 1) * cfg.dt
-        mine = self._path(agent, pose, u, t)
+        others = np.stack([self._expected_path(n, t) for n in seen])  # (m, steps, 2)
         limit = cfg.collision_distance + self.params.safety_margin_m
-        for n in seen:
-            mate = self._names.get(n.id)
-            theirs = self._planned(mate, t) if mate is not None else None
-            if theirs is None:
-                theirs = n.pos + t[:, None] * n.vel
-            if np.min(np.linalg.norm(mine - theirs, axis=1)) < limit:
-                return True
-        return False
+        mine = self._planned(agent, t)
+        if mine is None:
+            mine = _constant_control_paths(pose, u[None], self._bounds, cfg.dt, steps)[0]
+        if _clearance(mine, others) >= limit:
+            return None
+        candidates = np.array(
+            [[a, w] for a in (cfg.a_min, 0.0, cfg.a_max) for w in (-cfg.omega_max, 0.0, cfg.omega_max)]
+        )
+        clear = [_clearance(p, others) for p in _constant_control_paths(pose, candidates, self._bounds, cfg.dt, steps)]
+        return candidates[int(np.argmax(clear))]
 
-    def _path(self, agent: str, pose: np.ndarray, u: np.ndarray, t: np.ndarray) -> np.ndarray:
-        planned = self._planned(agent, t)
-        if planned is not None:
-            return planned
-        heading = np.array([math.cos(pose[3]), math.sin(pose[3])])
-        speeds = np.clip(pose[2] + u[0] * t, 0.0, self._bounds.v_max)
-        return pose[:2] + (np.cumsum(speeds) * (t[1] - t[0] if len(t) > 1 else t[0]))[:, None] * heading
+    def _expected_path(self, n: _Neighbour, t: np.ndarray) -> np.ndarray:
+        mate = self._names.get(n.id)
+        planned = self._planned(mate, t) if mate is not None else None
+        return planned if planned is not None else n.pos + t[:, None] * n.vel
 
     def _planned(self, agent: str | None, t: np.ndarray) -> np.ndarray | None:
         """An agent's planned positions ``t`` seconds from now, or ``None`` without a live plan."""
@@ -358,18 +362,27 @@ class DarrmsPolicy:
         pos = plan.positions()
         return np.column_stack([np.interp(when, knots, pos[:, 0]), np.interp(when, knots, pos[:, 1])])
 
-    def _evade(self, pose: np.ndarray, seen: list[_Neighbour]) -> np.ndarray:
-        """Brake hard and turn away from the nearest perceived agent."""
-        cfg = self._require_reset()
-        nearest = min(seen, key=lambda n: float(np.linalg.norm(n.pos - pose[:2])))
-        d = nearest.pos - pose[:2]
-        cross = math.cos(pose[3]) * d[1] - math.sin(pose[3]) * d[0]
-        return np.array([cfg.a_min, -math.copysign(cfg.omega_max, cross)])
-
     def _require_reset(self) -> DarrmsConfig:
         if self._cfg is None:
             raise RuntimeError(f"{type(self).__name__}.act() called before reset(env_config)")
         return self._cfg
+
+
+def _constant_control_paths(
+    pose: np.ndarray, controls: np.ndarray, bounds: ControlBounds, dt_s: float, steps: int
+) -> np.ndarray:
+    """``(c, steps, 2)`` positions holding each of ``c`` controls, through the shared dynamics."""
+    states = np.repeat(pose[None], len(controls), axis=0)
+    out = np.empty((len(controls), steps, 2))
+    for k in range(steps):
+        states = step(states, controls, bounds, dt_s)
+        out[:, k] = states[:, :2]
+    return out
+
+
+def _clearance(path: np.ndarray, others: np.ndarray) -> float:
+    """Smallest distance between ``path`` ``(steps, 2)`` and any of ``others`` ``(m, steps, 2)``."""
+    return float(np.min(np.linalg.norm(others - path[None], axis=-1)))
 
 
 def _unwrapped(pose: np.ndarray, entry: tuple[Plan, int] | None) -> np.ndarray:

@@ -117,15 +117,16 @@ def test_failed_solves_fall_back_safely_and_are_counted(monkeypatch):
     assert policy.accounting.fallbacks <= policy.accounting.solves
 
 
-def test_safety_check_overrides_and_counts():
-    """An agent with no way to plan around a close head-on threat brakes and turns away."""
-    env = darrms_env.parallel_env(n_coop=1, n_noncoop=1)
-    layout = {"starts": [[0, 0, 12, 0], [14, 0, 10, np.pi]], "goals": [[300, 0], [-300, 0]]}
+def test_safety_check_overrides_counts_and_evades():
+    """A threat too close for the plan's margins: the best evasive manoeuvre takes over and is counted."""
+    env = darrms_env.parallel_env(n_coop=1, n_noncoop=1, pos_noise_std=0.0, vel_noise_std=0.0)
+    layout = {"starts": [[0, 0, 12, 0], [20, 0, 10, np.pi]], "goals": [[300, 0], [-300, 0]]}
     policy = DarrmsPolicy()
-    trace = _episode(policy, env, layout, steps=5)
+    trace = _episode(policy, env, layout, steps=40)
     assert policy.accounting.safety_overrides >= 1
-    accel = darrms_env.to_physical(trace[0]["coop_0"][None], env.config)[0, 0]
-    assert accel < 0
+    omega = darrms_env.to_physical(trace[0]["coop_0"][None], env.config)[0, 1]
+    assert abs(omega) == pytest.approx(env.config.omega_max, rel=1e-5)  # it swerves
+    assert env.collisions == 0
 
 
 def test_same_seed_same_decisions_and_counts():
