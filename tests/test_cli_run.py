@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import design_schema
 import numpy as np
 import pytest
 
@@ -18,23 +19,6 @@ from benchmarks import records as rec_io
 from benchmarks.plots import PLOT_FILES
 from benchmarks.runner import TIMING_FIELDS, EpisodeTask, run_episode, strip_timing
 from policies.baselines import GoalSeekingPolicy
-
-DESIGN_SUMMARY_KEYS = {"n_scenarios", "config", "policies", "paired"}
-DESIGN_POLICY_KEYS = {
-    "episodes",
-    "collisions",
-    "success_rate",
-    "time_to_goal_s",
-    "makespan_s",
-    "attention_radius_m",
-    "interaction_fraction",
-    "data_kBps",
-    "solves",
-    "fallbacks",
-    "safety_overrides",
-    "planner_cpu_ms_per_s",
-}
-DESIGN_PAIRED_METRICS = {"time_to_goal_s", "data_kBps", "planner_cpu_ms_per_s"}
 
 
 class WideGoalSeeking(GoalSeekingPolicy):
@@ -73,13 +57,13 @@ def test_run_end_to_end(tmp_path, capsys):
     for name in ("summary.md", "summary.csv", "summary.json", "run.json", *PLOT_FILES):
         assert (out / name).stat().st_size > 0, name
     summary = json.loads((out / "summary.json").read_text())
-    assert set(summary) == DESIGN_SUMMARY_KEYS
+    assert set(summary) == design_schema.SUMMARY_KEYS
     assert summary["n_scenarios"] == 4 and summary["config"]["max_steps"] == 600
     assert list(summary["policies"]) == ["goal_seeking", WIDE]
     for s in summary["policies"].values():
-        assert set(s) >= DESIGN_POLICY_KEYS and s["episodes"] == 4
+        assert set(s) >= design_schema.POLICY_KEYS and s["episodes"] == 4
     paired = summary["paired"][WIDE]
-    assert paired["baseline"] == "goal_seeking" and set(paired) >= DESIGN_PAIRED_METRICS
+    assert paired["baseline"] == "goal_seeking" and set(paired) >= design_schema.PAIRED_METRICS
     assert paired["data_kBps"]["n_pairs"] == 4 and paired["data_kBps"]["ratio"] > 1  # wider sees more
     assert summary["policies"][WIDE]["attention_radius_m"] == pytest.approx(150.0)
     # The table on stdout, then one JSON line for scripts.

@@ -6,6 +6,7 @@ import csv
 import json
 import math
 
+import design_schema
 import numpy as np
 import pytest
 from scipy import stats
@@ -20,22 +21,6 @@ from benchmarks.summary import (
     summarize,
     write_summary,
 )
-
-# DESIGN §6: what summary.json must hold.
-DESIGN_POLICY_KEYS = {
-    "episodes",
-    "collisions",
-    "success_rate",
-    "time_to_goal_s",
-    "makespan_s",
-    "attention_radius_m",
-    "interaction_fraction",
-    "data_kBps",
-    "solves",
-    "fallbacks",
-    "safety_overrides",
-    "planner_cpu_ms_per_s",
-}
 
 
 def _record(policy, i, ttg, data, cpu, collisions=0, radius=50.0, solves=10, fallbacks=0, overrides=0):
@@ -102,7 +87,7 @@ def test_policy_aggregates(synthetic):
     s = summarize(base + other, ["fixed", "darrms"])
     assert s["n_scenarios"] == 9
     d = s["policies"]["darrms"]
-    assert set(d) == set(POLICY_KEYS) and set(d) >= DESIGN_POLICY_KEYS
+    assert set(d) == set(POLICY_KEYS) and set(d) >= design_schema.POLICY_KEYS
     assert d["episodes"] == 9 and d["collisions"] == 1 and d["collision_episodes"] == 1
     assert d["success_rate"] == pytest.approx(8 / 9)
     arrived = [t for r in other for t in r["time_to_goal_s"] if t is not None]
