@@ -13,6 +13,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 DENSE_MAX_AGENTS = 64
+_NO_PAIRS = np.empty((0, 2), dtype=np.int64)
+_NO_PAIRS.flags.writeable = False
 
 
 class Proximity(NamedTuple):
@@ -36,15 +38,18 @@ def _closest_approach(r0: np.ndarray, r1: np.ndarray) -> np.ndarray:
 def check(old_xy: np.ndarray, new_xy: np.ndarray, collision_distance: float, max_step_m: float) -> Proximity:
     """Swept separations of ``m`` agents moving from ``old_xy`` to ``new_xy``."""
     m = len(new_xy)
-    min_sep = np.full(m, np.inf)
     if m < 2:
-        return Proximity(min_sep, np.zeros(m, dtype=bool), np.empty((0, 2), dtype=np.int64))
+        return Proximity(np.full(m, np.inf), np.zeros(m, dtype=bool), _NO_PAIRS)
     if m <= DENSE_MAX_AGENTS:
         d = _closest_approach(old_xy[None, :, :] - old_xy[:, None, :], new_xy[None, :, :] - new_xy[:, None, :])
         d[np.arange(m), np.arange(m)] = np.inf
         min_sep = d.min(axis=1)
-        i, j = np.nonzero(d < collision_distance)
-        pairs = np.column_stack([i, j])[i < j]
+        hit = d < collision_distance
+        if hit.any():  # rare: only then build the pair list
+            i, j = np.nonzero(np.triu(hit, 1))
+            pairs = np.column_stack([i, j])
+        else:
+            pairs = _NO_PAIRS
     else:
         tree = cKDTree(new_xy)
         nearest, _ = tree.query(new_xy, k=2)
@@ -57,7 +62,7 @@ def check(old_xy: np.ndarray, new_xy: np.ndarray, collision_distance: float, max
             np.minimum.at(min_sep, cand[:, 1], d)
             pairs = cand[d < collision_distance]
         else:
-            pairs = np.empty((0, 2), dtype=np.int64)
+            pairs = _NO_PAIRS
     collided = np.zeros(m, dtype=bool)
     collided[pairs.ravel()] = True
     return Proximity(min_sep, collided, pairs)
