@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from dataclasses import dataclass, field
 from typing import Any
 
 SCENARIOS = ("circle_crossing", "random", "symmetric")
 NONCOOP_BEHAVIORS = ("straight", "erratic", "external")
 COLLISION_MODES = ("terminate", "count")
-INTEGRATORS = ("rk4",)
 
 
 def _param(
@@ -90,7 +90,6 @@ class DarrmsConfig:
     collision_mode: str = _param(
         "terminate", "-", "'terminate': both agents leave; 'count': only counted", choices=COLLISION_MODES
     )
-    integrator: str = _param("rk4", "-", "integration scheme of the unicycle", choices=INTEGRATORS)
     # --- reward --------------------------------------------------------------
     w_progress: float = _param(0.1, "1/m", "reward per metre of progress toward the goal", 0.0, 1e6)
     goal_bonus: float = _param(10.0, "-", "reward on reaching the goal", 0.0, 1e6)
@@ -169,10 +168,8 @@ def _check_field(f: dataclasses.Field, value: Any) -> None:
             _fail(f.name, value, f"one of {list(choices)}")
         return
     is_int = f.type in ("int", "int | None")
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral if is_int else numbers.Real):
         _fail(f.name, value, "an integer" if is_int else "a real number")
-    if is_int and not float(value).is_integer():
-        _fail(f.name, value, "an integer")
     if not math.isfinite(value):
         _fail(f.name, value, "a finite number")
     low, high = meta.get("low"), meta.get("high")

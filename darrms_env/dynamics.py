@@ -42,19 +42,8 @@ def rhs(state: Any, control: Any, m: Any = NUMPY_MATH) -> Any:
     return m.vstack([v * m.cos(th), v * m.sin(th), control[0], control[1]])
 
 
-def _vector(x: Any, m: Any) -> Any:
-    # Transitional: callers that still pass tuples of components get tuples back.
-    return m.vstack(list(x)) if isinstance(x, tuple) else x
-
-
-def _like(out: Any, template: Any) -> Any:
-    return tuple(out[i] for i in range(len(template))) if isinstance(template, tuple) else out
-
-
 def rk4(state: Any, control: Any, dt_s: float, m: Any = NUMPY_MATH) -> Any:
     """One classical Runge-Kutta step with the control held constant."""
-    if isinstance(state, tuple):
-        return _like(rk4(_vector(state, m), _vector(control, m), dt_s, m), state)
     k1 = rhs(state, control, m)
     k2 = rhs(state + (dt_s / 2) * k1, control, m)
     k3 = rhs(state + (dt_s / 2) * k2, control, m)
@@ -64,8 +53,6 @@ def rk4(state: Any, control: Any, dt_s: float, m: Any = NUMPY_MATH) -> Any:
 
 def saturate(state: Any, control: Any, bounds: ControlBounds, dt_s: float, m: Any = NUMPY_MATH) -> Any:
     """Clip controls to their bounds and to what keeps ``v`` in ``[0, v_max]`` this step."""
-    if isinstance(control, tuple):
-        return _like(saturate(_vector(state, m), _vector(control, m), bounds, dt_s, m), control)
     v = state[V]
     a = m.fmin(m.fmax(control[0], bounds.a_min), bounds.a_max)
     a = m.fmin(m.fmax(a, -v / dt_s), (bounds.v_max - v) / dt_s)
@@ -88,8 +75,12 @@ class ControlBounds:
 
 
 def wrap_angle(theta: Any) -> Any:
-    """Wrap to ``(-pi, pi]``."""
-    return np.pi - np.mod(np.pi - theta, 2 * np.pi)
+    """Wrap to ``(-pi, pi]``; angles already inside are returned bit-for-bit."""
+    theta = np.asarray(theta)
+    wrapped = np.pi - np.mod(np.pi - theta, 2 * np.pi)
+    # Rounding can land a hair below -pi for inputs a hair above pi.
+    wrapped = np.where(wrapped <= -np.pi, wrapped + 2 * np.pi, wrapped)
+    return np.where((theta > -np.pi) & (theta <= np.pi), theta, wrapped)
 
 
 def step(states: np.ndarray, controls: np.ndarray, bounds: ControlBounds, dt_s: float) -> np.ndarray:

@@ -15,9 +15,10 @@ from darrms_env.config import DarrmsConfig, make_config
 from darrms_env.dynamics import THETA, ControlBounds, V, X, Y
 from darrms_env.dynamics import step as dynamics_step
 from darrms_env.noncoop import NoncoopDriver
+from darrms_env.rendering import RENDER_MODES
 
-RENDER_MODES = ("human", "rgb_array")
 STATE_FIELDS = ("x", "y", "v", "cos_heading", "sin_heading", "goal_x", "goal_y", "attention_radius", "alive", "noncoop")
+"""Per-agent columns of :meth:`DarrmsParallelEnv.state`, every world agent in turn."""
 INFO_KEYS = (
     "agent_id",
     "is_noncoop",
@@ -92,6 +93,7 @@ class DarrmsParallelEnv(ParallelEnv):
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode={render_mode!r} is not supported; allowed: None, {list(RENDER_MODES)}")
         self.render_mode = render_mode
+        self.metadata = {**type(self).metadata, "render_fps": cfg.render_fps}
         self.coop_agents = [f"coop_{i}" for i in range(cfg.n_coop)]
         self.noncoop_agents = [f"noncoop_{i}" for i in range(cfg.n_noncoop)]
         self.world_agents = self.coop_agents + self.noncoop_agents
@@ -108,14 +110,23 @@ class DarrmsParallelEnv(ParallelEnv):
         self._bounds = ControlBounds.from_config(cfg)
         self.observation_spaces = {a: ob.observation_space(cfg) for a in self.possible_agents}
         self.action_spaces = {a: act.action_space() for a in self.possible_agents}
-        n = cfg.n_agents
         bound = ob.GOAL_BOUND_M
-        per_agent_lo = [-bound, -bound, 0.0, -1.0, -1.0, -bound, -bound, 0.0, 0.0, 0.0]
-        per_agent_hi = [bound, bound, cfg.v_max, 1.0, 1.0, bound, bound, cfg.r_max, 1.0, 1.0]
-        self.state_space = spaces.Box(
-            np.array(per_agent_lo * n, dtype=np.float32), np.array(per_agent_hi * n, dtype=np.float32)
-        )
+        limits = {
+            "x": (-bound, bound),
+            "y": (-bound, bound),
+            "v": (0.0, cfg.v_max),
+            "cos_heading": (-1.0, 1.0),
+            "sin_heading": (-1.0, 1.0),
+            "goal_x": (-bound, bound),
+            "goal_y": (-bound, bound),
+            "attention_radius": (0.0, cfg.r_max),
+            "alive": (0.0, 1.0),
+            "noncoop": (0.0, 1.0),
+        }
+        low, high = np.array([limits[f] for f in STATE_FIELDS], dtype=np.float32).T
+        self.state_space = spaces.Box(np.tile(low, cfg.n_agents), np.tile(high, cfg.n_agents))
         self.agents: list[str] = []
+        self._agent_set: set[str] = set()
         self._rngs: list[np.random.Generator] | None = None
         self._renderer: Any = None
         self._perception: ob.Perception | None = None
@@ -153,6 +164,7 @@ class DarrmsParallelEnv(ParallelEnv):
         self._driver = NoncoopDriver(cfg, noncoop_rng)
         self._step_count = 0
         self.collisions = 0
+        self._contacts: set[tuple[int, int]] = set()
         # Ring buffer of positions for rendering trails; not kept when nothing renders.
         self._trails = None
         if self.render_mode is not None:
@@ -172,6 +184,8 @@ class DarrmsParallelEnv(ParallelEnv):
         self, actions: dict[str, Any]
     ) -> tuple[dict[str, np.ndarray], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict[str, Any]]]:
         cfg = self.config
+        if self._rngs is None:
+            raise RuntimeError("step() called before reset(); call env.reset(seed=...) first")
         if not self.agents:
             if actions:
                 self._raise_for_agents(actions)
@@ -185,7 +199,9 @@ class DarrmsParallelEnv(ParallelEnv):
         controls[idx] = phys[:, :2]
         scripted = self._scripted[self._alive[self._scripted]]
         if len(scripted):
-            controls[scripted] = self._driver.controls(self._states[scripted], self._goals[scripted], self._step_count)
+            controls[scripted] = self._driver.controls(
+                scripted - cfg.n_coop, self._states[scripted], self._goals[scripted], self._step_count
+            )
         everyone = len(alive) == cfg.n_agents  # the common case: skip gathers and scatters
         before = self._states if everyone else self._states[alive]
         after = dynamics_step(before, controls if everyone else controls[alive], self._bounds, cfg.dt)
@@ -198,7 +214,10 @@ class DarrmsParallelEnv(ParallelEnv):
             self._trails[self._step_count % len(self._trails)] = self._states[:, :2]
 
         prox = proximity.check(before[:, :2], after[:, :2], cfg.collision_distance, cfg.v_max * cfg.dt)
-        self.collisions += len(prox.pairs)
+        # Count each contact once, when it starts (in 'count' mode a contact can last steps).
+        contacts = {(int(alive[i]), int(alive[j])) for i, j in prox.pairs}
+        self.collisions += len(contacts - self._contacts)
+        self._contacts = contacts
         goals = self._goals if everyone else self._goals[alive]
         goal_dist = np.hypot(goals[:, 0] - after[:, X], goals[:, 1] - after[:, Y])
         reached = goal_dist <= cfg.goal_tolerance
@@ -249,7 +268,8 @@ class DarrmsParallelEnv(ParallelEnv):
         if actions.keys() != self._agent_set:
             self._raise_for_agents(actions)
         try:
-            u = np.array([actions[a] for a in self.agents], dtype=np.float64)
+            raw = np.array([actions[a] for a in self.agents])
+            u = raw.astype(np.float64) if raw.dtype.kind in "biuf" else None
         except (TypeError, ValueError):
             u = None
         if u is None or u.shape != (len(self.agents), act.ACTION_DIM) or not np.isfinite(u).all():
@@ -267,10 +287,10 @@ class DarrmsParallelEnv(ParallelEnv):
 
     def _raise_for_values(self, actions: dict[str, Any]) -> None:
         for a in self.agents:
-            try:
-                x = np.asarray(actions[a], dtype=np.float64)
-            except (TypeError, ValueError) as e:
-                raise ValueError(f"actions[{a!r}] = {actions[a]!r} is not numeric") from e
+            x = np.asarray(actions[a])
+            if x.dtype.kind not in "biuf":
+                raise ValueError(f"actions[{a!r}] = {actions[a]!r} is not real-valued (dtype {x.dtype})")
+            x = x.astype(np.float64)
             if x.shape != (act.ACTION_DIM,):
                 raise ValueError(f"actions[{a!r}] has shape {x.shape}; allowed: ({act.ACTION_DIM},)")
             if not np.isfinite(x).all():

@@ -25,8 +25,8 @@ class NoncoopDriver:
         self._speed_offset = np.zeros(cfg.n_noncoop)
         self._turn_offset = np.zeros(cfg.n_noncoop)
 
-    def controls(self, states: np.ndarray, goals: np.ndarray, step: int) -> np.ndarray:
-        """``(n_noncoop, 2)`` controls for every non-cooperative agent (the env applies the living ones')."""
+    def controls(self, which: np.ndarray, states: np.ndarray, goals: np.ndarray, step: int) -> np.ndarray:
+        """Controls ``(len(which), 2)`` for the non-cooperative agents ``which`` (0-based among them)."""
         cfg = self._cfg
         cruise = np.full(len(states), cfg.noncoop_speed)
         if cfg.noncoop_behavior == "erratic":
@@ -34,8 +34,8 @@ class NoncoopDriver:
                 # Drawn for every agent, alive or not, so the stream does not depend on who is left.
                 self._speed_offset = self._rng.normal(0.0, cfg.erratic_speed_std, cfg.n_noncoop)
                 self._turn_offset = self._rng.normal(0.0, cfg.erratic_turn_std, cfg.n_noncoop)
-            cruise = np.clip(cruise + self._speed_offset, 0.0, cfg.v_max)
+            cruise = np.clip(cruise + self._speed_offset[which], 0.0, cfg.v_max)
         u = goal_seeking_controls(states, goals, cruise, self._bounds)
         if cfg.noncoop_behavior == "erratic":
-            u[:, 1] += self._turn_offset
+            u[:, 1] += self._turn_offset[which]
         return u

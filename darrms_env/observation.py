@@ -21,9 +21,9 @@ from scipy.spatial import cKDTree
 
 from darrms_env.config import DarrmsConfig
 from darrms_env.dynamics import THETA, V
+from darrms_env.proximity import KDTREE_MIN_AGENTS
 
 GOAL_BOUND_M = 1.0e4  # goal offsets are clipped here so the Box stays finite
-KDTREE_MIN_AGENTS = 64  # below this a dense distance matrix is faster than a tree
 
 
 class Field(NamedTuple):

@@ -12,7 +12,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
-DENSE_MAX_AGENTS = 64
+KDTREE_MIN_AGENTS = 64  # below this a dense distance matrix is faster than a tree
+
 _NO_PAIRS = np.empty((0, 2), dtype=np.int64)
 _NO_PAIRS.flags.writeable = False
 
@@ -40,7 +41,7 @@ def check(old_xy: np.ndarray, new_xy: np.ndarray, collision_distance: float, max
     m = len(new_xy)
     if m < 2:
         return Proximity(np.full(m, np.inf), np.zeros(m, dtype=bool), _NO_PAIRS)
-    if m <= DENSE_MAX_AGENTS:
+    if m < KDTREE_MIN_AGENTS:
         d = _closest_approach(old_xy[None, :, :] - old_xy[:, None, :], new_xy[None, :, :] - new_xy[:, None, :])
         d[np.arange(m), np.arange(m)] = np.inf
         min_sep = d.min(axis=1)
@@ -53,16 +54,19 @@ def check(old_xy: np.ndarray, new_xy: np.ndarray, collision_distance: float, max
     else:
         tree = cKDTree(new_xy)
         nearest, _ = tree.query(new_xy, k=2)
-        min_sep = nearest[:, 1].copy()
-        # Any pair that could have come within the collision distance during the step.
-        cand = tree.query_pairs(collision_distance + 2 * max_step_m, output_type="ndarray")
-        if len(cand):
-            d = _closest_approach(old_xy[cand[:, 1]] - old_xy[cand[:, 0]], new_xy[cand[:, 1]] - new_xy[cand[:, 0]])
-            np.minimum.at(min_sep, cand[:, 0], d)
-            np.minimum.at(min_sep, cand[:, 1], d)
-            pairs = cand[d < collision_distance]
-        else:
-            pairs = _NO_PAIRS
+        # Exact yet sparse: no agent farther (at the end) than the nearest one plus both
+        # agents' whole step can have come closer during the step than the nearest did.
+        reach = np.maximum(nearest[:, 1], collision_distance) + 2 * max_step_m
+        lists = tree.query_ball_point(new_xy, reach)
+        i = np.repeat(np.arange(m), [len(n) for n in lists])
+        j = np.concatenate(lists).astype(np.int64)
+        other = i != j
+        i, j = i[other], j[other]
+        d = _closest_approach(old_xy[j] - old_xy[i], new_xy[j] - new_xy[i])
+        min_sep = np.full(m, np.inf)
+        np.minimum.at(min_sep, i, d)
+        hit = (d < collision_distance) & (i < j)
+        pairs = np.column_stack([i[hit], j[hit]]) if hit.any() else _NO_PAIRS
     collided = np.zeros(m, dtype=bool)
     collided[pairs.ravel()] = True
     return Proximity(min_sep, collided, pairs)

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from darrms_env.config import DarrmsConfig
+from darrms_env.dynamics import wrap_angle
 
 # Densest packing of equal discs in the plane; beyond it no sampler can succeed.
 _DISC_PACKING_DENSITY = math.pi / (2 * math.sqrt(3))
@@ -185,4 +186,5 @@ def from_options(cfg: DarrmsConfig, options: dict[str, Any]) -> tuple[np.ndarray
         return _facing(starts, goals, cfg.start_speed), goals
     if ((starts[:, 2] < 0) | (starts[:, 2] > cfg.v_max)).any():
         raise ValueError(f"options['starts'] speeds must lie in [0, v_max={cfg.v_max}] m/s")
+    starts[:, 3] = wrap_angle(starts[:, 3])
     return starts, goals

@@ -76,7 +76,7 @@ def test_infos_have_fixed_numeric_keys_at_reset_and_step():
         ({"coop_0": [np.inf, 0, 0]}, "NaN or inf"),
         ({"coop_0": [0, 0]}, r"shape \(2,\)"),
         ({"coop_0": np.zeros((1, 3))}, r"shape \(1, 3\)"),
-        ({"coop_0": "fast"}, "not numeric"),
+        ({"coop_0": "fast"}, "not real-valued"),
         ({"coop_9": ZERO}, "'coop_9' is unknown"),
         ({"noncoop_0": ZERO}, "'noncoop_0' is unknown"),
     ],
