@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -21,9 +22,22 @@ def _parse_counts(text: str) -> tuple[int, ...]:
 
 
 def _positive_float(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive number")
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive finite number") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive finite number")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seed {text!r}: expected an integer >= 0") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"--seed {value}: expected an integer >= 0")
     return value
 
 
@@ -44,7 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--agents", type=_parse_counts, default=(4, 16, 64, 256), help="agent counts (default 4,16,64,256)")
     tp.add_argument("--rounds", type=_positive_int, default=5, help="interleaved measurement rounds (median taken)")
     tp.add_argument("--seconds", type=_positive_float, default=0.5, help="seconds per env per round")
-    tp.add_argument("--seed", type=int, default=0)
+    tp.add_argument("--seed", type=_seed, default=0)
     tp.add_argument("--planner", action="store_true", help="also measure planner latency (solves, order of play)")
     docs = sub.add_parser("docs", help="print the generated README tables, or rewrite them in a file")
     docs.add_argument("--write", metavar="FILE", help="rewrite the generated blocks of FILE (e.g. README.md)")
@@ -111,7 +125,7 @@ def _add_run_parser(sub: argparse._SubParsersAction) -> None:
         "--policies", default="fixed,darrms", help="comma-separated policies, baseline first (default fixed,darrms)"
     )
     _add_world_options(run, None)
-    run.add_argument("--seed", type=int, default=0, help="base seed; scenario i gets derive_seed(seed, i)")
+    run.add_argument("--seed", type=_seed, default=0, help="base seed; scenario i gets derive_seed(seed, i)")
     run.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, help="parallel episodes")
     run.add_argument("--backend", choices=("local", "ray"), default="local", help="process pool or Ray")
     run.add_argument("--address", help="Ray cluster address, passed to ray.init (only with --backend ray)")
@@ -128,7 +142,7 @@ def _add_render_parser(sub: argparse._SubParsersAction) -> None:
         description="Play one scenario with one policy; write the video (OUT) and a trajectory PNG.",
     )
     render.add_argument("--policy", required=True, help="policy name (see darrms-bench run --policies)")
-    render.add_argument("--seed", type=int, default=0, help="episode seed, as in a record's 'seed' field")
+    render.add_argument("--seed", type=_seed, default=0, help="episode seed, as in a record's 'seed' field")
     render.add_argument(
         "--scenario-index",
         type=_non_negative_int,

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from darrms_env import DarrmsConfig
+from policies.darrms import DarrmsParams
 from policies.ordering import (
     FollowerSpec,
     LeaderPrediction,
@@ -29,11 +30,15 @@ from policies.ordering import (
     choose_order,
     exhaustive_order,
 )
-from policies.stackelberg import BACKENDS, FollowerPlanner, ObstacleSet, PlannerConfig, shift_plan
+from policies.stackelberg import BACKENDS, FollowerPlanner, ObstacleSet, shift_plan
 
 BARS_MS = {"single_solve_median": 5.0, "decision_3_followers_median": 60.0}
-REPLAN_KNOTS = 4
-"""One replanning period (10 env steps = 1 s) in 0.25 s knots."""
+POLICY = DarrmsParams()
+PLANNER = POLICY.planner
+"""The planner exactly as the DARRMS policy runs it (20 knots of 0.2 s)."""
+KNOT_DT_S = PLANNER.knot_dt_s
+REPLAN_KNOTS = round(POLICY.replan_period * DarrmsConfig().dt / KNOT_DT_S)
+"""One replanning period (10 env steps = 1 s) in knots."""
 
 
 # --------------------------------------------------------------------------
@@ -42,8 +47,8 @@ REPLAN_KNOTS = 4
 def crossing_case(
     rng: np.random.Generator,
     n_followers: int,
-    n_knots: int = 20,
-    knot_dt_s: float = 0.25,
+    n_knots: int = PLANNER.n_knots,
+    knot_dt_s: float = KNOT_DT_S,
     with_leader: bool = True,
     radius_m: float = 25.0,
 ) -> tuple[list[FollowerSpec], LeaderPrediction | None]:
@@ -82,7 +87,7 @@ def advance(obstacles: ObstacleSet, steps: int) -> ObstacleSet:
 
 
 def single_cases(
-    rng: np.random.Generator, count: int, n_obstacles: int, n_knots: int = 20, knot_dt_s: float = 0.25
+    rng: np.random.Generator, count: int, n_obstacles: int, n_knots: int = PLANNER.n_knots, knot_dt_s: float = KNOT_DT_S
 ) -> list[tuple[np.ndarray, np.ndarray, ObstacleSet]]:
     """``count`` (x0, goal, obstacles) problems: follower 0 of a crossing, leader + other followers' paths."""
     cases = []
@@ -111,7 +116,7 @@ def _summary(times_s: list[float]) -> dict[str, float]:
 def measure_single_solves(backend: str, n_obstacles: int, repeats: int, seed: int, jit: bool = False) -> dict[str, Any]:
     """Warm (replanning) and cold solve latency of one follower for one backend."""
     env = DarrmsConfig()
-    planner = FollowerPlanner(env, PlannerConfig(backend=backend, jit=jit))
+    planner = FollowerPlanner(env, PLANNER.replace(backend=backend, jit=jit))
     planner.warm_up()
     rng = np.random.default_rng(seed)
     cases = single_cases(rng, repeats + 1, n_obstacles)
@@ -149,7 +154,7 @@ def measure_single_solves(backend: str, n_obstacles: int, repeats: int, seed: in
 def measure_decisions(n_followers: int, repeats: int, seed: int, jit: bool = False) -> dict[str, Any]:
     """One order-of-play decision: exhaustive against branch and bound, same cases."""
     env = DarrmsConfig()
-    planner = FollowerPlanner(env, PlannerConfig(jit=jit))
+    planner = FollowerPlanner(env, PLANNER.replace(jit=jit))
     planner.warm_up()
     rng = np.random.default_rng(seed)
     cases = [crossing_case(rng, n_followers) for _ in range(repeats + 1)]
@@ -198,7 +203,7 @@ def run_planner_latency(
         raise ValueError(f"benchmark parameter 'repeats' = {repeats!r} is not allowed; allowed: integer >= 1")
     single = [measure_single_solves(b, m, repeats, seed, jit) for b in backends for m in obstacle_counts]
     decisions = [measure_decisions(n, repeats, seed, jit) for n in follower_counts]
-    default = PlannerConfig()
+    default = PLANNER
     result: dict[str, Any] = {
         "repeats": repeats,
         "seed": seed,

@@ -204,7 +204,7 @@ TABLE_ROWS = (
 PAIRED_LABELS = {
     "time_to_goal_s": "time to destination (s)",
     "data_kBps": "resource consumption rate (kB/s)",
-    "planner_cpu_ms_per_s": "planner CPU (ms/s)",
+    "planner_cpu_ms_per_s": "planner CPU (ms/s, means: noisy)",
 }
 
 

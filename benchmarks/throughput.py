@@ -25,8 +25,9 @@ MPE2_AGENTS = 4
 def darrms_factory(n_agents: int) -> Callable[[], Any]:
     """A world of ``n_agents - 1`` cooperative agents and one non-cooperative one.
 
-    The arena grows with N to keep density constant; collisions are only
-    counted so the population, and so the cost, stays fixed during a round.
+    The arena grows with N to keep density constant. Collisions are only
+    counted, and :func:`_reset` puts every goal out of reach, so all N
+    agents stay alive for a whole round and the cost measured is N agents'.
     """
     half = 150.0 * math.sqrt(n_agents / 4)
     kwargs = {
@@ -41,6 +42,22 @@ def darrms_factory(n_agents: int) -> Callable[[], Any]:
     return lambda: darrms_env.parallel_env(**kwargs)
 
 
+FAR_M = 5.0e3
+"""Goals this far along each agent's heading: unreachable within a measuring round."""
+
+
+def _reset(env: Any, seed: int) -> None:
+    """Reset mpe2 plainly; darrms_env with its scenario's starts and goals pushed out of reach."""
+    if not isinstance(env, darrms_env.DarrmsParallelEnv):
+        env.reset(seed=seed)
+        return
+    _, infos = env.reset(seed=seed)
+    world = env.world_state
+    starts = world["states"]
+    heading = np.column_stack([np.cos(starts[:, 3]), np.sin(starts[:, 3])])
+    env.reset(seed=seed, options={"starts": starts, "goals": starts[:, :2] + FAR_M * heading})
+
+
 def mpe2_factory() -> Callable[[], Any] | None:
     try:
         from mpe2 import simple_spread_v3
@@ -50,13 +67,13 @@ def mpe2_factory() -> Callable[[], Any] | None:
 
 
 def _steps_per_second(env: Any, min_seconds: float, rng: np.random.Generator) -> float:
-    """Steps/s of one round: fixed seeded random actions, resets excluded from timing."""
-    env.reset(seed=int(rng.integers(2**31)))
-    pool = {a: [env.action_space(a).sample() for _ in range(16)] for a in env.possible_agents}
+    """Steps/s of one round: seeded random actions drawn before timing, resets outside it."""
+    _reset(env, int(rng.integers(2**31)))
+    pool = {a: _actions(env.action_space(a), rng) for a in env.possible_agents}
     steps, elapsed = 0, 0.0
     while elapsed < min_seconds:
         if not env.agents:
-            env.reset()
+            _reset(env, int(rng.integers(2**31)))
         batch = [{a: pool[a][(steps + k) % 16] for a in env.agents} for k in range(50)]
         t0 = time.perf_counter()
         for actions in batch:
@@ -66,6 +83,12 @@ def _steps_per_second(env: Any, min_seconds: float, rng: np.random.Generator) ->
             steps += 1
         elapsed += time.perf_counter() - t0
     return steps / elapsed
+
+
+def _actions(space: Any, rng: np.random.Generator, count: int = 16) -> np.ndarray:
+    """``count`` seeded uniform draws inside a Box action space (the space's own sampler is unseeded)."""
+    u = rng.uniform(size=(count, *space.shape))
+    return (space.low + u * (space.high - space.low)).astype(space.dtype)
 
 
 def run_throughput(

@@ -24,6 +24,7 @@ change any decision (``tests/test_darrms.py`` checks this).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -31,14 +32,13 @@ from typing import Any
 import numpy as np
 
 from darrms_env import ControlBounds, DarrmsConfig, decode, from_physical, goal_seeking_controls, step
-from policies.base import Actions, ComputeAccounting, Infos, Observations, coop_agents
+from policies.base import Actions, ComputeAccounting, Infos, Observations, coop_agents, own_states
 from policies.ordering import FollowerSpec, LeaderPrediction, OrderCache, choose_order
-from policies.prediction import Predictor, make_predictor
+from policies.prediction import PREDICTOR_KINDS, Prediction, Predictor, make_predictor
 from policies.radius import RadiusWeights, choose_radius
-from policies.stackelberg import FollowerPlanner, Plan, PlannerConfig, shift_plan
+from policies.stackelberg import FollowerPlanner, Plan, PlannerConfig, PlannerStats, shift_plan
 
 RADIUS_MODES = ("adaptive", "fixed", "sensor")
-FLOAT_BYTES = 8
 
 
 @dataclass(frozen=True)
@@ -60,13 +60,28 @@ class DarrmsParams:
 
     def __post_init__(self) -> None:
         if self.radius_mode not in RADIUS_MODES:
-            raise ValueError(f"DarrmsParams 'radius_mode' = {self.radius_mode!r}; allowed: {list(RADIUS_MODES)}")
-        if not isinstance(self.replan_period, int) or self.replan_period < 1:
-            raise ValueError(f"DarrmsParams 'replan_period' = {self.replan_period!r}; allowed: integer >= 1 (steps)")
+            _bad("radius_mode", self.radius_mode, f"one of {list(RADIUS_MODES)}")
+        if self.predictor not in PREDICTOR_KINDS:
+            _bad("predictor", self.predictor, f"one of {list(PREDICTOR_KINDS)}")
+        for name, low in (("replan_period", 1), ("exhaustive_max", 0), ("node_cap", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                _bad(name, value, f"an integer >= {low}")
         for name in ("safety_horizon_s", "safety_margin_m"):
             value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"DarrmsParams {name!r} = {value!r}; allowed: a finite number >= 0")
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not (math.isfinite(value) and value >= 0)
+            ):
+                _bad(name, value, "a finite number >= 0")
+        r = self.fixed_radius_m
+        if r is not None and (isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r) or r <= 0):
+            _bad("fixed_radius_m", r, "None or a finite radius > 0 m (checked against [r_min, r_max] at reset)")
+
+
+def _bad(name: str, value: Any, allowed: str) -> None:
+    raise ValueError(f"DarrmsParams {name!r} = {value!r} is not allowed; allowed: {allowed}")
 
 
 @dataclass
@@ -99,12 +114,16 @@ class DarrmsPolicy:
     # --- episode ----------------------------------------------------------------
     def reset(self, env_config: DarrmsConfig, seed: int | None = None) -> None:
         del seed  # the policy is deterministic given its observations
+        r = self.params.fixed_radius_m
+        if r is not None and not env_config.r_min <= r <= env_config.r_max:
+            _bad("fixed_radius_m", r, f"[r_min, r_max] = [{env_config.r_min}, {env_config.r_max}] m")
         if self._planner is None or self._cfg != env_config:
             self._planner = FollowerPlanner(env_config, self.params.planner)
+            self._planner.warm_up()  # build the solvers here, outside any timed act()
         self._cfg = env_config
         self._bounds = ControlBounds.from_config(env_config)
         self.accounting = ComputeAccounting()
-        self._planner.stats.__init__()  # counts restart with the episode
+        self._planner.stats = PlannerStats()  # counts restart with the episode
         self._step = 0
         self._radius: dict[str, float] = {}
         self._plans: dict[str, tuple[Plan, int]] = {}
@@ -112,7 +131,9 @@ class DarrmsPolicy:
         self._partners: dict[str, frozenset[int]] = {}
         self._interacting: set[str] = set()
         self._names: dict[int, str] = {}
-        self._replan_now = True
+        self._ids: dict[str, int] = {}
+        self._replan_next: set[str] = set()  # agents whose component replans next step
+        self._predictions: dict[tuple[str, int], Prediction] = {}
         self._order_cache = OrderCache()
 
     def act(self, observations: Observations, infos: Infos) -> Actions:
@@ -121,30 +142,35 @@ class DarrmsPolicy:
         if not agents:
             self._step += 1
             return {}
-        pose = {a: np.array([infos[a]["x"], infos[a]["y"], infos[a]["v"], infos[a]["theta"]]) for a in agents}
-        goal = {a: np.array([infos[a]["goal_x"], infos[a]["goal_y"]]) for a in agents}
+        states, goals = own_states(agents, infos)
+        pose, goal = dict(zip(agents, states, strict=True)), dict(zip(agents, goals, strict=True))
+        self._ids = {a: int(infos[a]["agent_id"]) for a in agents}
+        self._names = {i: a for a, i in self._ids.items()}
         seen = {a: self._perceive(observations[a], infos[a], pose[a]) for a in agents}
         for a in agents:
             self._radius.setdefault(a, self._initial_radius())
             self.accounting.perception_bytes += infos[a]["perception_bytes"]
+        self._predictions = {}
         self._update_tracks(agents, seen)
 
         tick = self._step % self.params.replan_period == 0
-        new_partner = any(frozenset(n.id for n in seen[a]) - self._partners.get(a, frozenset()) for a in agents)
-        if tick or new_partner or self._replan_now:
-            self._replan(agents, pose, goal, seen, infos)
+        # Off the period, only components with news replan: someone newly attended, or an override.
+        news = {a for a in agents if frozenset(n.id for n in seen[a]) - self._partners.get(a, frozenset())}
+        triggered = set(agents) if tick else (news | self._replan_next) & set(agents)
+        if triggered:
+            self._replan(agents, pose, goal, seen, triggered)
         if tick:
             self._update_radii(agents, pose, seen)
 
         actions = {}
-        self._replan_now = False
+        self._replan_next = set()
         for a in agents:
             u = self._control(a, pose[a], goal[a])
             evasive = self._safety_check(a, pose[a], u, seen[a])
             if evasive is not None:
                 u = evasive
                 self.accounting.safety_overrides += 1
-                self._replan_now = True
+                self._replan_next.add(a)
             actions[a] = from_physical(u[0], u[1], self._radius[a], cfg)
         self.accounting.agent_steps += len(agents)
         self.accounting.interacting_agent_steps += sum(a in self._interacting for a in agents)
@@ -187,20 +213,34 @@ class DarrmsPolicy:
                 track.last_step = self._step
                 self.accounting.prediction_bytes += track.predictor.state_nbytes + n.pos.nbytes
 
-    def _leader(self, followers: list[str], leader_id: int) -> LeaderPrediction | None:
-        """The freshest follower's prediction of the leader, shared inside the component."""
-        tracks = [self._tracks[(a, leader_id)] for a in followers if (a, leader_id) in self._tracks]
-        tracks = [t for t in tracks if t.last_step == self._step]
-        if not tracks:
+    def _prediction(self, agent: str, target: int) -> Prediction | None:
+        """``agent``'s prediction of ``target`` this step (made once, counted once), if it tracks it now."""
+        key = (agent, target)
+        track = self._tracks.get(key)
+        if track is None or track.last_step != self._step:
             return None
-        track = tracks[0]
-        pcfg = self.params.planner
-        pred = track.predictor.predict(pcfg.n_knots, pcfg.knot_dt_s)
-        self.accounting.prediction_bytes += pred.nbytes
-        start = pred.mean[0] - pred.velocity * pcfg.knot_dt_s  # back to "now" from the first knot
-        positions = np.vstack([start, pred.mean])
-        sigma = np.concatenate([[pred.sigma_per_step[0]], pred.sigma_per_step])
-        return LeaderPrediction(positions, sigma)
+        if key not in self._predictions:
+            pcfg = self.params.planner
+            pred = track.predictor.predict(pcfg.n_knots, pcfg.knot_dt_s)
+            self.accounting.prediction_bytes += pred.nbytes
+            self._predictions[key] = pred
+        return self._predictions[key]
+
+    def _leader(self, members: list[str], leader_id: int) -> tuple[LeaderPrediction, str] | None:
+        """The leader's trajectory as the first member attending it predicts it, and that member.
+
+        Members are cooperatively connected, so the prediction reaches the rest
+        of the component as a message.
+        """
+        for a in members:
+            pred = self._prediction(a, leader_id)
+            if pred is not None:
+                knot = self.params.planner.knot_dt_s
+                start = pred.mean[0] - pred.velocity * knot  # back to "now" from the first knot
+                positions = np.vstack([start, pred.mean])
+                sigma = np.concatenate([[pred.sigma_per_step[0]], pred.sigma_per_step])
+                return LeaderPrediction(positions, sigma), a
+        return None
 
     # --- 4.-6. interaction set, order of play, Stackelberg solves --------------------
     def _replan(
@@ -209,58 +249,68 @@ class DarrmsPolicy:
         pose: dict[str, np.ndarray],
         goal: dict[str, np.ndarray],
         seen: dict[str, list[_Neighbour]],
-        infos: Infos,
+        triggered: set[str],
     ) -> None:
-        ids = {a: int(infos[a]["agent_id"]) for a in agents}
-        self._names = {i: a for a, i in ids.items()}
-        components = _components(agents, ids, seen)
-        self._interacting = set()
-        for members, leaders in components:
-            if not leaders and len(members) < 2:
+        """Replan every component holding a triggered agent; the others keep their plans."""
+        assert self._planner is not None
+        if triggered.issuperset(agents):
+            self._interacting = set()  # a full replan re-derives who interacts
+        keys = set()
+        for members, leader_ids in _components(agents, self._ids, seen):
+            key = (frozenset(self._ids[a] for a in members), tuple(leader_ids))
+            keys.add(key)
+            if not triggered.intersection(members):
+                continue
+            if not leader_ids and len(members) < 2:
+                self._interacting.discard(members[0])
                 self._plans.pop(members[0], None)  # gamma_opt: no solve
                 continue
             self._interacting.update(members)
-            leader = self._leader(members, min(leaders)) if leaders else None
-            self._play(members, ids, pose, goal, leader)
-        for a in agents:
+            leaders = [lead for lead in (self._leader(members, j) for j in leader_ids) if lead is not None]
+            leaders = leaders[: self._planner.cfg.max_obstacles]
+            self._play(members, pose, goal, leaders, key[1])
+        for a in triggered:
             self._partners[a] = frozenset(n.id for n in seen[a])
+        self._order_cache.retain(keys)
 
     def _play(
         self,
         members: list[str],
-        ids: dict[str, int],
         pose: dict[str, np.ndarray],
         goal: dict[str, np.ndarray],
-        leader: LeaderPrediction | None,
+        leaders: list[tuple[LeaderPrediction, str]],
+        context: tuple[int, ...],
     ) -> None:
         planner = self._planner
         assert planner is not None
         specs, warm = [], {}
         for i, a in enumerate(members):
-            specs.append(FollowerSpec(id=ids[a], x0=_unwrapped(pose[a], self._plans.get(a)), goal=goal[a]))
+            specs.append(FollowerSpec(id=self._ids[a], x0=_unwrapped(pose[a], self._plans.get(a)), goal=goal[a]))
             if a in self._plans:
                 plan, start = self._plans[a]
                 warm[i] = shift_plan(plan, self._knots_since(start))
-        before = (planner.stats.solves, planner.stats.solver_iterations, planner.stats.fallbacks)
-        bytes_before = planner.stats.bytes_processed
+        before = dataclasses.replace(planner.stats)
         result = choose_order(
             planner,
             specs,
-            leader,
+            [lead for lead, _ in leaders],
             warm=warm,
             exhaustive_max=self.params.exhaustive_max,
             node_cap=self.params.node_cap,
             cache=self._order_cache,
+            context=context,
         )
-        self.accounting.solves += planner.stats.solves - before[0]
-        self.accounting.solver_iterations += planner.stats.solver_iterations - before[1]
-        self.accounting.fallbacks += planner.stats.fallbacks - before[2]
-        self.accounting.planner_bytes += planner.stats.bytes_processed - bytes_before
-        # Each follower receives the goal and plan of every other member (relayed along attention edges).
-        message = FLOAT_BYTES * (2 + 2 * (planner.n_knots + 1))
-        self.accounting.message_bytes += message * len(members) * (len(members) - 1)
-        if leader is not None:
-            self.accounting.message_bytes += (leader.positions.nbytes + leader.sigma.nbytes) * (len(members) - 1)
+        after = planner.stats
+        self.accounting.solves += after.solves - before.solves
+        self.accounting.solver_iterations += after.solver_iterations - before.solver_iterations
+        self.accounting.fallbacks += after.fallbacks - before.fallbacks
+        self.accounting.planner_bytes += after.bytes_processed - before.bytes_processed
+        # Messages inside the component: every member receives every other member's goal and
+        # plan, and the leaders' predictions from the member that made them.
+        sent = {members[i]: goal[members[i]].nbytes + plan.positions().nbytes for i, plan in result.plans.items()}
+        self.accounting.message_bytes += sum(sent.values()) * (len(members) - 1)
+        for lead, _ in leaders:
+            self.accounting.message_bytes += (lead.positions.nbytes + lead.sigma.nbytes) * (len(members) - 1)
         for i, plan in result.plans.items():
             self._plans[members[i]] = (plan, self._step)
 
@@ -282,14 +332,10 @@ class DarrmsPolicy:
         if self.params.radius_mode != "adaptive":
             return
         cfg = self._require_reset()
-        pcfg = self.params.planner
         for a in agents:
             v_close = max((_closing_speed(pose[a], n) for n in seen[a]), default=0.0)
-            sigmas = [
-                self._tracks[(a, n.id)].predictor.predict(pcfg.n_knots, pcfg.knot_dt_s).sigma
-                for n in seen[a]
-                if n.noncoop and (a, n.id) in self._tracks
-            ]
+            preds = [self._prediction(a, n.id) for n in seen[a] if n.noncoop]
+            sigmas = [p.sigma for p in preds if p is not None]
             result = choose_radius(
                 self.params.radius,
                 v_close=max(v_close, 0.0),
@@ -311,7 +357,7 @@ class DarrmsPolicy:
         if entry is not None:
             plan, start = entry
             k = int((self._step - start) * cfg.dt / plan.knot_dt_s + 1e-9)
-            if k < plan.n_knots and not plan.fallback:
+            if k < plan.n_knots:  # a fallback plan (brake, steer away) is flown like any other
                 return plan.controls[k]
         return goal_seeking_controls(pose[None], goal[None], cfg.v_max, self._bounds)[0]
 
@@ -351,7 +397,7 @@ class DarrmsPolicy:
     def _planned(self, agent: str | None, t: np.ndarray) -> np.ndarray | None:
         """An agent's planned positions ``t`` seconds from now, or ``None`` without a live plan."""
         entry = self._plans.get(agent) if agent is not None else None
-        if entry is None or entry[0].fallback:
+        if entry is None:
             return None
         cfg = self._require_reset()
         plan, start = entry
@@ -405,31 +451,31 @@ def _closing_speed(pose: np.ndarray, n: _Neighbour) -> float:
 def _components(
     agents: list[str], ids: dict[str, int], seen: dict[str, list[_Neighbour]]
 ) -> list[tuple[list[str], list[int]]]:
-    """Connected components of the attention graph: (cooperative members, non-cooperative ids)."""
-    parent: dict[int, int] = {}
+    """Interaction components: (cooperative members, ids of the non-cooperative agents they attend).
 
-    def find(x: int) -> int:
-        parent.setdefault(x, x)
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
+    Members are joined only by cooperative attention edges, along which
+    messages can travel; two agents that merely attend the same
+    non-cooperative agent are separate components, each playing against it.
+    """
+    parent = {a: a for a in agents}
+    by_id = {ids[a]: a for a in agents}
 
-    noncoop: set[int] = set()
+    def find(a: str) -> str:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
     for a in agents:
-        find(ids[a])
         for n in seen[a]:
-            parent[find(n.id)] = find(ids[a])
-            if n.noncoop:
-                noncoop.add(n.id)
-    groups: dict[int, tuple[list[str], list[int]]] = {}
+            if not n.noncoop and n.id in by_id:
+                parent[find(by_id[n.id])] = find(a)
+    groups: dict[str, tuple[list[str], set[int]]] = {}
     for a in agents:
-        groups.setdefault(find(ids[a]), ([], []))[0].append(a)
-    for j in sorted(noncoop):
-        root = find(j)
-        if root in groups:
-            groups[root][1].append(j)
-    return list(groups.values())
+        members, leaders = groups.setdefault(find(a), ([], set()))
+        members.append(a)
+        leaders.update(n.id for n in seen[a] if n.noncoop)
+    return [(members, sorted(leaders)) for members, leaders in groups.values()]
 
 
 class FixedRadiusPolicy(DarrmsPolicy):
@@ -451,6 +497,4 @@ class FullAttentionPolicy(DarrmsPolicy):
 
 
 def _with_mode(params: DarrmsParams | None, mode: str) -> DarrmsParams:
-    import dataclasses
-
     return dataclasses.replace(params or DarrmsParams(), radius_mode=mode)

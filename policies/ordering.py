@@ -112,25 +112,31 @@ class OrderResult:
 
 @dataclass
 class OrderCache:
-    """Keeps the previous order while the interaction set (the follower ids) is unchanged."""
+    """Keeps an order while its interaction set, and the leaders it plays against, are unchanged.
 
-    orders: dict[frozenset[int], tuple[int, ...]] = field(default_factory=dict)
+    Keys are the follower ids plus a caller's ``context`` (the leaders' ids);
+    :meth:`retain` drops every set that has dissolved, so a set that forms
+    again is searched afresh.
+    """
+
+    orders: dict[tuple[frozenset[int], object], tuple[int, ...]] = field(default_factory=dict)
     hits: int = 0
 
-    def get(self, followers: Sequence[FollowerSpec]) -> tuple[int, ...] | None:
+    def get(self, followers: Sequence[FollowerSpec], context: object = None) -> tuple[int, ...] | None:
         """The cached order as indices into ``followers``, or ``None``."""
         ids = _ids(followers)
-        order_ids = self.orders.get(frozenset(ids))
+        order_ids = self.orders.get((frozenset(ids), context))
         if order_ids is None:
             return None
         where = {fid: i for i, fid in enumerate(ids)}
         return tuple(where[fid] for fid in order_ids)
 
-    def put(self, followers: Sequence[FollowerSpec], order: tuple[int, ...]) -> None:
-        self.orders[frozenset(_ids(followers))] = tuple(followers[i].id for i in order)
+    def put(self, followers: Sequence[FollowerSpec], order: tuple[int, ...], context: object = None) -> None:
+        self.orders[(frozenset(_ids(followers)), context)] = tuple(followers[i].id for i in order)
 
-    def clear(self) -> None:
-        self.orders.clear()
+    def retain(self, keys: set[tuple[frozenset[int], object]]) -> None:
+        """Forget every entry whose (follower ids, context) is not in ``keys``."""
+        self.orders = {k: v for k, v in self.orders.items() if k in keys}
 
 
 # --------------------------------------------------------------------------
@@ -143,12 +149,12 @@ class _GameTree:
         self,
         planner: FollowerPlanner,
         followers: Sequence[FollowerSpec],
-        leader: LeaderPrediction | None,
+        leader: Leaders,
         warm: Mapping[int, Plan] | None,
         blind_starts: int = BLIND_STARTS,
         search_warm: bool = True,
     ) -> None:
-        _check_inputs(planner, followers, leader)
+        self.leaders = _leaders(planner, followers, leader)
         self.blind_starts = blind_starts
         # In a search, a node starts from j's plans at the parent prefix and at the root
         # (solved on demand, so every search solves a node identically); replaying one
@@ -156,7 +162,6 @@ class _GameTree:
         self.search_warm = search_warm
         self.planner = planner
         self.followers = list(followers)
-        self.leader = leader
         self.warm = _warm_by_index(followers, warm)
         self.memo: dict[tuple[tuple[int, ...], int], Plan] = {}
         self.floor: dict[int, float] = {}
@@ -212,15 +217,14 @@ class _GameTree:
         trajs: list[tuple[np.ndarray, np.ndarray | None]] = [
             (self.plan(prefix[:i], prefix[i]).positions(), None) for i in range(len(prefix))
         ]
-        slots = self.planner.cfg.max_obstacles - (self.leader is not None)
+        slots = self.planner.cfg.max_obstacles - len(self.leaders)
         if len(trajs) > slots:
             # More earlier players than slots: keep those that come closest to j's own blind path.
             ref = self.plan((), j).positions()
             gaps = [float(np.min(np.linalg.norm(p - ref, axis=1))) for p, _ in trajs]
             keep = sorted(np.argsort(gaps, kind="stable")[: max(slots, 0)])
             trajs = [trajs[i] for i in keep]
-        if self.leader is not None:
-            trajs.insert(0, (self.leader.positions, self.leader.sigma))
+        trajs[:0] = [(lead.positions, lead.sigma) for lead in self.leaders]
         return ObstacleSet.from_trajectories(trajs, n)
 
 
@@ -230,12 +234,13 @@ class _GameTree:
 def exhaustive_order(
     planner: FollowerPlanner,
     followers: Sequence[FollowerSpec],
-    leader: LeaderPrediction | None = None,
+    leader: Leaders = None,
     warm: Mapping[int, Plan] | None = None,
 ) -> OrderResult:
     """The best order over all permutations, with shared prefixes solved once.
 
-    A tree of F followers costs ``sum_{d=1..F} F!/(F-d)!`` solves (3: 15, 4: 64).
+    A tree of F followers has ``sum_{d=1..F} F!/(F-d)!`` nodes (3: 15, 4: 64); the F root
+    (blind) nodes take ``BLIND_STARTS`` starts each, so 3 followers cost 18 solves, 4 cost 68.
     Ties keep the lexicographically first order.
     """
     tree = _GameTree(planner, followers, leader, warm)
@@ -253,7 +258,7 @@ def exhaustive_order(
 def branch_and_bound_order(
     planner: FollowerPlanner,
     followers: Sequence[FollowerSpec],
-    leader: LeaderPrediction | None = None,
+    leader: Leaders = None,
     node_cap: int = DEFAULT_NODE_CAP,
     warm: Mapping[int, Plan] | None = None,
     bound: str = "blind",
@@ -341,23 +346,24 @@ class _BranchAndBound:
 def choose_order(
     planner: FollowerPlanner,
     followers: Sequence[FollowerSpec],
-    leader: LeaderPrediction | None = None,
+    leader: Leaders = None,
     warm: Mapping[int, Plan] | None = None,
     exhaustive_max: int = 3,
     node_cap: int = DEFAULT_NODE_CAP,
     cache: OrderCache | None = None,
+    context: object = None,
 ) -> OrderResult:
     """Exhaustive search for up to ``exhaustive_max`` followers, branch and bound beyond.
 
-    With a ``cache``, an interaction set seen before (same follower ids)
-    keeps its order: only that order is re-planned (F solves, method
-    ``"cached"``). Clear the cache to force a new search.
+    With a ``cache``, an interaction set seen before (same follower ids and
+    ``context``) keeps its order: only that order is re-planned (F solves,
+    method ``"cached"``).
     """
     if isinstance(exhaustive_max, bool) or not isinstance(exhaustive_max, int) or exhaustive_max < 0:
         raise ValueError(
             f"ordering parameter 'exhaustive_max' = {exhaustive_max!r} is not allowed; allowed: integer >= 0"
         )
-    cached = cache.get(followers) if cache is not None else None
+    cached = cache.get(followers, context) if cache is not None else None
     if cached is not None:
         tree = _GameTree(planner, followers, leader, warm, blind_starts=1, search_warm=False)
         cache.hits += 1
@@ -367,7 +373,7 @@ def choose_order(
     else:
         result = branch_and_bound_order(planner, followers, leader, node_cap, warm)
     if cache is not None:
-        cache.put(followers, result.order)
+        cache.put(followers, result.order, context)
     return result
 
 
@@ -378,7 +384,12 @@ def _ids(followers: Sequence[FollowerSpec]) -> list[int]:
     return [f.id for f in followers]
 
 
-def _check_inputs(planner: FollowerPlanner, followers: Sequence[FollowerSpec], leader: LeaderPrediction | None) -> None:
+Leaders = LeaderPrediction | Sequence[LeaderPrediction] | None
+"""One leader, several (every non-cooperative agent the followers attend), or none."""
+
+
+def _leaders(planner: FollowerPlanner, followers: Sequence[FollowerSpec], leader: Leaders) -> list[LeaderPrediction]:
+    """Validate the inputs; the leaders as a list, fixed obstacles ahead of every follower."""
     if not isinstance(planner, FollowerPlanner):
         raise ValueError(f"ordering parameter 'planner' is a {type(planner).__name__}; allowed: FollowerPlanner")
     for f in followers:
@@ -387,16 +398,21 @@ def _check_inputs(planner: FollowerPlanner, followers: Sequence[FollowerSpec], l
     ids = _ids(followers)
     if len(set(ids)) != len(ids):
         raise ValueError(f"ordering parameter 'followers' has duplicate ids {ids}; allowed: distinct ids")
-    if leader is not None:
-        if not isinstance(leader, LeaderPrediction):
-            raise ValueError(f"ordering parameter 'leader' is a {type(leader).__name__}; allowed: LeaderPrediction")
-        if leader.positions.shape[0] != planner.n_knots + 1:
+    leaders = [] if leader is None else [leader] if isinstance(leader, LeaderPrediction) else list(leader)
+    for lead in leaders:
+        if not isinstance(lead, LeaderPrediction):
+            raise ValueError(f"ordering parameter 'leader' is a {type(lead).__name__}; allowed: LeaderPrediction")
+        if lead.positions.shape[0] != planner.n_knots + 1:
             raise ValueError(
-                f"ordering parameter 'leader' has {leader.positions.shape[0]} knots; "
+                f"ordering parameter 'leader' has {lead.positions.shape[0]} knots; "
                 f"allowed: the planner's n_knots + 1 = {planner.n_knots + 1}"
             )
-        if planner.cfg.max_obstacles < 1:
-            raise ValueError("ordering parameter 'leader' needs an obstacle slot; allowed: max_obstacles >= 1")
+    if len(leaders) > planner.cfg.max_obstacles:
+        raise ValueError(
+            f"ordering parameter 'leader' holds {len(leaders)} leaders; allowed: at most the planner's "
+            f"max_obstacles = {planner.cfg.max_obstacles}"
+        )
+    return leaders
 
 
 def _warm_by_index(followers: Sequence[FollowerSpec], warm: Mapping[int, Plan] | None) -> dict[int, Plan | None]:

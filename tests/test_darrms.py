@@ -155,3 +155,61 @@ def test_bad_params_are_rejected():
         DarrmsParams(replan_period=0)
     with pytest.raises(RuntimeError, match="before reset"):
         DarrmsPolicy().act({}, {})
+
+
+def _coop_1_actions(a_start, steps: int = 30):
+    """coop_1 (B) and coop_0 (A) both may see noncoop_0 (N); A and B never see each other."""
+    env = darrms_env.parallel_env(n_coop=2, n_noncoop=1)
+    starts = [a_start, [0, -40, 8, np.pi / 2], [5, 0, 10, -np.pi / 2]]
+    goals = [[a_start[0], a_start[1] + 400], [0, 400], [5, -400]]
+    trace = _episode(DarrmsPolicy(), env, {"starts": starts, "goals": goals}, steps=steps)
+    return [step["coop_1"] for step in trace]
+
+
+def test_a_shared_noncoop_does_not_join_teammates_who_cannot_see_each_other():
+    """Whether A attends N must not change B's decisions: nothing can pass from A to B."""
+    sees_n = _coop_1_actions([0, 125, 8, np.pi / 2])  # A sees N (125 m away), never B (>= 150 m)
+    blind = _coop_1_actions([400, 125, 8, np.pi / 2])  # A sees nobody
+    for x, y in zip(sees_n, blind, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_fallback_plans_are_flown(monkeypatch):
+    """When every solve fails, agents fly the planner's braking fallback, not goal seeking."""
+    from policies import stackelberg
+
+    def broken(self, *args, **kwargs):
+        raise RuntimeError("solver blew up")
+
+    monkeypatch.setattr(stackelberg.FollowerPlanner, "_call", broken)
+    env = darrms_env.parallel_env(n_coop=1, n_noncoop=1)
+    layout = {"starts": [[0, 0, 10, 0], [150, 1, 10, np.pi]], "goals": [[300, 0], [-300, 1]]}
+    policy = DarrmsPolicy()
+    trace = _episode(policy, env, layout, steps=60)
+    assert policy.accounting.fallbacks > 0 and policy.accounting.fallbacks == policy.accounting.solves
+    plan, _ = policy._plans["coop_0"]
+    assert plan.fallback
+    accels = [darrms_env.to_physical(step["coop_0"][None], env.config)[0, 0] for step in trace[-10:]]
+    assert min(accels) < 0  # braking from the fallback, where goal seeking would hold top speed
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "fragment"),
+    [
+        ({"predictor": "kalman"}, "'predictor'"),
+        ({"exhaustive_max": -1}, "'exhaustive_max'"),
+        ({"node_cap": 0}, "'node_cap'"),
+        ({"replan_period": True}, "'replan_period'"),
+        ({"fixed_radius_m": float("nan")}, "'fixed_radius_m'"),
+        ({"safety_margin_m": "x"}, "'safety_margin_m'"),
+    ],
+)
+def test_bad_policy_params_name_the_parameter(kwargs, fragment):
+    with pytest.raises(ValueError, match=fragment):
+        DarrmsParams(**kwargs)
+
+
+def test_fixed_radius_outside_the_configs_range_is_rejected_at_reset():
+    policy = DarrmsPolicy(DarrmsParams(radius_mode="fixed", fixed_radius_m=500.0))
+    with pytest.raises(ValueError, match=r"'fixed_radius_m' = 500.0.*\[r_min, r_max\]"):
+        policy.reset(darrms_env.DarrmsConfig())

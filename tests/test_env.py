@@ -272,3 +272,28 @@ def test_large_worlds_step_with_the_same_rules(n):
         expect = expect[np.argsort(d_true[expect], kind="stable")][:k]
         assert sorted(ids[ids >= 0].tolist()) == sorted(expect.tolist())
         assert infos[a]["min_separation"] == pytest.approx(d_true.min(), rel=0.2)
+
+
+def test_erratic_with_several_noncoop_agents_survives_one_finishing():
+    env = darrms_env.parallel_env(n_coop=1, n_noncoop=2, noncoop_behavior="erratic")
+    starts = [[0, 0], [100, 100], [-100, -100]]
+    goals = [[0, 300], [101, 100], [-400, -100]]  # noncoop_0 is at its goal after a step
+    env.reset(seed=0, options={"starts": starts, "goals": goals})
+    for _ in range(30):
+        env.step({"coop_0": ZERO})
+    assert not env.world_state["alive"][1] and env.world_state["alive"][2]
+
+
+def test_count_mode_counts_a_lasting_contact_once():
+    env = darrms_env.parallel_env(n_coop=2, n_noncoop=0, collision_mode="count")
+    # Creep together, touch, then brake to rest in contact.
+    env.reset(seed=0, options={"starts": [[0, 0, 3, 0], [4.5, 0, 3, np.pi]], "goals": [[500, 0], [-500, 0]]})
+    for _ in range(10):
+        _, _, _, _, infos = env.step({a: np.array([-1.0, 0, 0]) for a in env.agents})
+    assert infos["coop_0"]["collided"] == 1  # still in contact
+    assert env.collisions == 1
+
+
+def test_step_before_reset_says_so():
+    with pytest.raises(RuntimeError, match="before reset"):
+        darrms_env.parallel_env().step({})
