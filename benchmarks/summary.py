@@ -28,7 +28,6 @@ Missing values are ``None`` (JSON ``null``), never NaN.
 from __future__ import annotations
 
 import csv
-import json
 import math
 import statistics
 from collections.abc import Iterable, Mapping, Sequence
@@ -289,7 +288,3 @@ def write_summary(summary: Mapping[str, Any], out_dir: str | Path) -> dict[str, 
 def key_ratios(summary: Mapping[str, Any]) -> dict[str, dict[str, float | None]]:
     """``{policy: {metric: ratio}}`` for every compared policy, for the CLI's last JSON line."""
     return {name: {m: entry[m]["ratio"] for m in PAIRED_METRICS} for name, entry in summary["paired"].items()}
-
-
-def load_summary(path: str | Path) -> dict[str, Any]:
-    return json.loads(Path(path).read_text())

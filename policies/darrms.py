@@ -381,12 +381,12 @@ class DarrmsPolicy:
         mine = self._planned(agent, t)
         if mine is None:
             mine = _constant_control_paths(pose, u[None], self._bounds, cfg.dt, steps)[0]
-        if _clearance(mine, others) >= limit:
+        if _min_gap(mine, others) >= limit:
             return None
         candidates = np.array(
             [[a, w] for a in (cfg.a_min, 0.0, cfg.a_max) for w in (-cfg.omega_max, 0.0, cfg.omega_max)]
         )
-        clear = [_clearance(p, others) for p in _constant_control_paths(pose, candidates, self._bounds, cfg.dt, steps)]
+        clear = [_min_gap(p, others) for p in _constant_control_paths(pose, candidates, self._bounds, cfg.dt, steps)]
         return candidates[int(np.argmax(clear))]
 
     def _expected_path(self, n: _Neighbour, t: np.ndarray) -> np.ndarray:
@@ -426,7 +426,7 @@ def _constant_control_paths(
     return out
 
 
-def _clearance(path: np.ndarray, others: np.ndarray) -> float:
+def _min_gap(path: np.ndarray, others: np.ndarray) -> float:
     """Smallest distance between ``path`` ``(steps, 2)`` and any of ``others`` ``(m, steps, 2)``."""
     return float(np.min(np.linalg.norm(others - path[None], axis=-1)))
 

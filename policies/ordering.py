@@ -45,7 +45,10 @@ BOUNDS = ("blind", "sibling")
 BLIND_STARTS = 2
 """Starts per blind solve: the bound needs good blind optima (one start left 31 of 720 nodes below their blind cost)."""
 DEFAULT_NODE_CAP = 64
-"""Expansions allowed per branch-and-bound decision (a 5-follower tree has 206 internal nodes)."""
+"""Expansions allowed per branch-and-bound decision (a 5-follower tree has 206 internal nodes).
+
+Ample for 4 followers; at 5 the cap binds (measured: capped on 6 of 6 random
+crossings, best-so-far within 3 % of exhaustive) and ``capped`` says so."""
 
 
 @dataclass

@@ -75,6 +75,8 @@ from darrms_env import (
 )
 
 BACKENDS = ("ipopt", "fatrop", "sqpmethod")
+DUAL_WARM_START = frozenset({"ipopt", "sqpmethod"})
+"""Backends that start from given multipliers; fatrop ignores them, so they are neither kept nor sent."""
 
 
 # --------------------------------------------------------------------------
@@ -222,16 +224,6 @@ class ObstacleSet:
         pos = np.stack([np.asarray(p, dtype=float) for p, _ in trajectories])
         sig = np.stack([np.zeros(pos.shape[1]) if s is None else np.asarray(s, dtype=float) for _, s in trajectories])
         return cls(pos, sig, np.ones(len(trajectories), dtype=bool))
-
-    def with_trajectory(self, positions: np.ndarray, sigma: np.ndarray | None = None) -> ObstacleSet:
-        """A new set with one more active trajectory appended."""
-        positions = np.asarray(positions, dtype=float)[None]
-        sig = np.zeros(positions.shape[1]) if sigma is None else np.asarray(sigma, dtype=float)
-        return ObstacleSet(
-            np.concatenate([self.positions.reshape(-1, *positions.shape[1:]), positions]),
-            np.concatenate([self.sigma.reshape(-1, positions.shape[1]), sig[None]]),
-            np.concatenate([self.active.astype(bool), [True]]),
-        )
 
     @property
     def count(self) -> int:
@@ -712,11 +704,6 @@ class FollowerPlanner:
             return self._fallback(sh, x0, obs_pos, r2, p, failure, failed_iters)
         return best
 
-    def goal_seeking_plan(self, x0: np.ndarray, goal_xy: np.ndarray) -> Plan:
-        """The gamma_opt rollout over the planner's horizon, as an unsolved plan (no solve made)."""
-        states, controls = rollout_goal_seeking(x0, goal_xy, self.bounds, self.cfg.knot_dt_s, self.cfg.n_knots)
-        return Plan(states, controls, self.cfg.knot_dt_s, math.nan, success=False)
-
     def dynamics_residual(self, states: np.ndarray, controls: np.ndarray) -> float:
         """Largest ``|x_{k+1} - rk4(x_k, u_k)|`` of the planner's own dynamics rows on a trajectory."""
         sh = self.shape(0)
@@ -755,7 +742,7 @@ class FollowerPlanner:
         if not solver_stats.get("success", False) or not np.all(np.isfinite(w_opt)):
             return None, f"solver failed: {status}", iters
         plan = self._plan_from(sh, w_opt, float(out["f"]), obs_pos, r2, iters, status)
-        plan.lam_x, plan.lam_g = out["lam_x"], out["lam_g"]
+        plan.lam_x, plan.lam_g = out.get("lam_x"), out.get("lam_g")
         return plan, "", iters
 
     def _call(
@@ -764,19 +751,21 @@ class FollowerPlanner:
         """One solver call; counts the bytes of every vector passed in and kept from it.
 
         Counted: the parameter vector, the primal guess, the dual guesses when
-        warm-started, and the primal solution and multipliers returned (kept on
-        the plan as the next warm start). The constant bound templates are not.
+        warm-started, and the primal solution and, for backends that warm-start
+        from them, the multipliers returned (kept on the plan as the next warm
+        start). The constant bound templates are not.
         """
         args = {"x0": guess, "p": p, "lbx": sh.lbx, "ubx": sh.ubx, "lbg": sh.problem.lbg, "ubg": sh.problem.ubg}
         sent = [guess, p]
-        if duals is not None:
+        keep = ("x", "lam_x", "lam_g") if self.cfg.backend in DUAL_WARM_START else ("x",)
+        if duals is not None and self.cfg.backend in DUAL_WARM_START:
             args["lam_x0"], args["lam_g0"] = duals
             sent += list(duals)
         self.stats.bytes_processed += sum(a.nbytes for a in sent)
         sol = sh.problem.solver(**args)
-        out = {key: np.asarray(sol[key], dtype=float).ravel() for key in ("x", "lam_x", "lam_g")}
+        out: dict[str, Any] = {key: np.asarray(sol[key], dtype=float).ravel() for key in keep}
         out["f"] = float(sol["f"])
-        self.stats.bytes_processed += sum(out[key].nbytes for key in ("x", "lam_x", "lam_g"))
+        self.stats.bytes_processed += sum(out[key].nbytes for key in keep)
         return out, sh.problem.solver.stats()
 
     def _starts(

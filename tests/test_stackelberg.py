@@ -264,8 +264,12 @@ def test_bytes_are_the_vectors_really_exchanged():
     assert p.stats.bytes_processed == 0
     p.solve(np.array([0.0, 0.0, 8.0, 0.0]), np.array([150.0, 0.0]))
     lay = p.shape(0).layout
-    # p, primal guess in; primal solution and both multiplier vectors out (float64).
-    assert p.stats.bytes_processed == 8 * (lay.n_p + 2 * lay.n_w + lay.n_w + lay.n_g)
+    # p and primal guess in, primal solution out (float64); fatrop ignores multipliers, so none are kept.
+    assert p.stats.bytes_processed == 8 * (lay.n_p + 2 * lay.n_w)
+    ipopt = fresh(backend="ipopt")
+    ipopt.solve(np.array([0.0, 0.0, 8.0, 0.0]), np.array([150.0, 0.0]))
+    # IPOPT warm-starts from multipliers: both vectors come back and are counted.
+    assert ipopt.stats.bytes_processed == 8 * (lay.n_p + 2 * lay.n_w + lay.n_w + lay.n_g)
     first = p.stats.bytes_processed
     plan = p.solve(np.array([0.0, 0.0, 8.0, 0.0]), np.array([150.0, 0.0]), head_on())
     assert p.stats.bytes_processed > first
@@ -304,7 +308,8 @@ def test_warm_start_needs_fewer_iterations_than_cold(planner):
     assert warm_iters < cold_iters
 
 
-def test_shift_plan_moves_knots_and_coasts_at_the_tail(planner):
+def test_shift_plan_moves_knots_and_coasts_at_the_tail():
+    planner = fresh(backend="ipopt")  # a backend that keeps multipliers, so they are shifted too
     plan = planner.solve(np.array([0.0, 0.0, 8.0, 0.0]), np.array([150.0, 0.0]), head_on())
     moved = shift_plan(plan, 4)
     np.testing.assert_array_equal(moved.states[: N + 1 - 4], plan.states[4:])
