@@ -213,3 +213,25 @@ def test_fixed_radius_outside_the_configs_range_is_rejected_at_reset():
     policy = DarrmsPolicy(DarrmsParams(radius_mode="fixed", fixed_radius_m=500.0))
     with pytest.raises(ValueError, match=r"'fixed_radius_m' = 500.0.*\[r_min, r_max\]"):
         policy.reset(darrms_env.DarrmsConfig())
+
+
+def test_every_attended_noncoop_is_a_leader(monkeypatch):
+    """With two non-cooperative agents in view, the game is played against both predictions."""
+    import policies.darrms as darrms
+
+    seen_leaders = []
+    original = darrms.choose_order
+
+    def spy(planner, followers, leader, **kwargs):
+        seen_leaders.append(len(leader))
+        return original(planner, followers, leader, **kwargs)
+
+    monkeypatch.setattr(darrms, "choose_order", spy)
+    env = darrms_env.parallel_env(n_coop=1, n_noncoop=2)
+    layout = {
+        "starts": [[0, 0, 10, 0], [100, 8, 10, np.pi], [100, -8, 10, np.pi]],
+        "goals": [[400, 0], [-400, 8], [-400, -8]],
+    }
+    _episode(DarrmsPolicy(), env, layout, steps=40)
+    assert max(seen_leaders) == 2
+    assert env.collisions == 0
