@@ -226,8 +226,8 @@ class DarrmsPolicy:
             self._predictions[key] = pred
         return self._predictions[key]
 
-    def _leader(self, members: list[str], leader_id: int) -> tuple[LeaderPrediction, str] | None:
-        """The leader's trajectory as the first member attending it predicts it, and that member.
+    def _leader(self, members: list[str], leader_id: int) -> LeaderPrediction | None:
+        """The leader's trajectory as the first member attending it predicts it.
 
         Members are cooperatively connected, so the prediction reaches the rest
         of the component as a message.
@@ -239,7 +239,7 @@ class DarrmsPolicy:
                 start = pred.mean[0] - pred.velocity * knot  # back to "now" from the first knot
                 positions = np.vstack([start, pred.mean])
                 sigma = np.concatenate([[pred.sigma_per_step[0]], pred.sigma_per_step])
-                return LeaderPrediction(positions, sigma), a
+                return LeaderPrediction(positions, sigma)
         return None
 
     # --- 4.-6. interaction set, order of play, Stackelberg solves --------------------
@@ -278,7 +278,7 @@ class DarrmsPolicy:
         members: list[str],
         pose: dict[str, np.ndarray],
         goal: dict[str, np.ndarray],
-        leaders: list[tuple[LeaderPrediction, str]],
+        leaders: list[LeaderPrediction],
         context: tuple[int, ...],
     ) -> None:
         planner = self._planner
@@ -293,7 +293,7 @@ class DarrmsPolicy:
         result = choose_order(
             planner,
             specs,
-            [lead for lead, _ in leaders],
+            leaders,
             warm=warm,
             exhaustive_max=self.params.exhaustive_max,
             node_cap=self.params.node_cap,
@@ -309,7 +309,7 @@ class DarrmsPolicy:
         # plan, and the leaders' predictions from the member that made them.
         sent = {members[i]: goal[members[i]].nbytes + plan.positions().nbytes for i, plan in result.plans.items()}
         self.accounting.message_bytes += sum(sent.values()) * (len(members) - 1)
-        for lead, _ in leaders:
+        for lead in leaders:
             self.accounting.message_bytes += (lead.positions.nbytes + lead.sigma.nbytes) * (len(members) - 1)
         for i, plan in result.plans.items():
             self._plans[members[i]] = (plan, self._step)
