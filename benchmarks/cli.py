@@ -7,8 +7,9 @@ import json
 import math
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 
 def _parse_counts(text: str) -> tuple[int, ...]:
@@ -21,34 +22,26 @@ def _parse_counts(text: str) -> tuple[int, ...]:
     return counts
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive finite number") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive finite number")
-    return value
+def _number(kind: type, low: float, strict: bool) -> Callable[[str], Any]:
+    """An argparse type: a finite ``kind`` that is > ``low`` (``strict``) or >= ``low``."""
+    allowed = f"{'an integer' if kind is int else 'a finite number'} {'>' if strict else '>='} {low:g}"
+
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected {allowed}") from None
+        if not math.isfinite(value) or value < low or (strict and value == low):
+            raise argparse.ArgumentTypeError(f"{text!r}: expected {allowed}")
+        return value
+
+    parse.__name__ = kind.__name__  # argparse names the type in its messages
+    return parse
 
 
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--seed {text!r}: expected an integer >= 0") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"--seed {value}: expected an integer >= 0")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive integer")
-    return value
+_positive_float = _number(float, 0.0, strict=True)
+_positive_int = _number(int, 1, strict=False)
+_seed = _number(int, 0, strict=False)
 
 
 def build_parser() -> argparse.ArgumentParser:
