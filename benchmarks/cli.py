@@ -22,9 +22,8 @@ def _parse_counts(text: str) -> tuple[int, ...]:
     return counts
 
 
-def _number(kind: type, low: float, strict: bool) -> Callable[[str], Any]:
+def _number(kind: type, low: float, strict: bool, allowed: str) -> Callable[[str], Any]:
     """An argparse type: a finite ``kind`` that is > ``low`` (``strict``) or >= ``low``."""
-    allowed = f"{'an integer' if kind is int else 'a finite number'} {'>' if strict else '>='} {low:g}"
 
     def parse(text: str) -> Any:
         try:
@@ -39,9 +38,9 @@ def _number(kind: type, low: float, strict: bool) -> Callable[[str], Any]:
     return parse
 
 
-_positive_float = _number(float, 0.0, strict=True)
-_positive_int = _number(int, 1, strict=False)
-_seed = _number(int, 0, strict=False)
+_positive_float = _number(float, 0.0, strict=True, allowed="a positive finite number")
+_positive_int = _number(int, 1, strict=False, allowed="a positive integer")
+_seed = _number(int, 0, strict=False, allowed="an integer >= 0")
 
 
 def build_parser() -> argparse.ArgumentParser:
