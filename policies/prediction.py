@@ -31,6 +31,7 @@ for its turn-rate noise on straight runs.
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -631,4 +632,8 @@ def make_predictor(kind: str, meas_std_m: float = 0.5, **kw: float) -> Predictor
     """
     if kind not in _KINDS:
         raise ValueError(f"kind = {kind!r} is invalid; allowed: one of {list(PREDICTOR_KINDS)}")
+    known = set(inspect.signature(_KINDS[kind]).parameters) - {"meas_std_m"}
+    unknown = sorted(set(kw) - known)
+    if unknown:
+        raise ValueError(f"{kind!r} predictor parameter(s) {unknown} are unknown; allowed: {sorted(known)}")
     return _KINDS[kind](meas_std_m=meas_std_m, **kw)

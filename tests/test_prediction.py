@@ -274,3 +274,8 @@ def test_seeded_velocity_predicts_motion_from_one_observation(kind):
     assert unseeded.predict(10, 0.1).sigma > 3 * pred.sigma
     with pytest.raises(ValueError, match="velocity_xy"):
         make_predictor(kind).update(np.zeros(2), 0.1, velocity_xy=np.array([np.nan, 0.0]))
+
+
+def test_unknown_predictor_parameters_are_named():
+    with pytest.raises(ValueError, match=r"\['foo'\] are unknown; allowed"):
+        make_predictor("cv", foo=1.0)
