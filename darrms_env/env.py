@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
+from gymnasium import logger, spaces
 from pettingzoo import ParallelEnv
 
 from darrms_env import actions as act
@@ -15,7 +15,7 @@ from darrms_env.config import DarrmsConfig, make_config
 from darrms_env.dynamics import THETA, ControlBounds, V, X, Y
 from darrms_env.dynamics import step as dynamics_step
 from darrms_env.noncoop import NoncoopDriver
-from darrms_env.rendering import RENDER_MODES
+from darrms_env.rendering import RENDER_MODES, Renderer, RenderFrame
 
 STATE_FIELDS = ("x", "y", "v", "cos_heading", "sin_heading", "goal_x", "goal_y", "attention_radius", "alive", "noncoop")
 """Per-agent columns of :meth:`DarrmsParallelEnv.state`, every world agent in turn."""
@@ -403,19 +403,13 @@ class DarrmsParallelEnv(ParallelEnv):
     # --- rendering --------------------------------------------------------------
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
-            import gymnasium
-
-            gymnasium.logger.warn("render() called without render_mode; pass render_mode='rgb_array' or 'human'")
+            logger.warn("render() called without render_mode; pass render_mode='rgb_array' or 'human'")
             return None
-        if self._renderer is None:
-            from darrms_env.rendering import Renderer
-
+        if self._renderer is None:  # pygame itself is imported lazily by the Renderer
             self._renderer = Renderer(self.config, self.render_mode)
         return self._renderer.render(self._frame())
 
-    def _frame(self) -> Any:
-        from darrms_env.rendering import RenderFrame
-
+    def _frame(self) -> RenderFrame:
         edges = []
         if self._perception is not None:
             for r, i in enumerate(self._perceived_ids):

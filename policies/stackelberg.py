@@ -866,20 +866,7 @@ class FollowerPlanner:
         states = w[lay.x_idx]
         # Interior-point bound relaxation leaves controls ~1e-8 outside; the env would clip them anyway.
         controls = np.clip(w[lay.u_idx], sh.lbx[lay.u_idx], sh.ubx[lay.u_idx])
-        slack = w[lay.s_idx]
-        clearance, margin = _clearance(states, obs_pos, r2)
-        return Plan(
-            states=states,
-            controls=controls,
-            knot_dt_s=self.cfg.knot_dt_s,
-            cost=cost,
-            success=True,
-            iterations=iters,
-            min_clearance_m=clearance,
-            min_margin_m=margin,
-            max_slack=float(slack.max()) if slack.size else 0.0,
-            status=status,
-        )
+        return self._plan(states, controls, w[lay.s_idx], cost, obs_pos, r2, iters, status, fallback=False)
 
     def _fallback(
         self,
@@ -912,15 +899,30 @@ class FollowerPlanner:
         w[lay.x_idx] = states
         w[lay.u_idx] = controls
         w[lay.s_idx] = _needed_slack(states, obs_pos, r2).T
+        cost = float(sh.problem.cost_fn(w, p))
+        return self._plan(states, controls, w[lay.s_idx], cost, obs_pos, r2, iters, status, fallback=True)
+
+    def _plan(
+        self,
+        states: np.ndarray,
+        controls: np.ndarray,
+        slack: np.ndarray,
+        cost: float,
+        obs_pos: np.ndarray,
+        r2: np.ndarray,
+        iters: int,
+        status: str,
+        fallback: bool,
+    ) -> Plan:
+        """A solved or fallback plan with its clearance figures."""
         clearance, margin = _clearance(states, obs_pos, r2)
-        slack = w[lay.s_idx]
         return Plan(
             states=states,
             controls=controls,
-            knot_dt_s=dt,
-            cost=float(sh.problem.cost_fn(w, p)),
-            success=False,
-            fallback=True,
+            knot_dt_s=self.cfg.knot_dt_s,
+            cost=cost,
+            success=not fallback,
+            fallback=fallback,
             iterations=iters,
             min_clearance_m=clearance,
             min_margin_m=margin,
