@@ -7,39 +7,19 @@ README's parameter table and the benchmark records, so they cannot drift apart.
 from __future__ import annotations
 
 import dataclasses
-import math
-import numbers
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
+
+from darrms_env.checks import ParamSet, build, fail, parameter_rows
+from darrms_env.checks import param as _param
 
 SCENARIOS = ("circle_crossing", "random", "symmetric")
 NONCOOP_BEHAVIORS = ("straight", "erratic", "external")
 COLLISION_MODES = ("terminate", "count")
 
 
-def _param(
-    default: Any,
-    unit: str,
-    doc: str,
-    low: float | None = None,
-    high: float | None = None,
-    choices: tuple[str, ...] | None = None,
-    optional: bool = False,
-) -> Any:
-    """A dataclass field that carries its unit, meaning and allowed range."""
-    meta = {
-        "unit": unit,
-        "doc": doc,
-        "low": low,
-        "high": high,
-        "choices": choices,
-        "optional": optional,
-    }
-    return field(default=default, metadata=meta)
-
-
 @dataclass(frozen=True)
-class DarrmsConfig:
+class DarrmsConfig(ParamSet):
     """Every parameter of the world, validated when built.
 
     Out-of-range values raise ``ValueError`` naming the parameter, its value
@@ -64,7 +44,7 @@ class DarrmsConfig:
     r_max: float = _param(150.0, "m", "largest attention radius R_max", 0.1, 10_000.0)
     baseline_radius: float = _param(100.0, "m", "radius of the fixed-radius baseline (the paper's)", 0.0, 10_000.0)
     k_neighbors: int | None = _param(
-        None, "slots", "neighbour slots K; None means min(n_agents - 1, 16)", 0, 1024, optional=True
+        None, "slots", "neighbour slots K; None means min(n_agents - 1, 16)", 0, 1024, optional=True, kind="int"
     )
     pos_noise_std: float = _param(0.5, "m", "Gaussian noise on perceived neighbour positions", 0.0, 100.0)
     vel_noise_std: float = _param(0.5, "m/s", "Gaussian noise on perceived neighbour velocities", 0.0, 100.0)
@@ -101,10 +81,10 @@ class DarrmsConfig:
     render_size: int = _param(600, "px", "side of the square render window", 64, 4096)
     trail_length: int = _param(60, "steps", "trail points kept per agent for rendering", 0, 100_000)
 
+    SECTION = "world"
+
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            _check_field(f, getattr(self, f.name))
-        self._check_relations()
+        super().__post_init__()
         # Hashed on every cached lookup in the step loop: compute it once.
         object.__setattr__(self, "_hash", hash(dataclasses.astuple(self)))
 
@@ -145,64 +125,16 @@ class DarrmsConfig:
         """Centre distance below which two bodies overlap."""
         return 2.0 * self.body_radius
 
-    def replace(self, **changes: Any) -> DarrmsConfig:
-        """A validated copy with some parameters changed."""
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain dict, for records and summaries."""
-        return dataclasses.asdict(self)
-
 
 def _fail(name: str, value: Any, allowed: str) -> None:
-    raise ValueError(f"config parameter {name!r} = {value!r} is out of range; allowed: {allowed}")
-
-
-def _check_field(f: dataclasses.Field, value: Any) -> None:
-    meta = f.metadata
-    if value is None and meta.get("optional"):
-        return
-    choices = meta.get("choices")
-    if choices is not None:
-        if value not in choices:
-            _fail(f.name, value, f"one of {list(choices)}")
-        return
-    is_int = f.type in ("int", "int | None")
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral if is_int else numbers.Real):
-        _fail(f.name, value, "an integer" if is_int else "a real number")
-    if not math.isfinite(value):
-        _fail(f.name, value, "a finite number")
-    low, high = meta.get("low"), meta.get("high")
-    if (low is not None and value < low) or (high is not None and value > high):
-        _fail(f.name, value, f"[{low}, {high}] {meta['unit']}")
+    fail(name, value, allowed)
 
 
 def parameter_table() -> list[dict[str, str]]:
     """Rows of name, default, unit, range and meaning, generated from the dataclass."""
-    rows = []
-    for f in dataclasses.fields(DarrmsConfig):
-        meta = f.metadata
-        if meta["choices"] is not None:
-            allowed = ", ".join(meta["choices"])
-        else:
-            allowed = f"[{meta['low']}, {meta['high']}]"
-        rows.append(
-            {
-                "name": f.name,
-                "default": repr(f.default),
-                "unit": meta["unit"],
-                "allowed": allowed,
-                "meaning": meta["doc"],
-            }
-        )
-    return rows
+    return parameter_rows(DarrmsConfig)
 
 
 def make_config(config: DarrmsConfig | None = None, **overrides: Any) -> DarrmsConfig:
     """Merge keyword overrides into a config, rejecting unknown names clearly."""
-    base = config if config is not None else DarrmsConfig()
-    known = {f.name for f in dataclasses.fields(DarrmsConfig)}
-    unknown = sorted(set(overrides) - known)
-    if unknown:
-        raise ValueError(f"unknown config parameter(s) {unknown}; known parameters: {sorted(known)}")
-    return dataclasses.replace(base, **overrides) if overrides else base
+    return build(DarrmsConfig, config, overrides)

@@ -113,7 +113,7 @@ def _bad_option_cases(tmp_path: Path):
         "bad backend": (["--backend", "dask"], "invalid choice"),
         "external noncoop": (["--noncoop-behavior", "external"], "invalid choice"),
         "external via --set": (["--set", "noncoop_behavior=external"], "external"),
-        "unknown parameter": (["--set", "bogus=1"], "unknown config parameter"),
+        "unknown parameter": (["--set", "bogus=1"], "unknown DarrmsConfig parameter"),
         "bad --set": (["--set", "novalue"], "KEY=VALUE"),
         "out of range": (["--set", "dt=5"], "'dt'"),
         "zero coop": (["--n-coop", "0"], "positive integer"),

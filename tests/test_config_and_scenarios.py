@@ -35,7 +35,7 @@ def test_out_of_range_config_names_parameter_value_and_range(name, value, fragme
 
 
 def test_unknown_parameter_is_rejected_by_the_env():
-    with pytest.raises(ValueError, match="unknown config parameter.*'vmax'"):
+    with pytest.raises(ValueError, match="unknown DarrmsConfig parameter.*'vmax'"):
         darrms_env.parallel_env(vmax=3)
 
 

@@ -175,7 +175,7 @@ def test_ray_backend_gives_the_same_records(tmp_path):
 def test_bad_arguments_fail_before_any_episode(tmp_path):
     with pytest.raises(ValueError, match="external"):
         make_tasks(["goal_seeking"], 2, env_overrides={"noncoop_behavior": "external"})
-    with pytest.raises(ValueError, match="unknown config parameter"):
+    with pytest.raises(ValueError, match="unknown DarrmsConfig parameter"):
         make_tasks(["goal_seeking"], 2, env_overrides={"nope": 1})
     with pytest.raises(ValueError, match="n_scenarios"):
         make_tasks(["goal_seeking"], 0)
