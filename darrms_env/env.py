@@ -37,6 +37,8 @@ INFO_KEYS = (
     "reached_goal",
     "action_clipped",
     "neighbor_ids",
+    "neighbor_pos",
+    "neighbor_vel",
 )
 
 
@@ -340,6 +342,7 @@ class DarrmsParallelEnv(ParallelEnv):
         flags[:, 3] = clipped
         flags = flags.tolist()
         ids = p.neighbor_ids[rows]
+        kin = p.neighbor_kin[rows]
         world = world.tolist()
         obs, infos = {}, {}
         for n, a in enumerate(agents):
@@ -363,6 +366,8 @@ class DarrmsParallelEnv(ParallelEnv):
                 "reached_goal": f[2],
                 "action_clipped": f[3],
                 "neighbor_ids": ids[n],
+                "neighbor_pos": kin[n, :, :2],
+                "neighbor_vel": kin[n, :, 2:],
             }
         return obs, infos
 

@@ -84,6 +84,7 @@ class Perception(NamedTuple):
     obs: np.ndarray  # (m, D) float32
     neighbor_ids: np.ndarray  # (m, K) world ids, -1 for empty slots
     num_attended: np.ndarray  # (m,) filled slots
+    neighbor_kin: np.ndarray  # (m, K, 4) perceived world-frame x, y, vx, vy (noisy); 0 for empty slots
 
 
 def _nearest_within(positions: np.ndarray, limits: np.ndarray, k: int, r_obs: float) -> tuple[np.ndarray, np.ndarray]:
@@ -141,9 +142,10 @@ def perceive(
     obs[:, 5] = radii
     obs[:, 6] = cfg.r_obs
     neighbor_ids = np.full((m, k), -1, dtype=np.int64)
+    neighbor_kin = np.zeros((m, k, 4))
     if k == 0 or m < 2:
         _clip_into(obs, low, high)
-        return Perception(obs, neighbor_ids, np.zeros(m, dtype=np.int64))
+        return Perception(obs, neighbor_ids, np.zeros(m, dtype=np.int64), neighbor_kin)
 
     idx, dist = _nearest_within(states[:, :2], np.minimum(radii, cfg.r_obs), k, cfg.r_obs)
     present = np.isfinite(dist)
@@ -164,7 +166,9 @@ def perceive(
     obs[:, EGO_DIM : EGO_DIM + kk * SLOT_DIM] = slots.reshape(m, kk * SLOT_DIM)
     _clip_into(obs, low, high)
     neighbor_ids[:, :kk] = np.where(present, world_ids[idx], -1)
-    return Perception(obs, neighbor_ids, present.sum(axis=1))
+    # The same noisy reading in the world frame, for policies that plan there: no rotation back.
+    neighbor_kin[:, :kk] = (kin[:, None, :] + rel) * present[..., None]
+    return Perception(obs, neighbor_ids, present.sum(axis=1), neighbor_kin)
 
 
 def _clip_into(x: np.ndarray, low: np.ndarray, high: np.ndarray) -> None:

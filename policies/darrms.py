@@ -146,7 +146,7 @@ class DarrmsPolicy:
         pose, goal = dict(zip(agents, states, strict=True)), dict(zip(agents, goals, strict=True))
         self._ids = {a: int(infos[a]["agent_id"]) for a in agents}
         self._names = {i: a for a, i in self._ids.items()}
-        seen = {a: self._perceive(observations[a], infos[a], pose[a]) for a in agents}
+        seen = {a: self._perceive(observations[a], infos[a]) for a in agents}
         for a in agents:
             self._radius.setdefault(a, self._initial_radius())
             self.accounting.perception_bytes += infos[a]["perception_bytes"]
@@ -178,22 +178,14 @@ class DarrmsPolicy:
         return actions
 
     # --- 1. observe ---------------------------------------------------------------
-    def _perceive(self, obs: np.ndarray, info: dict[str, Any], pose: np.ndarray) -> list[_Neighbour]:
+    def _perceive(self, obs: np.ndarray, info: dict[str, Any]) -> list[_Neighbour]:
+        """The agent's perceived neighbours, in the world frame the env's info already gives."""
         view = decode(obs)
-        c, s = math.cos(pose[3]), math.sin(pose[3])
-        rot = np.array([[c, -s], [s, c]])
-        own_vel = pose[2] * np.array([c, s])
-        out = []
-        for k in np.flatnonzero(view.present):
-            out.append(
-                _Neighbour(
-                    id=int(info["neighbor_ids"][k]),
-                    pos=pose[:2] + rot @ view.rel_pos[k].astype(float),
-                    vel=own_vel + rot @ view.rel_vel[k].astype(float),
-                    noncoop=bool(view.noncoop[k]),
-                )
-            )
-        return out
+        ids, pos, vel = info["neighbor_ids"], info["neighbor_pos"], info["neighbor_vel"]
+        return [
+            _Neighbour(id=int(ids[k]), pos=pos[k], vel=vel[k], noncoop=bool(view.noncoop[k]))
+            for k in np.flatnonzero(view.present)
+        ]
 
     # --- 2.-3. predict and measure uncertainty -------------------------------------
     def _update_tracks(self, agents: list[str], seen: dict[str, list[_Neighbour]]) -> None:
