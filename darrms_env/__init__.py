@@ -9,7 +9,15 @@ Public API (``policies`` and user code use only these names)::
 """
 
 from darrms_env.actions import ACTION_DIM, from_physical, to_physical
-from darrms_env.config import NONCOOP_BEHAVIORS, SCENARIOS, DarrmsConfig, make_config, parameter_table
+from darrms_env.config import (
+    NONCOOP_BEHAVIORS,
+    SCENARIOS,
+    DarrmsConfig,
+    make_config,
+    noncoop_behavior_names,
+    parameter_table,
+    scenario_names,
+)
 from darrms_env.control import casadi_law, goal_seeking_control, goal_seeking_controls
 from darrms_env.dynamics import (
     CONTROL_DIM,
@@ -66,6 +74,8 @@ __all__ = [
     "goal_seeking_control",
     "goal_seeking_controls",
     "make_config",
+    "noncoop_behavior_names",
+    "scenario_names",
     "observation_table",
     "parallel_env",
     "parameter_table",

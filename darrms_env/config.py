@@ -16,6 +16,17 @@ from darrms_env.checks import param as _param
 SCENARIOS = ("circle_crossing", "random", "symmetric")
 NONCOOP_BEHAVIORS = ("straight", "erratic", "external")
 COLLISION_MODES = ("terminate", "count")
+SCRIPTED_NONCOOP_BEHAVIORS = ("straight", "erratic")
+
+
+def scenario_names() -> tuple[str, ...]:
+    """Every scenario family the env can lay out."""
+    return SCENARIOS
+
+
+def noncoop_behavior_names(scripted_only: bool = False) -> tuple[str, ...]:
+    """Every non-cooperative behaviour; ``scripted_only`` leaves out those that need a learner's actions."""
+    return SCRIPTED_NONCOOP_BEHAVIORS if scripted_only else NONCOOP_BEHAVIORS
 
 
 @dataclass(frozen=True)
