@@ -2,7 +2,7 @@
 
 ``__version__`` is stamped on every benchmark record and is part of a run's
 identity, so ``--resume`` never mixes episodes from different planner code:
-it is the release plus a fingerprint of this package's source.
+it is the release plus a fingerprint of this package's source, subpackages included.
 """
 
 import hashlib
@@ -11,8 +11,9 @@ from pathlib import Path
 
 def _fingerprint() -> str:
     digest = hashlib.sha256()
-    for path in sorted(Path(__file__).parent.glob("*.py")):
-        digest.update(path.name.encode())
+    root = Path(__file__).parent
+    for path in sorted(root.rglob("*.py")):
+        digest.update(path.relative_to(root).as_posix().encode())
         digest.update(path.read_bytes())
     return digest.hexdigest()[:12]
 

@@ -41,42 +41,20 @@ constrained minimiser by at least ``1 - mu/L`` and iterates never overshoot it.
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 from scipy.special import expit
 
-# --- validation ---------------------------------------------------------------------------
+from darrms_env.checks import ParamSet, fail, fail_type, flag, integer, param, real
+from policies.planning.config import PlannerConfig
+
+# --- helpers ------------------------------------------------------------------------------
 
 
-def _fail(name: str, value: object, allowed: str) -> None:
-    raise ValueError(f"radius parameter {name!r} = {value!r} is out of range; allowed: {allowed}")
-
-
-def _real(name: str, value: object, low: float, *, open_low: bool = False, allow_inf: bool = False) -> float:
-    """``value`` as a float, checked to be a real number ``>= low`` (``> low`` if ``open_low``)."""
-    bracket = "(" if open_low else "["
-    allowed = f"a real number in {bracket}{low}, inf)"
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        _fail(name, value, allowed)
-    x = float(value)
-    if math.isnan(x) or (math.isinf(x) and not allow_inf):
-        _fail(name, value, f"a finite number; {allowed}")
-    if x < low or (open_low and x == low):
-        _fail(name, value, allowed)
-    return x
-
-
-def _count(name: str, value: object) -> int:
-    """A non-negative integer count (ints, numpy ints and integral floats accepted)."""
-    allowed = "an integer >= 0"
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        _fail(name, value, allowed)
-    x = float(value)
-    if not math.isfinite(x) or not x.is_integer() or x < 0:
-        _fail(name, value, allowed)
-    return int(x)
+def _real(name: str, value: object, low: float, *, open_low: bool = False) -> float:
+    return real(name, value, low, open_low=open_low)
 
 
 def _sigmoid(z: float) -> float:
@@ -167,7 +145,7 @@ class RadiusCost:
     def __post_init__(self) -> None:
         checked = {
             "alpha": _real("alpha", self.alpha, 0.0, open_low=True),
-            "n": _count("n", self.n),
+            "n": integer("n", self.n, 0),
             "w_risk": _real("w_risk", self.w_risk, 0.0),
             "softness_m": _real("softness_m", self.softness_m, 0.0, open_low=True),
             "v_close": _real("v_close", self.v_close, 0.0),
@@ -248,14 +226,12 @@ def _check_solver_args(r_min: float, r_max: float, r0: float, r_sigma: float, ma
     r_min = _real("r_min", r_min, 0.0)
     r_max = _real("r_max", r_max, 0.0)
     if r_min >= r_max:
-        _fail("r_min", r_min, f"r_min < r_max (= {r_max})")
-    if isinstance(r0, bool) or not isinstance(r0, numbers.Real) or not math.isfinite(r0):
-        _fail("r0", r0, "a finite real number (it is clipped into the feasible interval)")
-    if isinstance(r_sigma, bool) or not isinstance(r_sigma, numbers.Real) or math.isnan(r_sigma):
-        _fail("r_sigma", r_sigma, "a real number in [-inf, inf], not NaN")
-    max_iter = _count("max_iter", max_iter)
+        fail("r_min", r_min, f"r_min < r_max (= {r_max})")
+    r0 = real("r0", r0)  # clipped into the feasible interval
+    r_sigma = real("r_sigma", r_sigma, allow_inf=True)
+    max_iter = integer("max_iter", max_iter, 0)
     tol = _real("tol", tol, 0.0, open_low=True)
-    return r_min, r_max, float(r0), float(r_sigma), max_iter, tol
+    return r_min, r_max, r0, r_sigma, max_iter, tol
 
 
 def optimise_radius(
@@ -278,7 +254,7 @@ def optimise_radius(
     once that certified bound is ``<= tol`` (metres). With ``w_risk = 0`` one step is exact.
     """
     if not isinstance(cost, RadiusCost):
-        raise TypeError(f"cost must be a RadiusCost, got {type(cost).__name__}")
+        fail_type("cost", cost, "a RadiusCost")
     r_min, r_max, r0, r_sigma, max_iter, tol = _check_solver_args(r_min, r_max, r0, r_sigma, max_iter, tol)
     lower = max(r_min, r_sigma)
     if lower > r_max:
@@ -309,82 +285,106 @@ def _frozen(values: list[float]) -> np.ndarray:
 # --- the weights the DARRMS policy uses ----------------------------------------------------
 
 
+class SafetyTerms(Protocol):
+    """The planner's safety terms the radius derives its own from (a :class:`PlannerConfig` has them)."""
+
+    d_safe_m: float
+    kappa: float
+
+    @property
+    def horizon_s(self) -> float: ...
+
+
 @dataclass(frozen=True)
-class RadiusWeights:
-    """Tunable weights of ``J`` with defaults calibrated to the env defaults.
+class RadiusWeights(ParamSet):
+    """Tunable weights of ``J`` with defaults calibrated to the env defaults (``--set radius.NAME=VALUE``).
+
+    The safety distance, kappa and the interacting horizon have their home in
+    the planner (:class:`PlannerConfig`); the radius derives its own from them:
+
+    - interacting look-ahead ``horizon_star_s`` = the planner's ``horizon_s``
+      (the planned interaction must see the other agent over its whole horizon);
+    - ``d_safe_m`` = the planner's ``d_safe_m + d_buffer_m`` (8 m): the radius
+      reaches a little beyond the distance the planner keeps;
+    - ``kappa`` = ``kappa_gain *`` the planner's ``kappa`` (2 sigma).
 
     With ``v_max = 12 m/s`` and ``R in [10, 150] m`` the defaults give about 23 m when calm
     (nothing closing, ``n = 1``), 34 m at full speed from the unseen-risk bound, and
     110-135 m for a head-on closing at 20-24 m/s with sigma of a few metres while
     interacting. ``w_risk / (2 alpha n_eff)`` caps the radius (``J' > 0`` beyond it): 500 m
     for ``n = 1``, 125 m for ``n = 4``.
-
-    - ``alpha`` (1/m^2): resource weight; ``alpha * R_max**2 = 2.25`` at 150 m.
-    - ``w_risk``: risk weight (cost per metre of shortfall below ``d_req``).
-    - ``softness_m``: width of the softplus bend; smaller is closer to a hinge but raises ``L``.
-    - ``kappa``: sigmas of prediction uncertainty added to ``d_req``.
-    - ``horizon_opt_s``: look-ahead of the goal-seeking strategy ``gamma_opt``; also the
-      horizon of the unseen-risk bound (what is unseen is met first by ``gamma_opt``).
-    - ``horizon_star_s``: look-ahead while interacting (Stackelberg ``gamma*``); longer,
-      because the planned interaction must see the other agent over its whole horizon.
-    - ``d_safe_m``: safety distance added to ``d_req`` and to the unseen reach.
-    - ``sigma_max_m``: ``Sigma_max``, the unseen risk tolerated.
     """
 
-    alpha: float = 1e-4
-    w_risk: float = 0.1
-    softness_m: float = 5.0
-    kappa: float = 2.0
-    horizon_opt_s: float = 1.5
-    horizon_star_s: float = 5.0
-    d_safe_m: float = 8.0
-    sigma_max_m: float = 10.0
+    SECTION = "radius"
 
-    def __post_init__(self) -> None:
-        _real("alpha", self.alpha, 0.0, open_low=True)
-        _real("w_risk", self.w_risk, 0.0)
-        _real("softness_m", self.softness_m, 0.0, open_low=True)
-        _real("kappa", self.kappa, 0.0)
-        _real("horizon_opt_s", self.horizon_opt_s, 0.0)
-        _real("horizon_star_s", self.horizon_star_s, 0.0)
-        _real("d_safe_m", self.d_safe_m, 0.0)
-        _real("sigma_max_m", self.sigma_max_m, 0.0)
+    alpha: float = param(1e-4, "1/m^2", "resource weight; alpha * R_max^2 = 2.25 at 150 m", 0.0, open_low=True)
+    w_risk: float = param(0.1, "-", "risk weight: cost per metre of shortfall below d_req", 0.0)
+    softness_m: float = param(
+        5.0, "m", "width of the softplus bend; smaller is closer to a hinge but raises L", 0.0, open_low=True
+    )
+    horizon_opt_s: float = param(
+        1.5, "s", "look-ahead of gamma_opt (goal seeking); also the unseen-risk bound's horizon", 0.0
+    )
+    d_buffer_m: float = param(2.0, "m", "radius safety distance beyond the planner's: d_safe_m = planner's + this", 0.0)
+    kappa_gain: float = param(2.0, "-", "radius kappa as a multiple of the planner's kappa", 0.0)
+    sigma_max_m: float = param(10.0, "m", "Sigma_max, the unseen risk tolerated", 0.0)
 
-    def horizon_s(self, interacting: bool) -> float:
-        """The look-ahead of the strategy: ``horizon_star_s`` if interacting, else ``horizon_opt_s``."""
-        return self.horizon_star_s if interacting else self.horizon_opt_s
+    def d_safe_m(self, planner: SafetyTerms) -> float:
+        """Safety distance added to ``d_req`` and to the unseen reach: the planner's plus ``d_buffer_m``."""
+        return planner.d_safe_m + self.d_buffer_m
 
-    def lower_bound(self, v_self: float, v_max: float) -> float:
+    def kappa(self, planner: SafetyTerms) -> float:
+        """Sigmas of prediction uncertainty added to ``d_req``: ``kappa_gain`` times the planner's."""
+        return self.kappa_gain * planner.kappa
+
+    def horizon_s(self, planner: SafetyTerms, interacting: bool) -> float:
+        """The strategy's look-ahead: the planner's horizon if interacting (gamma*), else ``horizon_opt_s``."""
+        return planner.horizon_s if interacting else self.horizon_opt_s
+
+    def lower_bound(self, planner: SafetyTerms, v_self: float, v_max: float) -> float:
         """``r_sigma`` for these weights (unseen-risk horizon ``horizon_opt_s``)."""
-        return radius_lower_bound(self.sigma_max_m, v_self, v_max, self.horizon_opt_s, self.d_safe_m)
+        return radius_lower_bound(self.sigma_max_m, v_self, v_max, self.horizon_opt_s, self.d_safe_m(planner))
 
 
-def radius_cost(weights: RadiusWeights, *, v_close: float, sigma: float, n: int, interacting: bool) -> RadiusCost:
+DEFAULT_PLANNER = PlannerConfig()
+
+
+def radius_cost(
+    weights: RadiusWeights,
+    planner: SafetyTerms = DEFAULT_PLANNER,
+    *,
+    v_close: float,
+    sigma: float,
+    n: int,
+    interacting: bool,
+) -> RadiusCost:
     """The cost the DARRMS policy minimises every replanning period.
 
-    ``v_close``: the largest closing speed (m/s) among attended agents; an opening speed
-    (negative range rate) carries no closing risk and is taken as 0. ``sigma``: prediction
-    uncertainty (m). ``n``: 1 + agents attended or in the interaction set. ``interacting``
-    selects ``gamma*`` (True) or ``gamma_opt`` (False) and hence the horizon.
+    ``planner`` holds the safety terms the radius derives from (the policy's
+    planner config). ``v_close``: the largest closing speed (m/s) among attended
+    agents; an opening speed (negative range rate) carries no closing risk and
+    is taken as 0. ``sigma``: prediction uncertainty (m). ``n``: 1 + agents
+    attended or in the interaction set. ``interacting`` selects ``gamma*``
+    (True) or ``gamma_opt`` (False) and hence the horizon.
     """
-    if not isinstance(interacting, (bool, np.bool_)):
-        _fail("interacting", interacting, "a bool")
-    v_close = _real("v_close", v_close, -math.inf)
+    interacting = flag("interacting", interacting)
+    v_close = real("v_close", v_close)
     return RadiusCost(
         alpha=weights.alpha,
         n=n,
         w_risk=weights.w_risk,
         softness_m=weights.softness_m,
         v_close=max(0.0, v_close),
-        horizon_s=weights.horizon_s(bool(interacting)),
+        horizon_s=weights.horizon_s(planner, interacting),
         sigma=sigma,
-        d_safe_m=weights.d_safe_m,
-        kappa=weights.kappa,
+        d_safe_m=weights.d_safe_m(planner),
+        kappa=weights.kappa(planner),
     )
 
 
 def choose_radius(
     weights: RadiusWeights,
+    planner: SafetyTerms = DEFAULT_PLANNER,
     *,
     v_close: float,
     sigma: float,
@@ -398,7 +398,7 @@ def choose_radius(
     max_iter: int = 200,
     tol: float = 1e-6,
 ) -> RadiusResult:
-    """:func:`radius_cost` + :func:`RadiusWeights.lower_bound` + :func:`optimise_radius`, warm-started at ``r_prev``."""
-    cost = radius_cost(weights, v_close=v_close, sigma=sigma, n=n, interacting=interacting)
-    r_sigma = weights.lower_bound(v_self, v_max)
+    """:func:`radius_cost` + :meth:`RadiusWeights.lower_bound` + :func:`optimise_radius`, warm-started at ``r_prev``."""
+    cost = radius_cost(weights, planner, v_close=v_close, sigma=sigma, n=n, interacting=interacting)
+    r_sigma = weights.lower_bound(planner, v_self, v_max)
     return optimise_radius(cost, r_min, r_max, r_prev, r_sigma=r_sigma, max_iter=max_iter, tol=tol)

@@ -8,7 +8,7 @@ sum of the followers' plan costs.
 
 The search tree's nodes are prefixes of an order. A node ``(prefix, j)`` is
 follower ``j``'s plan against ``prefix``; it is solved once and memoised, so a
-prefix shared by many orders costs one solve and ``solves`` counts honestly.
+prefix shared by many orders costs one solve and the planner's ``accounting.solves`` counts honestly.
 Each node is warm-started from ``j``'s plan at the parent prefix (the same
 problem minus the last obstacle), from ``j``'s blind plan and from the
 caller's warm plan (``FollowerSpec.warm``, else ``warm[j]`` keyed by index
@@ -39,7 +39,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from policies.stackelberg import FollowerPlanner, ObstacleSet, Plan
+from darrms_env.checks import choice, fail, fail_type, finite_array, integer
+from policies.planning.follower import FollowerPlanner
+from policies.planning.plan import Plan, Trajectory
 
 BOUNDS = ("blind", "sibling")
 BLIND_STARTS = 2
@@ -61,30 +63,8 @@ class FollowerSpec:
     warm: Plan | None = None
 
     def __post_init__(self) -> None:
-        self.x0 = _finite_vector(f"follower {self.id} x0", self.x0, 4)
-        self.goal = _finite_vector(f"follower {self.id} goal", self.goal, 2)
-
-
-@dataclass
-class LeaderPrediction:
-    """The leader's predicted positions ``(N+1, 2)`` and per-knot position sigma ``(N+1,)`` in metres."""
-
-    positions: np.ndarray
-    sigma: np.ndarray
-
-    def __post_init__(self) -> None:
-        self.positions = np.asarray(self.positions, dtype=float)
-        self.sigma = np.asarray(self.sigma, dtype=float)
-        n1 = self.positions.shape[0] if self.positions.ndim == 2 else -1
-        if n1 < 2 or self.positions.shape != (n1, 2) or self.sigma.shape != (n1,):
-            raise ValueError(
-                f"ordering parameter 'leader' has positions {self.positions.shape} and sigma {self.sigma.shape}; "
-                "allowed: (N+1, 2) and (N+1,)"
-            )
-        if not (np.all(np.isfinite(self.positions)) and np.all(np.isfinite(self.sigma))) or np.any(self.sigma < 0):
-            raise ValueError(
-                "ordering parameter 'leader' has non-finite values or negative sigma; allowed: finite, sigma >= 0"
-            )
+        self.x0 = finite_array(f"follower {self.id} x0", self.x0, (4,))
+        self.goal = finite_array(f"follower {self.id} goal", self.goal, (2,))
 
 
 @dataclass
@@ -93,21 +73,25 @@ class OrderResult:
 
     ``order`` holds indices into the ``followers`` sequence, first player
     first; ``plans`` maps those indices to their plans along that order.
-    ``solves`` is the planner solves made for this decision, ``nodes_expanded``
-    the search-tree nodes whose children were generated, and ``capped`` says
-    the node cap stopped the search before it proved the order optimal.
+    ``nodes_expanded`` is the search-tree nodes whose children were
+    generated, and ``capped`` says the node cap stopped the search before it
+    proved the order optimal. The solves it took are in the planner's
+    :class:`~policies.base.ComputeAccounting`, the one counter.
     """
 
     order: tuple[int, ...]
     plans: dict[int, Plan]
     total_cost: float
-    solves: int
     nodes_expanded: int
     capped: bool = False
     method: str = ""
-    fallbacks: int = 0
     order_costs: dict[tuple[int, ...], float] = field(default_factory=dict)
     """Every order's total cost (exhaustive search only)."""
+
+    @property
+    def fallbacks(self) -> int:
+        """Plans of the chosen order that are fallbacks."""
+        return sum(p.fallback for p in self.plans.values())
 
     def order_ids(self, followers: Sequence[FollowerSpec]) -> tuple[int, ...]:
         return tuple(followers[i].id for i in self.order)
@@ -168,11 +152,6 @@ class _GameTree:
         self.warm = _warm_by_index(followers, warm)
         self.memo: dict[tuple[tuple[int, ...], int], Plan] = {}
         self.floor: dict[int, float] = {}
-        self._solves_at_start = planner.stats.solves
-
-    @property
-    def solves(self) -> int:
-        return self.planner.stats.solves - self._solves_at_start
 
     def plan(self, prefix: tuple[int, ...], j: int) -> Plan:
         """Follower ``j``'s plan against the leader and the followers in ``prefix``, in that order."""
@@ -208,27 +187,21 @@ class _GameTree:
             order=order,
             plans=plans,
             total_cost=self.cost(order),
-            solves=self.solves,
             nodes_expanded=nodes,
             capped=capped,
             method=method,
-            fallbacks=sum(p.fallback for p in plans.values()),
         )
 
-    def _obstacles(self, prefix: tuple[int, ...], j: int) -> ObstacleSet:
-        n = self.planner.n_knots
-        trajs: list[tuple[np.ndarray, np.ndarray | None]] = [
-            (self.plan(prefix[:i], prefix[i]).positions(), None) for i in range(len(prefix))
-        ]
+    def _obstacles(self, prefix: tuple[int, ...], j: int) -> list[Trajectory]:
+        trajs = [self.plan(prefix[:i], prefix[i]).trajectory() for i in range(len(prefix))]
         slots = self.planner.cfg.max_obstacles - len(self.leaders)
         if len(trajs) > slots:
             # More earlier players than slots: keep those that come closest to j's own blind path.
             ref = self.plan((), j).positions()
-            gaps = [float(np.min(np.linalg.norm(p - ref, axis=1))) for p, _ in trajs]
+            gaps = [float(np.min(np.linalg.norm(t.positions - ref, axis=1))) for t in trajs]
             keep = sorted(np.argsort(gaps, kind="stable")[: max(slots, 0)])
             trajs = [trajs[i] for i in keep]
-        trajs[:0] = [(lead.positions, lead.sigma) for lead in self.leaders]
-        return ObstacleSet.from_trajectories(trajs, n)
+        return [*self.leaders, *trajs]
 
 
 # --------------------------------------------------------------------------
@@ -290,10 +263,8 @@ def branch_and_bound_order(
     search returns the best order found, with ``capped=True``.
     ``node_cap=0`` returns the greedy order unchanged.
     """
-    if isinstance(node_cap, bool) or not isinstance(node_cap, int) or node_cap < 0:
-        raise ValueError(f"ordering parameter 'node_cap' = {node_cap!r} is not allowed; allowed: integer >= 0")
-    if bound not in BOUNDS:
-        raise ValueError(f"ordering parameter 'bound' = {bound!r} is not allowed; allowed: {list(BOUNDS)}")
+    node_cap = integer("node_cap", node_cap, 0)
+    choice("bound", bound, BOUNDS)
     tree = _GameTree(planner, followers, leader, warm)
     n = len(tree.followers)
     if n == 0:
@@ -362,10 +333,7 @@ def choose_order(
     ``context``) keeps its order: only that order is re-planned (F solves,
     method ``"cached"``).
     """
-    if isinstance(exhaustive_max, bool) or not isinstance(exhaustive_max, int) or exhaustive_max < 0:
-        raise ValueError(
-            f"ordering parameter 'exhaustive_max' = {exhaustive_max!r} is not allowed; allowed: integer >= 0"
-        )
+    exhaustive_max = integer("exhaustive_max", exhaustive_max, 0)
     cached = cache.get(followers, context) if cache is not None else None
     if cached is not None:
         tree = _GameTree(planner, followers, leader, warm, blind_starts=1, search_warm=False)
@@ -387,34 +355,28 @@ def _ids(followers: Sequence[FollowerSpec]) -> list[int]:
     return [f.id for f in followers]
 
 
-Leaders = LeaderPrediction | Sequence[LeaderPrediction] | None
+Leaders = Trajectory | Sequence[Trajectory] | None
 """One leader, several (every non-cooperative agent the followers attend), or none."""
 
 
-def _leaders(planner: FollowerPlanner, followers: Sequence[FollowerSpec], leader: Leaders) -> list[LeaderPrediction]:
+def _leaders(planner: FollowerPlanner, followers: Sequence[FollowerSpec], leader: Leaders) -> list[Trajectory]:
     """Validate the inputs; the leaders as a list, fixed obstacles ahead of every follower."""
     if not isinstance(planner, FollowerPlanner):
-        raise ValueError(f"ordering parameter 'planner' is a {type(planner).__name__}; allowed: FollowerPlanner")
+        fail_type("planner", planner, "a FollowerPlanner")
     for f in followers:
         if not isinstance(f, FollowerSpec):
-            raise ValueError(f"ordering parameter 'followers' holds a {type(f).__name__}; allowed: FollowerSpec")
+            fail_type("followers", f, "FollowerSpec objects")
     ids = _ids(followers)
     if len(set(ids)) != len(ids):
-        raise ValueError(f"ordering parameter 'followers' has duplicate ids {ids}; allowed: distinct ids")
-    leaders = [] if leader is None else [leader] if isinstance(leader, LeaderPrediction) else list(leader)
+        fail("follower ids", ids, "distinct ids")
+    leaders = [] if leader is None else [leader] if isinstance(leader, Trajectory) else list(leader)
     for lead in leaders:
-        if not isinstance(lead, LeaderPrediction):
-            raise ValueError(f"ordering parameter 'leader' is a {type(lead).__name__}; allowed: LeaderPrediction")
+        if not isinstance(lead, Trajectory):
+            fail_type("leader", lead, "a Trajectory")
         if lead.positions.shape[0] != planner.n_knots + 1:
-            raise ValueError(
-                f"ordering parameter 'leader' has {lead.positions.shape[0]} knots; "
-                f"allowed: the planner's n_knots + 1 = {planner.n_knots + 1}"
-            )
+            fail("leader knots", lead.positions.shape[0], f"the planner's n_knots + 1 = {planner.n_knots + 1}")
     if len(leaders) > planner.cfg.max_obstacles:
-        raise ValueError(
-            f"ordering parameter 'leader' holds {len(leaders)} leaders; allowed: at most the planner's "
-            f"max_obstacles = {planner.cfg.max_obstacles}"
-        )
+        fail("leaders", f"{len(leaders)} leaders", f"at most the planner's max_obstacles = {planner.cfg.max_obstacles}")
     return leaders
 
 
@@ -422,17 +384,7 @@ def _warm_by_index(followers: Sequence[FollowerSpec], warm: Mapping[int, Plan] |
     """Each follower's caller warm plan: its spec's, else ``warm[index]`` (the keys of ``OrderResult.plans``)."""
     warm = warm or {}
     for key, plan in warm.items():
-        if isinstance(key, bool) or not isinstance(key, int) or not 0 <= key < len(followers):
-            raise ValueError(
-                f"ordering parameter 'warm' has key {key!r}; allowed: follower indices 0..{len(followers) - 1}"
-            )
+        integer("warm key", key, 0, len(followers) - 1)
         if not isinstance(plan, Plan):
-            raise ValueError(f"ordering parameter 'warm' maps {key} to a {type(plan).__name__}; allowed: Plan")
+            fail_type(f"warm[{key}]", plan, "a Plan")
     return {i: f.warm if f.warm is not None else warm.get(i) for i, f in enumerate(followers)}
-
-
-def _finite_vector(name: str, value: object, size: int) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.shape != (size,) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"ordering parameter {name!r} = {arr.tolist()!r}; allowed: {size} finite numbers")
-    return arr

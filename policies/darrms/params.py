@@ -1,0 +1,50 @@
+"""The DARRMS team policy's parameters, declared once with unit, meaning and range."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from darrms_env.checks import ParamSet, param
+from policies.darrms.radius_strategy import radius_mode_names
+from policies.planning.config import PlannerConfig
+from policies.prediction import predictor_names
+from policies.radius import RadiusWeights
+
+
+def _planner() -> PlannerConfig:
+    # 20 knots of 0.2 s: a 4 s horizon whose knots fall on env steps (dt = 0.1 s).
+    return PlannerConfig(knot_dt_s=0.2)
+
+
+@dataclass(frozen=True)
+class DarrmsParams(ParamSet):
+    """Knobs of the team policy (``--set policy.NAME=VALUE``); the defaults are the benchmark's.
+
+    The planner's and the radius's parameters are nested sets (``--set
+    planner.NAME=...``, ``--set radius.NAME=...``). The safety check's
+    threshold is the env's collision distance plus ``safety_margin_m``: the
+    last-resort override acts well inside the planner's ``d_safe_m``.
+    """
+
+    SECTION = "policy"
+
+    replan_period: int = param(10, "steps", "T: steps between replans (1 s at dt = 0.1 s)", 1)
+    radius_mode: str = param(
+        "adaptive", "-", "adaptive: DARRMS; fixed: fixed_radius_m; sensor: r_obs", choices=radius_mode_names
+    )
+    fixed_radius_m: float | None = param(
+        None,
+        "m",
+        "radius of mode 'fixed'; None is the config's baseline_radius (checked against [r_min, r_max] at reset)",
+        0.0,
+        kind="real",
+        optional=True,
+        open_low=True,
+    )
+    predictor: str = param("cv", "-", "predictor of the non-cooperative agents", choices=predictor_names)
+    planner: PlannerConfig = param(unit="-", doc="the follower planner (section 'planner')", factory=_planner)
+    radius: RadiusWeights = param(unit="-", doc="the radius weights (section 'radius')", factory=RadiusWeights)
+    exhaustive_max: int = param(3, "-", "most followers searched exhaustively; branch and bound beyond", 0)
+    node_cap: int = param(64, "-", "branch-and-bound expansions per decision", 1)
+    safety_horizon_s: float = param(2.0, "s", "look-ahead of the every-step safety check (0: off)", 0.0)
+    safety_margin_m: float = param(1.0, "m", "safety check threshold beyond the env's collision distance", 0.0)

@@ -1,0 +1,225 @@
+"""The DARRMS team policy (paper Algorithm 1, DESIGN §4) and its fixed-radius twins.
+
+Every replanning period ``T`` (and at once when an agent starts attending
+someone new) the team:
+
+1. observes, each agent within its own radius (:mod:`.perception`);
+2. predicts each attended non-cooperative agent with filterpy (:mod:`.tracks`);
+3. measures sigma from the predicted covariance;
+4. builds the interaction set from the attention graph (:mod:`.interaction`);
+5.-6. plays the Stackelberg game over the interacting followers in the order
+   of play chosen by exhaustive search or branch and bound (:mod:`policies.planning`);
+7. re-optimises every agent's radius (:mod:`.radius_strategy`).
+
+Agents outside the interaction set follow gamma_opt (goal seeking, no solve).
+A safety check (:mod:`.safety`) runs every step and overrides a plan that
+would bring the agent within the collision distance of anyone it perceives;
+overrides are counted.
+
+Information: an agent uses its own pose and goal (its info), its radius-
+limited observation, and what attended teammates send (their goal and plan).
+Interaction components relay those messages along attention edges. The policy
+never reads the env's hidden state, so an agent outside every radius cannot
+change any decision (``tests/test_darrms.py`` checks this).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from darrms_env import ControlBounds, DarrmsConfig, from_physical, goal_seeking_controls
+from policies.base import Actions, ComputeAccounting, Infos, Observations, coop_agents, own_states
+from policies.darrms.interaction import InteractionState, components
+from policies.darrms.params import DarrmsParams
+from policies.darrms.perception import Neighbour, Roster, perceive
+from policies.darrms.plans import TeamPlans
+from policies.darrms.radius_strategy import RADIUS_STRATEGIES, RadiusStrategy
+from policies.darrms.safety import SafetyCheck
+from policies.darrms.tracks import Tracks
+from policies.planning import FollowerPlanner, FollowerSpec, Trajectory, choose_order
+
+Poses = dict[str, np.ndarray]
+Seen = dict[str, list[Neighbour]]
+
+
+class DarrmsPolicy:
+    """Adaptive attention radius + Stackelberg planning for the cooperative team.
+
+    Episode state lives in cohesive objects made at :meth:`reset`: ``tracks``
+    (predictors), ``plans`` (live plans), ``interaction`` (partners, who
+    interacts, cached orders) and ``radius`` (the radius strategy and radii).
+    """
+
+    name = "darrms"
+
+    def __init__(self, params: DarrmsParams | None = None) -> None:
+        self.params = params or DarrmsParams()
+        self.accounting = ComputeAccounting()
+        self._cfg: DarrmsConfig | None = None
+        self._planner: FollowerPlanner | None = None
+
+    # --- episode ----------------------------------------------------------------
+    def reset(self, env_config: DarrmsConfig, seed: int | None = None) -> None:
+        del seed  # the policy is deterministic given its observations
+        p = self.params
+        self.radius: RadiusStrategy = RADIUS_STRATEGIES[p.radius_mode](env_config, p)
+        if self._planner is None or self._cfg != env_config:
+            self._planner = FollowerPlanner(env_config, p.planner)
+            self._planner.warm_up()  # build the solvers here, outside any timed act()
+        self._cfg = env_config
+        self._bounds = ControlBounds.from_config(env_config)
+        self.accounting = ComputeAccounting()
+        self._planner.accounting = self.accounting  # the planner counts straight into the policy's accounting
+        self._step = 0
+        self.plans = TeamPlans(env_config.dt)
+        meas_std_m = max(env_config.pos_noise_std, 1e-3)
+        horizon = (p.planner.n_knots, p.planner.knot_dt_s)
+        self.tracks = Tracks(p.predictor, meas_std_m, env_config.dt, horizon, self.accounting)
+        self.interaction = InteractionState()
+        self._safety = SafetyCheck(env_config, p.safety_horizon_s, p.safety_margin_m)
+        self._roster = Roster({}, {})
+
+    def act(self, observations: Observations, infos: Infos) -> Actions:
+        cfg = self._require_reset()
+        agents = coop_agents(observations, infos)
+        if not agents:
+            self._step += 1
+            return {}
+        states, goals = own_states(agents, infos)
+        pose, goal = dict(zip(agents, states, strict=True)), dict(zip(agents, goals, strict=True))
+        seen = self._observe(agents, observations, infos)
+        self.tracks.update(self._step, agents, seen)
+        tick = self._step % self.params.replan_period == 0
+        triggered = self.interaction.triggered(agents, seen, tick)
+        if triggered:
+            self._replan(agents, pose, goal, seen, triggered)
+        if tick:
+            self._update_radii(agents, pose, seen)
+        actions = {}
+        self.interaction.replan_next = set()
+        for a in agents:
+            u = self._checked_control(a, pose[a], goal[a], seen[a])
+            actions[a] = from_physical(u[0], u[1], self.radius.radius(a), cfg)
+        self.accounting.agent_steps += len(agents)
+        self.accounting.interacting_agent_steps += sum(a in self.interaction.interacting for a in agents)
+        self._step += 1
+        return actions
+
+    # --- 1. observe ---------------------------------------------------------------
+    def _observe(self, agents: list[str], observations: Observations, infos: Infos) -> Seen:
+        self._roster = Roster.of(agents, infos)
+        seen = {a: perceive(observations[a], infos[a]) for a in agents}
+        for a in agents:
+            self.radius.radius(a)
+            self.accounting.perception_bytes += infos[a]["perception_bytes"]
+        return seen
+
+    # --- 4.-6. interaction set, order of play, Stackelberg solves --------------------
+    def _replan(self, agents: list[str], pose: Poses, goal: Poses, seen: Seen, triggered: set[str]) -> None:
+        """Replan every component holding a triggered agent; the others keep their plans."""
+        planner = self._require_planner()
+        inter, ids = self.interaction, self._roster.ids
+        if triggered.issuperset(agents):
+            inter.interacting = set()  # a full replan re-derives who interacts
+        keys = set()
+        for members, leader_ids in components(agents, ids, seen):
+            key = (frozenset(ids[a] for a in members), tuple(leader_ids))
+            keys.add(key)
+            if not triggered.intersection(members):
+                continue
+            if not leader_ids and len(members) < 2:
+                inter.interacting.discard(members[0])
+                self.plans.drop(members[0])  # gamma_opt: no solve
+                continue
+            inter.interacting.update(members)
+            leaders = [lead for lead in (self.tracks.leader(members, j) for j in leader_ids) if lead is not None]
+            self._play(members, pose, goal, leaders[: planner.cfg.max_obstacles], key[1])
+        inter.settle(triggered, seen, keys)
+
+    def _play(
+        self, members: list[str], pose: Poses, goal: Poses, leaders: list[Trajectory], context: tuple[int, ...]
+    ) -> None:
+        """One component's game: order of play and plans; counts the messages it takes."""
+        specs, warm = [], {}
+        for i, a in enumerate(members):
+            specs.append(FollowerSpec(id=self._roster.ids[a], x0=self.plans.start_state(a, pose[a]), goal=goal[a]))
+            shifted = self.plans.warm(a, self._step)
+            if shifted is not None:
+                warm[i] = shifted
+        result = choose_order(
+            self._require_planner(),
+            specs,
+            leaders,
+            warm=warm,
+            exhaustive_max=self.params.exhaustive_max,
+            node_cap=self.params.node_cap,
+            cache=self.interaction.orders,
+            context=context,
+        )
+        # Messages inside the component: every member receives every other member's goal and
+        # plan, and the leaders' predictions from the member that made them.
+        sent = {members[i]: goal[members[i]].nbytes + plan.positions().nbytes for i, plan in result.plans.items()}
+        self.accounting.message_bytes += sum(sent.values()) * (len(members) - 1)
+        for lead in leaders:
+            self.accounting.message_bytes += lead.nbytes * (len(members) - 1)
+        for i, plan in result.plans.items():
+            self.plans.store(members[i], plan, self._step)
+
+    # --- 7. the radius ---------------------------------------------------------------
+    def _update_radii(self, agents: list[str], pose: Poses, seen: Seen) -> None:
+        if not self.radius.adapts:
+            return
+        for a in agents:
+            preds = [self.tracks.prediction(a, n.id) for n in seen[a] if n.noncoop]
+            self.radius.update(a, pose[a], seen[a], preds, a in self.interaction.interacting)
+
+    # --- acting and the safety check ---------------------------------------------------
+    def _checked_control(self, agent: str, pose: np.ndarray, goal: np.ndarray, seen: list[Neighbour]) -> np.ndarray:
+        """The planned (or goal-seeking) control, unless the safety check overrides it."""
+        cfg = self._require_reset()
+        u = self.plans.control(agent, self._step)
+        if u is None:
+            u = goal_seeking_controls(pose[None], goal[None], cfg.v_max, self._bounds)[0]
+        if not seen or not self._safety.enabled:
+            return u
+        t = self._safety.t
+        others = np.stack([self._expected_path(n, t) for n in seen])  # (m, steps, 2)
+        evasive = self._safety.override(pose, u, self.plans.positions(agent, self._step, t), others)
+        if evasive is None:
+            return u
+        self.accounting.safety_overrides += 1
+        self.interaction.replan_next.add(agent)
+        return evasive
+
+    def _expected_path(self, n: Neighbour, t: np.ndarray) -> np.ndarray:
+        """A teammate's plan if it has a live one (a message), else constant velocity."""
+        planned = self.plans.positions(self._roster.names.get(n.id), self._step, t)
+        return planned if planned is not None else n.pos + t[:, None] * n.vel
+
+    def _require_reset(self) -> DarrmsConfig:
+        if self._cfg is None:
+            raise RuntimeError(f"{type(self).__name__}.act() called before reset(env_config)")
+        return self._cfg
+
+    def _require_planner(self) -> FollowerPlanner:
+        if self._planner is None:
+            raise RuntimeError(f"{type(self).__name__}.act() called before reset(env_config)")
+        return self._planner
+
+
+class FixedRadiusPolicy(DarrmsPolicy):
+    """The paper's baseline: the same planner at a fixed 100 m radius (the config's ``baseline_radius``)."""
+
+    name = "fixed"
+
+    def __init__(self, params: DarrmsParams | None = None) -> None:
+        super().__init__((params or DarrmsParams()).replace(radius_mode="fixed"))
+
+
+class FullAttentionPolicy(DarrmsPolicy):
+    """The same planner attending everything the sensor sees (r = r_obs)."""
+
+    name = "full_attention"
+
+    def __init__(self, params: DarrmsParams | None = None) -> None:
+        super().__init__((params or DarrmsParams()).replace(radius_mode="sensor"))

@@ -1,0 +1,122 @@
+"""Step 7 of Algorithm 1: the attention radius, as a strategy chosen once by ``radius_mode``.
+
+Adding a mode is a class here and one entry in :data:`RADIUS_STRATEGIES`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from darrms_env import THETA, DarrmsConfig, V
+from darrms_env.checks import fail
+from policies.darrms.perception import Neighbour
+from policies.prediction import Prediction
+from policies.radius import RadiusWeights, SafetyTerms, choose_radius
+
+
+class RadiusStrategy:
+    """Each agent's radius: a constant one by default; :meth:`update` re-optimises it (adaptive only)."""
+
+    adapts = False
+
+    def __init__(self, cfg: DarrmsConfig) -> None:
+        self.cfg = cfg
+        self.radii: dict[str, float] = {}
+
+    def initial(self) -> float:
+        raise NotImplementedError
+
+    def radius(self, agent: str) -> float:
+        """The agent's radius, starting at :meth:`initial` the first time it is asked."""
+        return self.radii.setdefault(agent, self.initial())
+
+    def update(
+        self,
+        agent: str,
+        pose: np.ndarray,
+        seen: list[Neighbour],
+        predictions: list[Prediction | None],
+        interacting: bool,
+    ) -> None:
+        """Re-optimise the agent's radius (every replanning period); constant strategies keep it."""
+
+
+class FixedRadius(RadiusStrategy):
+    """The paper's baseline: ``fixed_radius_m``, or the config's ``baseline_radius``."""
+
+    def __init__(self, cfg: DarrmsConfig, fixed_radius_m: float | None) -> None:
+        super().__init__(cfg)
+        if fixed_radius_m is not None and not cfg.r_min <= fixed_radius_m <= cfg.r_max:
+            fail("fixed_radius_m", fixed_radius_m, f"[r_min, r_max] = [{cfg.r_min}, {cfg.r_max}] m")
+        self.fixed_radius_m = fixed_radius_m
+
+    def initial(self) -> float:
+        return float(self.fixed_radius_m if self.fixed_radius_m is not None else self.cfg.baseline_radius)
+
+
+class SensorRadius(RadiusStrategy):
+    """Attend everything the sensor sees: ``r_obs`` (within ``r_max``)."""
+
+    def initial(self) -> float:
+        return float(min(self.cfg.r_obs, self.cfg.r_max))
+
+
+class AdaptiveRadius(RadiusStrategy):
+    """DARRMS: start wide, then minimise ``J(r)`` every period (:func:`policies.radius.choose_radius`)."""
+
+    adapts = True
+
+    def __init__(self, cfg: DarrmsConfig, weights: RadiusWeights, planner: SafetyTerms) -> None:
+        super().__init__(cfg)
+        self.weights, self.planner = weights, planner
+
+    def initial(self) -> float:
+        return float(self.cfg.r_max)  # DARRMS starts wide and shrinks once it has looked around
+
+    def update(
+        self,
+        agent: str,
+        pose: np.ndarray,
+        seen: list[Neighbour],
+        predictions: list[Prediction | None],
+        interacting: bool,
+    ) -> None:
+        cfg = self.cfg
+        v_close = max((closing_speed(pose, n) for n in seen), default=0.0)
+        sigmas = [p.sigma for p in predictions if p is not None]
+        result = choose_radius(
+            self.weights,
+            self.planner,
+            v_close=max(v_close, 0.0),
+            sigma=max(sigmas, default=0.0),
+            n=1 + len(seen),
+            interacting=interacting,
+            v_self=float(pose[V]),
+            v_max=cfg.v_max,
+            r_min=cfg.r_min,
+            r_max=cfg.r_max,
+            r_prev=self.radii[agent],
+        )
+        self.radii[agent] = result.radius_m
+
+
+def closing_speed(pose: np.ndarray, n: Neighbour) -> float:
+    """How fast ``n`` closes on the agent (m/s; negative when opening)."""
+    d = n.pos - pose[:2]
+    dist = float(np.linalg.norm(d))
+    own_vel = pose[V] * np.array([math.cos(pose[THETA]), math.sin(pose[THETA])])
+    return 0.0 if dist == 0 else float(-(n.vel - own_vel) @ d / dist)
+
+
+RADIUS_STRATEGIES = {
+    "adaptive": lambda cfg, params: AdaptiveRadius(cfg, params.radius, params.planner),
+    "fixed": lambda cfg, params: FixedRadius(cfg, params.fixed_radius_m),
+    "sensor": lambda cfg, _params: SensorRadius(cfg),
+}
+"""``radius_mode`` -> strategy factory ``(env config, DarrmsParams)``: the one place the mode is switched."""
+
+
+def radius_mode_names() -> tuple[str, ...]:
+    return tuple(RADIUS_STRATEGIES)

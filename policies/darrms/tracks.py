@@ -1,0 +1,85 @@
+"""Steps 2-3 of Algorithm 1: each agent's tracks of the non-cooperative agents it perceives, and their predictions."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from policies.base import ComputeAccounting
+from policies.darrms.perception import Neighbour
+from policies.planning import Trajectory
+from policies.prediction import Prediction, Predictor, make_predictor
+
+
+@dataclass
+class _Track:
+    predictor: Predictor
+    last_step: int
+
+
+class Tracks:
+    """Every ``(agent, target)`` predictor, and this step's predictions (made once, counted once)."""
+
+    def __init__(
+        self, predictor: str, meas_std_m: float, dt_s: float, horizon: tuple[int, float], accounting: ComputeAccounting
+    ) -> None:
+        self.predictor, self.meas_std_m, self.dt_s = predictor, meas_std_m, dt_s
+        self.n_knots, self.knot_dt_s = horizon  # the planner's knots: predictions land on them
+        self.accounting = accounting
+        self.step = 0
+        self._tracks: dict[tuple[str, int], _Track] = {}
+        self._predictions: dict[tuple[str, int], Prediction] = {}
+
+    def update(self, step: int, agents: list[str], seen: dict[str, list[Neighbour]]) -> None:
+        """Fuse this step's readings of every perceived non-cooperative agent."""
+        self.step = step
+        self._predictions = {}
+        for a in agents:
+            for n in seen[a]:
+                if n.noncoop:
+                    self._fuse(a, n)
+
+    def _fuse(self, agent: str, n: Neighbour) -> None:
+        key = (agent, n.id)
+        track = self._tracks.get(key)
+        if track is None:
+            track = _Track(make_predictor(self.predictor, meas_std_m=self.meas_std_m), -1)
+            self._tracks[key] = track
+            track.predictor.update(n.pos, self.dt_s, velocity_xy=n.vel)
+        else:
+            track.predictor.update(n.pos, (self.step - track.last_step) * self.dt_s)
+        track.last_step = self.step
+        self.accounting.prediction_bytes += track.predictor.state_nbytes + n.pos.nbytes
+
+    def prediction(self, agent: str, target: int) -> Prediction | None:
+        """``agent``'s prediction of ``target`` this step, if it tracks it now."""
+        key = (agent, target)
+        track = self._tracks.get(key)
+        if track is None or track.last_step != self.step:
+            return None
+        if key not in self._predictions:
+            pred = track.predictor.predict(self.n_knots, self.knot_dt_s)
+            self.accounting.prediction_bytes += pred.nbytes
+            self._predictions[key] = pred
+        return self._predictions[key]
+
+    def leader(self, members: list[str], leader_id: int) -> Trajectory | None:
+        """The leader's trajectory as the first member attending it predicts it.
+
+        Members are cooperatively connected, so the prediction reaches the rest
+        of the component as a message.
+        """
+        for a in members:
+            pred = self.prediction(a, leader_id)
+            if pred is not None:
+                return leader_trajectory(pred, self.knot_dt_s)
+        return None
+
+
+def leader_trajectory(pred: Prediction, knot_dt_s: float) -> Trajectory:
+    """A prediction of knots 1..N as the planner's trajectory of knots 0..N (the one conversion)."""
+    start = pred.mean[0] - pred.velocity * knot_dt_s  # back to "now" from the first knot
+    positions = np.vstack([start, pred.mean])
+    sigma = np.concatenate([[pred.sigma_per_step[0]], pred.sigma_per_step])
+    return Trajectory(positions, sigma)

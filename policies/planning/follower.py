@@ -1,0 +1,332 @@
+"""One follower's trajectory problem in the Stackelberg game (DESIGN.md §4, step 5), solved at run time.
+
+A follower plans ``N`` knots of ``knot_dt_s`` ahead (:mod:`policies.planning.nlp`
+has the problem). It tracks its goal with little control effort, and keeps
+clear of every earlier player's trajectory: the leader (the non-cooperative
+agent's prediction, with its per-knot uncertainty ``sigma``) and the
+followers that played before it. A plan that needed slack reports it through
+``max_slack`` and a negative ``min_margin_m``.
+
+Initial guesses matter more than the backend: every solve starts from the
+cheapest (by the true penalised cost) of eleven goal-seeking rollouts aimed
+off to either side of the goal, at two speeds or braking, and of the warm
+plans given. A single goal-seeking guess through an obstacle left 10-20 % of
+random crossing solves in slack-paying local minima or at the iteration cap.
+
+The planner writes what it does (solves, iterations, fallbacks, bytes) straight
+into its :class:`~policies.base.ComputeAccounting`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from darrms_env import CONTROL_DIM, STATE_DIM, THETA, ControlBounds, DarrmsConfig
+from darrms_env.checks import fail, fail_type, finite_array, integer
+from policies.base import ComputeAccounting
+from policies.planning import backends
+from policies.planning.config import PlannerConfig
+from policies.planning.nlp import SCALARS, Compiled, Layout, ObstacleRows, compiled_problem
+from policies.planning.plan import Plan, Trajectory, model_step, rollout
+
+Duals = tuple[np.ndarray, np.ndarray]
+
+
+@dataclass(frozen=True)
+class _Shape:
+    """A compiled problem with this planner's bound vectors."""
+
+    problem: Compiled
+    lbx: np.ndarray
+    ubx: np.ndarray
+
+    @property
+    def layout(self) -> Layout:
+        return self.problem.layout
+
+    def clip_controls(self, controls: np.ndarray) -> np.ndarray:
+        lay = self.layout
+        return np.clip(controls, self.lbx[lay.u_idx], self.ubx[lay.u_idx])
+
+
+@dataclass(frozen=True)
+class _Instance:
+    """One solve's problem: its compiled shape, start, obstacles and parameter vector."""
+
+    shape: _Shape
+    x0: np.ndarray
+    obstacles: ObstacleRows
+    p: np.ndarray
+
+    def decision(self, states: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """A trajectory as a decision vector, with the slack that makes it satisfy the safety rows."""
+        return self.shape.layout.decision(states, controls, self.obstacles.needed_slack(states))
+
+    def cost(self, w: np.ndarray) -> float:
+        return float(self.shape.problem.cost_fn(w, self.p))
+
+
+class FollowerPlanner:
+    """Solves one follower's trajectory problem against earlier players' trajectories.
+
+    One compiled solver per number of active obstacles (0 to
+    ``cfg.max_obstacles``), built on first use and shared by every planner of
+    the same ``(n_knots, backend, max_iter, tol, jit)``: a blind solve does not
+    carry the rows and slacks of four empty slots (27 % faster with one
+    obstacle than with four padded slots). ``accounting`` may be replaced by
+    the caller's (a policy's), so the planner counts into it directly.
+    """
+
+    def __init__(
+        self, env_cfg: DarrmsConfig, cfg: PlannerConfig | None = None, accounting: ComputeAccounting | None = None
+    ) -> None:
+        if not isinstance(env_cfg, DarrmsConfig):
+            fail_type("env_cfg", env_cfg, "a DarrmsConfig")
+        self.env_cfg = env_cfg
+        self.cfg = cfg if cfg is not None else PlannerConfig()
+        self.bounds = ControlBounds.from_config(env_cfg)
+        self.accounting = accounting if accounting is not None else ComputeAccounting()
+        self._shapes: dict[int, _Shape] = {}
+
+    @property
+    def n_knots(self) -> int:
+        return self.cfg.n_knots
+
+    def shape(self, n_obstacles: int) -> _Shape:
+        """The compiled problem for ``n_obstacles`` active obstacles (built on first use)."""
+        if n_obstacles not in self._shapes:
+            c = self.cfg
+            problem = compiled_problem(c.n_knots, n_obstacles, c.backend, c.max_iter, c.tol, c.jit)
+            lay = problem.layout
+            lbx, ubx = np.full(lay.n_w, -np.inf), np.full(lay.n_w, np.inf)
+            lbx[lay.x_idx[1:, 2]], ubx[lay.x_idx[1:, 2]] = 0.0, self.bounds.v_max
+            lbx[lay.u_idx[:, 0]], ubx[lay.u_idx[:, 0]] = self.bounds.a_min, self.bounds.a_max
+            lbx[lay.u_idx[:, 1]], ubx[lay.u_idx[:, 1]] = -self.bounds.omega_max, self.bounds.omega_max
+            lbx[lay.s_idx.ravel()] = 0.0
+            self._shapes[n_obstacles] = _Shape(problem, lbx, ubx)
+        return self._shapes[n_obstacles]
+
+    def warm_up(self) -> None:
+        """Build every shape now rather than on first use (e.g. before timing)."""
+        for m in range(self.cfg.max_obstacles + 1):
+            self.shape(m)
+
+    # --- public ----------------------------------------------------------
+    def solve(
+        self,
+        x0: np.ndarray,
+        goal_xy: np.ndarray,
+        obstacles: Sequence[Trajectory] = (),
+        warm: Plan | Sequence[Plan] | None = None,
+        n_starts: int = 1,
+    ) -> Plan:
+        """Plan from ``x0`` toward ``goal_xy`` around ``obstacles`` (earlier players' trajectories).
+
+        ``warm`` is a plan (typically the previous one through
+        :func:`~policies.planning.plan.shift_plan`) or several; the solver starts
+        from the cheapest of them and of its own goal-seeking seeds.
+        ``n_starts > 1`` solves from that many of the cheapest starts and keeps
+        the best plan, a guard against local optima (each start is one counted solve).
+
+        Raises ``ValueError`` for bad inputs (NaN, wrong shapes, too many
+        obstacles). A solver failure or exception never raises: it returns a
+        flagged fallback plan (``fallback=True``) and counts it.
+        """
+        n_starts = integer("n_starts", n_starts, 1, 64)
+        inst = self.instance(x0, goal_xy, obstacles)
+        best: Plan | None = None
+        failure, failed_iters = "", 0
+        for guess, duals in self._starts(inst, warm)[:n_starts]:
+            plan, failure_now, iters = self._solve_from(inst, guess, duals)
+            if plan is None:
+                failure, failed_iters = failure_now, failed_iters + iters
+            elif best is None or plan.cost < best.cost:
+                best = plan
+        if best is None:
+            return self._fallback(inst, failure, failed_iters)
+        return best
+
+    def instance(self, x0: np.ndarray, goal_xy: np.ndarray, obstacles: Sequence[Trajectory] = ()) -> _Instance:
+        """The checked problem of one solve (its parameter vector filled by name)."""
+        x0 = finite_array("x0", x0, (STATE_DIM,))
+        goal_xy = finite_array("goal_xy", goal_xy, (2,))
+        rows = self._obstacle_rows(obstacles)
+        sh = self.shape(rows.count)
+        c, b = self.cfg, self.bounds
+        bounds = {"v_max": b.v_max, "a_min": b.a_min, "a_max": b.a_max, "omega_max": b.omega_max}
+        values: dict[str, Any] = {name: bounds[name] if name in bounds else getattr(c, name) for name in SCALARS}
+        values.update(x0=x0, goal=goal_xy, obs=rows.positions, r2=rows.r2, row_scale=rows.scale)
+        return _Instance(sh, x0, rows, sh.layout.params.fill(values))
+
+    def cost(self, inst: _Instance, states: np.ndarray, controls: np.ndarray) -> float:
+        """The true penalised NLP cost of a trajectory (with the slack it needs)."""
+        return inst.cost(inst.decision(states, controls))
+
+    def dynamics_residual(self, states: np.ndarray, controls: np.ndarray) -> float:
+        """Largest ``|x_{k+1} - rk4(x_k, u_k)|`` of the planner's own dynamics rows on a trajectory."""
+        inst = self.instance(np.asarray(states[0], dtype=float), np.zeros(2))
+        lay = inst.shape.layout
+        g = np.asarray(inst.shape.problem.g_fn(lay.decision(states, controls), inst.p)).ravel()
+        return float(np.abs(g[lay.gap_rows]).max())
+
+    # --- internals -------------------------------------------------------
+    def _solve_from(self, inst: _Instance, guess: np.ndarray, duals: Duals | None) -> tuple[Plan | None, str, int]:
+        """One counted solve: the plan, or ``None`` with the reason and iterations spent."""
+        self.accounting.solves += 1
+        try:
+            out, solver_stats = self._call(inst, guess, duals)
+        except Exception as exc:  # noqa: BLE001 - a solver crash must not end the episode
+            return None, f"exception: {type(exc).__name__}: {exc}", 0
+        ok, status, iters = backends.status(solver_stats)
+        self.accounting.solver_iterations += iters
+        w = out["x"]
+        if not ok or not np.all(np.isfinite(w)):
+            return None, f"solver failed: {status}", iters
+        lay = inst.shape.layout
+        # Interior-point bound relaxation leaves controls ~1e-8 outside; the env would clip them anyway.
+        controls = inst.shape.clip_controls(w[lay.u_idx])
+        plan = self._plan(inst, w[lay.x_idx], controls, w[lay.s_idx], float(out["f"]), iters, status, False, out)
+        return plan, "", iters
+
+    def _call(self, inst: _Instance, guess: np.ndarray, duals: Duals | None) -> tuple[dict[str, Any], dict[str, Any]]:
+        """One solver call; counts the bytes of every vector passed in and kept from it.
+
+        Counted: the parameter vector, the primal guess, the dual guesses when
+        warm-started, and the primal solution and, for backends that warm-start
+        from them, the multipliers returned (kept on the plan as the next warm
+        start). The constant bound templates are not.
+        """
+        sh, backend = inst.shape, self.cfg.backend
+        args = {"x0": guess, "p": inst.p, "lbx": sh.lbx, "ubx": sh.ubx, "lbg": sh.problem.lbg, "ubg": sh.problem.ubg}
+        sent = [guess, inst.p]
+        keep = backends.kept_outputs(backend)
+        if duals is not None and backends.takes_duals(backend):
+            args["lam_x0"], args["lam_g0"] = duals
+            sent += list(duals)
+        self.accounting.planner_bytes += sum(a.nbytes for a in sent)
+        sol = sh.problem.solver(**args)
+        out: dict[str, Any] = {key: np.asarray(sol[key], dtype=float).ravel() for key in keep}
+        out["f"] = float(sol["f"])
+        self.accounting.planner_bytes += sum(out[key].nbytes for key in keep)
+        return out, sh.problem.solver.stats()
+
+    def _starts(self, inst: _Instance, warm: Plan | Sequence[Plan] | None) -> list[tuple[np.ndarray, Duals | None]]:
+        """Seed candidates and warm plans, cheapest first by the true penalised cost.
+
+        A goal-seeking guess that runs through an obstacle leaves the solver in
+        a slack-paying local minimum; seeds aimed off to either side let it
+        start in the cheaper homotopy class. A warm plan wins ties (it usually
+        sits next to a solution) and brings its multipliers along when they fit.
+        """
+        lay = inst.shape.layout
+        seeds, seed_costs = inst.shape.problem.seed_fn(inst.p)
+        seeds, seed_costs = np.asarray(seeds), np.asarray(seed_costs).ravel()
+        ranked: list[tuple[float, int, int, np.ndarray, Duals | None]] = [
+            (float(c), 1, i, seeds[:, i], None) for i, c in enumerate(seed_costs)
+        ]
+        for i, plan in enumerate(_as_plans(warm)):
+            w = self._warm_vector(inst, plan)
+            if w is None:
+                continue
+            duals = None
+            lam_x, lam_g = plan.lam_x, plan.lam_g
+            if lam_x is not None and lam_g is not None and lam_x.shape == (lay.n_w,) and lam_g.shape == (lay.n_g,):
+                duals = (lam_x, lam_g)
+            ranked.append((inst.cost(w), 0, i, w, duals))
+        ranked.sort(key=lambda r: r[:3])
+        return [(w, duals) for _, _, _, w, duals in ranked]
+
+    def _warm_vector(self, inst: _Instance, plan: Plan) -> np.ndarray | None:
+        """A warm plan as a decision vector starting at ``x0``; ``None`` if it holds NaN."""
+        n = self.cfg.n_knots
+        if plan.states.shape != (n + 1, STATE_DIM) or plan.controls.shape != (n, CONTROL_DIM):
+            fail("warm plan shape", (plan.states.shape, plan.controls.shape), f"states ({n + 1}, 4), controls ({n}, 2)")
+        if not (np.all(np.isfinite(plan.states)) and np.all(np.isfinite(plan.controls))):
+            return None
+        states = plan.states.copy()
+        states[0] = inst.x0
+        return inst.decision(states, inst.shape.clip_controls(plan.controls))
+
+    def _obstacle_rows(self, obstacles: Sequence[Trajectory]) -> ObstacleRows:
+        """The earlier players' trajectories as the NLP's rows (the one conversion at the boundary)."""
+        trajs = list(obstacles)
+        n1, m_max = self.cfg.n_knots + 1, self.cfg.max_obstacles
+        for t in trajs:
+            if not isinstance(t, Trajectory):
+                fail_type("obstacles", t, "Trajectory objects")
+            if t.positions.shape[0] != n1:
+                fail("obstacle knots", t.positions.shape[0], f"the planner's n_knots + 1 = {n1}")
+        if len(trajs) > m_max:
+            fail("obstacles", f"{len(trajs)} trajectories", f"at most max_obstacles = {m_max}")
+        if not trajs:
+            return ObstacleRows.build(np.zeros((0, n1, 2)), np.zeros((0, n1)))
+        pos = np.stack([t.positions for t in trajs])
+        sig = np.stack([t.sigma for t in trajs])
+        return ObstacleRows.build(pos, (self.cfg.d_safe_m + self.cfg.kappa * sig) ** 2)
+
+    def _fallback(self, inst: _Instance, status: str, iters: int = 0) -> Plan:
+        """Brake at a_min and turn away from the nearest obstacle, through the shared model."""
+        self.accounting.fallbacks += 1
+        obs_pos, b = inst.obstacles.positions, self.bounds
+
+        def law(k: int, s: np.ndarray) -> np.ndarray:
+            omega = 0.0
+            if obs_pos.shape[0]:
+                rel = obs_pos[:, k, :] - s[:2]
+                j = int(np.argmin(np.einsum("ij,ij->i", rel, rel)))
+                bearing = math.atan2(rel[j, 1], rel[j, 0]) - s[THETA]
+                bearing = (bearing + math.pi) % (2 * math.pi) - math.pi
+                omega = -b.omega_max if bearing >= 0 else b.omega_max
+            return np.array([b.a_min, omega])
+
+        states, controls = rollout(inst.x0, law, self.cfg.n_knots, model_step(b, self.cfg.knot_dt_s))
+        w = inst.decision(states, controls)
+        slack = w[inst.shape.layout.s_idx]
+        return self._plan(inst, states, controls, slack, inst.cost(w), iters, status, True, {})
+
+    def _plan(
+        self,
+        inst: _Instance,
+        states: np.ndarray,
+        controls: np.ndarray,
+        slack: np.ndarray,
+        cost: float,
+        iters: int,
+        status: str,
+        fallback: bool,
+        duals: dict[str, Any],
+    ) -> Plan:
+        """A solved or fallback plan with its clearance figures."""
+        clearance, margin = inst.obstacles.clearance(states)
+        return Plan(
+            states=states,
+            controls=controls,
+            knot_dt_s=self.cfg.knot_dt_s,
+            cost=cost,
+            success=not fallback,
+            fallback=fallback,
+            iterations=iters,
+            min_clearance_m=clearance,
+            min_margin_m=margin,
+            max_slack=float(slack.max()) if slack.size else 0.0,
+            status=status,
+            lam_g=duals.get("lam_g"),
+            lam_x=duals.get("lam_x"),
+        )
+
+
+def _as_plans(warm: Plan | Sequence[Plan] | None) -> list[Plan]:
+    if warm is None:
+        return []
+    if isinstance(warm, Plan):
+        return [warm]
+    plans = list(warm)
+    for plan in plans:
+        if not isinstance(plan, Plan):
+            fail_type("warm", plan, "Plan objects or None")
+    return plans

@@ -1,0 +1,206 @@
+"""Plans and trajectories: the one trajectory type from the prediction to the NLP, the one rollout, shifting.
+
+A :class:`Trajectory` (positions ``(N+1, 2)`` and per-knot sigma ``(N+1,)``) is
+what a follower avoids: a leader's prediction or an earlier follower's plan
+(sigma 0). It is built once at the boundary and reaches the NLP unchanged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from darrms_env import CONTROL_DIM, ControlBounds, V, goal_seeking_control, rk4, saturate
+from darrms_env.checks import fail, finite_array, integer
+from policies.planning.nlp import layout_for
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """Positions ``(N+1, 2)`` and per-knot position sigma ``(N+1,)`` in metres, read-only."""
+
+    positions: np.ndarray
+    sigma: np.ndarray
+
+    def __post_init__(self) -> None:
+        pos = finite_array("trajectory positions", self.positions, (None, 2)).copy()
+        sig = finite_array("trajectory sigma", self.sigma, (pos.shape[0],)).copy()
+        if pos.shape[0] < 2:
+            fail("trajectory positions shape", pos.shape, "(N+1, 2) with N >= 1")
+        if np.any(sig < 0):
+            fail("trajectory sigma", sig, "sigma >= 0")
+        for arr in (pos, sig):
+            arr.flags.writeable = False
+        object.__setattr__(self, "positions", pos)
+        object.__setattr__(self, "sigma", sig)
+
+    @classmethod
+    def certain(cls, positions: np.ndarray) -> Trajectory:
+        """A trajectory known exactly (a teammate's plan): sigma 0."""
+        return cls(positions, np.zeros(np.shape(positions)[0]))
+
+    @property
+    def n_knots(self) -> int:
+        return int(self.positions.shape[0]) - 1
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.positions.nbytes + self.sigma.nbytes)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A follower's planned trajectory over the horizon; never changed once built.
+
+    ``states`` is ``(N+1, 4)`` with ``states[0] = x0`` and unwrapped heading;
+    ``controls`` is ``(N, 2)``. ``min_clearance_m`` is the smallest centre
+    distance to an active obstacle over knots 1..N (``inf`` without any);
+    ``min_margin_m`` is that distance minus the required one (negative means
+    the safety distance is violated, which only a slacked or fallback plan
+    can do). ``lam_x``/``lam_g`` are the solver's multipliers, kept for
+    backends that warm-start from them.
+    """
+
+    states: np.ndarray
+    controls: np.ndarray
+    knot_dt_s: float
+    cost: float
+    success: bool
+    fallback: bool = False
+    iterations: int = 0
+    min_clearance_m: float = math.inf
+    min_margin_m: float = math.inf
+    max_slack: float = 0.0
+    status: str = ""
+    lam_g: np.ndarray | None = field(default=None, repr=False)
+    lam_x: np.ndarray | None = field(default=None, repr=False)
+
+    def positions(self) -> np.ndarray:
+        """``(N+1, 2)`` planned positions, the trajectory later players avoid."""
+        return self.states[:, :2]
+
+    def trajectory(self) -> Trajectory:
+        """The plan as an obstacle for later players (sigma 0)."""
+        return Trajectory.certain(self.positions())
+
+    @property
+    def n_knots(self) -> int:
+        return int(self.controls.shape[0])
+
+
+# --------------------------------------------------------------------------
+# the one rollout
+# --------------------------------------------------------------------------
+Law = Callable[[int, np.ndarray], np.ndarray]
+"""``(k, state) -> control`` at knot ``k``."""
+Advance = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+"""``(state, control) -> (control applied, next state)``."""
+
+
+def rollout(x0: np.ndarray, law: Law, n_steps: int, advance: Advance) -> tuple[np.ndarray, np.ndarray]:
+    """The one rollout loop: ``law`` picks each knot's control, ``advance`` applies it.
+
+    Returns ``(states (n+1, *x0.shape), controls applied (n, ...))``. Every
+    numpy rollout of the package (seeds' twins, fallbacks, shifted tails,
+    the safety check's candidate paths) is this loop with its own law and step.
+    """
+    x0 = np.asarray(x0, dtype=float)
+    states = np.empty((n_steps + 1, *x0.shape))
+    controls: np.ndarray | None = None
+    states[0] = x0
+    for k in range(n_steps):
+        u, states[k + 1] = advance(states[k], law(k, states[k]))
+        if controls is None:
+            controls = np.empty((n_steps, *np.shape(u)))
+        controls[k] = u
+    if controls is None:
+        controls = np.empty((0, CONTROL_DIM))
+    return states, controls
+
+
+def model_step(bounds: ControlBounds, dt_s: float) -> Advance:
+    """One saturated step of the shared model for a single ``(4,)`` state, heading NOT wrapped.
+
+    Heading stays continuous so trajectories are consistent with the
+    planner's smooth dynamics constraints.
+    """
+
+    def advance(state: np.ndarray, control: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        u = saturate(state, np.asarray(control, dtype=float), bounds, dt_s)
+        nxt = np.asarray(rk4(state, u, dt_s), dtype=float)
+        nxt[V] = min(max(nxt[V], 0.0), bounds.v_max)  # as dynamics.step: rounding only
+        return u, nxt
+
+    return advance
+
+
+def coast_step(dt_s: float) -> Advance:
+    """The raw model, unsaturated: a shifted plan's tail, whose speed the solver may leave a hair out of bounds."""
+
+    def advance(state: np.ndarray, control: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return control, rk4(state, control, dt_s)
+
+    return advance
+
+
+def replay(x0: np.ndarray, controls: np.ndarray, bounds: ControlBounds, dt_s: float) -> np.ndarray:
+    """Roll controls out through the shared model (saturated, heading unwrapped): ``(len+1, 4)`` states."""
+    controls = np.asarray(controls, dtype=float)
+    return rollout(x0, lambda k, _s: controls[k], len(controls), model_step(bounds, dt_s))[0]
+
+
+def rollout_goal_seeking(
+    x0: np.ndarray, goal_xy: np.ndarray, bounds: ControlBounds, dt_s: float, n_steps: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Follow :func:`goal_seeking_control` for ``n_steps``: ``(states (n+1, 4), controls (n, 2))``.
+
+    The controls returned are the saturated ones actually applied, so the pair
+    satisfies the planner's unsaturated dynamics exactly.
+    """
+    goal_xy = np.asarray(goal_xy, dtype=float)
+
+    def law(_k: int, s: np.ndarray) -> np.ndarray:
+        return np.array(goal_seeking_control(s, goal_xy, bounds))
+
+    return rollout(x0, law, n_steps, model_step(bounds, dt_s))
+
+
+def shift_plan(plan: Plan, steps: int) -> Plan:
+    """The plan advanced by ``steps`` knots (one replanning period), as a warm start.
+
+    The tail coasts (zero acceleration and turn rate, so the speed stays in
+    bounds), rolled out through the shared model. Multipliers, when the plan
+    has them, are shifted stage by stage too; a solver that can use them
+    (sqpmethod, IPOPT in warm-start mode) then starts near the old active set.
+    """
+    steps = integer("shift_plan steps", steps, 0)
+    n = plan.n_knots
+    steps = min(steps, n)
+    controls = np.zeros_like(plan.controls)
+    controls[: n - steps] = plan.controls[steps:]
+    states = np.empty_like(plan.states)
+    states[: n + 1 - steps] = plan.states[steps:]
+    tail, _ = rollout(states[n - steps], lambda k, _s: controls[n - steps + k], steps, coast_step(plan.knot_dt_s))
+    states[n - steps :] = tail
+    lam_x = lam_g = None
+    if plan.lam_x is not None and plan.lam_g is not None:
+        lay = layout_for(n, plan.lam_x.size)
+        if lay is not None and plan.lam_g.size == lay.n_g:
+            lam_x, lam_g = lay.shift_multipliers(plan.lam_x, plan.lam_g, steps)
+    return dataclasses.replace(plan, states=states, controls=controls, lam_g=lam_g, lam_x=lam_x)
+
+
+__all__ = [
+    "Plan",
+    "Trajectory",
+    "coast_step",
+    "model_step",
+    "replay",
+    "rollout",
+    "rollout_goal_seeking",
+    "shift_plan",
+]

@@ -1,0 +1,118 @@
+"""What a predictor of one non-cooperative agent is, and what it predicts (DESIGN §4, steps 2-3).
+
+A predictor fuses an agent's noisy positions and predicts its positions with
+their covariance over the horizon. The filters live one per file
+(:mod:`~policies.prediction.cv`, :mod:`~policies.prediction.ukf`,
+:mod:`~policies.prediction.imm`) and are looked up by name in
+:mod:`~policies.prediction.registry`. :func:`policies.radius.sigma_unseen`
+gives the risk to use when nothing is attended.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from darrms_env.checks import fail, finite_array, integer, real
+
+MIN_MEAS_STD_M = 1e-3
+"""A noiseless sensor (pos_noise_std = 0) would make the innovation covariance
+singular once P has converged; this floor keeps it invertible."""
+
+
+@dataclass(frozen=True, eq=False)
+class Prediction:
+    """Predicted positions of one agent at ``t + k*step_s``, ``k = 1..H`` (``t``: last update).
+
+    The arrays are copied and made read-only, so a prediction can be shared
+    between the players of the game without anyone changing it.
+    """
+
+    mean: np.ndarray  # (H, 2) m
+    cov: np.ndarray  # (H, 2, 2) m^2
+    velocity: np.ndarray  # (2,) m/s, world frame, at the last update
+
+    def __post_init__(self) -> None:
+        h = np.shape(self.mean)[0] if np.ndim(self.mean) == 2 else -1
+        for name, shape in (("mean", (h, 2)), ("cov", (h, 2, 2)), ("velocity", (2,))):
+            a = np.array(getattr(self, name), dtype=float)
+            if a.shape != shape or h < 1:
+                fail(f"Prediction.{name} shape", a.shape, "mean (H, 2), cov (H, 2, 2), velocity (2,) with H >= 1")
+            a.flags.writeable = False
+            object.__setattr__(self, name, a)
+
+    @property
+    def sigma_per_step(self) -> np.ndarray:
+        """``sqrt(trace(cov_k))`` per knot, metres: the per-knot safety-distance inflation."""
+        return np.sqrt(np.trace(self.cov, axis1=1, axis2=2))
+
+    @property
+    def sigma(self) -> float:
+        """The horizon's worst knot, ``max_k sqrt(trace(cov_k))``, metres.
+
+        The maximum (not the mean) so that a radius or margin sized with it
+        covers every knot; covariance grows with k, so it is the last knot's.
+        """
+        return float(self.sigma_per_step.max())
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the arrays held, for the compute accounting of DESIGN §5."""
+        return int(self.mean.nbytes + self.cov.nbytes + self.velocity.nbytes)
+
+
+@runtime_checkable
+class Predictor(Protocol):
+    """What the policy needs from a predictor of one non-cooperative agent."""
+
+    def reset(self) -> None: ...
+
+    def update(self, position_xy: np.ndarray, elapsed_s: float, velocity_xy: np.ndarray | None = None) -> None:
+        """Predict ``elapsed_s`` (> 0, time since the last update) forward, then fuse a position.
+
+        The first call initialises; its ``elapsed_s`` is validated but unused.
+        ``velocity_xy`` (the sensor's velocity reading) seeds the velocity at
+        that first call, so one observation already predicts motion; later
+        calls fuse positions only.
+        """
+        ...
+
+    def predict(self, horizon_steps: int, step_s: float) -> Prediction:
+        """Positions at ``k * step_s`` after the last update, ``k = 1..horizon_steps``; no mutation."""
+        ...
+
+    @property
+    def initialized(self) -> bool: ...
+
+    @property
+    def state_nbytes(self) -> int: ...
+
+
+# --- validation, shared by the filters ---------------------------------------------
+
+
+def check_position(position_xy: np.ndarray, name: str = "position_xy") -> np.ndarray:
+    return finite_array(name, position_xy, (2,)).copy()
+
+
+def check_positive(name: str, value: float) -> float:
+    return real(name, value, 0.0, open_low=True)
+
+
+def check_nonnegative(name: str, value: float) -> float:
+    return real(name, value, 0.0)
+
+
+def check_horizon(horizon_steps: int, step_s: float) -> tuple[int, float]:
+    return integer("horizon_steps", horizon_steps, 1), check_positive("step_s", step_s)
+
+
+def meas_var(meas_std_m: float) -> float:
+    return max(check_nonnegative("meas_std_m", meas_std_m), MIN_MEAS_STD_M) ** 2
+
+
+def require_initialized(p: Predictor) -> None:
+    if not p.initialized:
+        raise RuntimeError("predict() called before any update(); feed at least one measurement first")

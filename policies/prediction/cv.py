@@ -1,0 +1,101 @@
+"""Constant velocity: a linear ``KalmanFilter`` on ``[x, y, vx, vy]`` (filterpy)."""
+
+from __future__ import annotations
+
+import numpy as np
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import KalmanFilter
+
+from policies.prediction.base import (
+    Prediction,
+    check_horizon,
+    check_nonnegative,
+    check_position,
+    check_positive,
+    meas_var,
+    require_initialized,
+)
+
+
+class ConstantVelocityPredictor:
+    """Kalman filter on ``[x, y, vx, vy]`` with white-noise acceleration.
+
+    The first measurement sets the position; velocity starts at zero with
+    standard deviation ``init_speed_std_m_s`` per axis, so the second
+    measurement effectively sets it by finite difference.
+    """
+
+    def __init__(
+        self,
+        meas_std_m: float = 0.5,
+        accel_std_m_s2: float = 1.0,
+        init_speed_std_m_s: float = 15.0,
+        seeded_speed_std_m_s: float = 1.0,
+    ):
+        self._r = meas_var(meas_std_m)
+        self._seeded_vel_var = check_positive("seeded_speed_std_m_s", seeded_speed_std_m_s) ** 2
+        self._accel_var = check_nonnegative("accel_std_m_s2", accel_std_m_s2) ** 2
+        self._init_vel_var = check_positive("init_speed_std_m_s", init_speed_std_m_s) ** 2
+        self.reset()
+
+    def reset(self) -> None:
+        kf = KalmanFilter(dim_x=4, dim_z=2)
+        kf.x = np.zeros(4)
+        kf.H = np.eye(2, 4)
+        kf.R = self._r * np.eye(2)
+        self._kf = kf
+        self._n_updates = 0
+
+    def _transition(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        f = np.eye(4)
+        f[0, 2] = f[1, 3] = dt_s
+        # order_by_dim=False matches the [x, y, vx, vy] layout.
+        q = Q_discrete_white_noise(dim=2, dt=dt_s, var=self._accel_var, block_size=2, order_by_dim=False)
+        return f, q
+
+    def update(self, position_xy: np.ndarray, elapsed_s: float, velocity_xy: np.ndarray | None = None) -> None:
+        """Predict ``elapsed_s`` forward, then fuse the position (the first call initialises)."""
+        z = check_position(position_xy)
+        dt_s = check_positive("elapsed_s", elapsed_s)
+        if self._n_updates == 0:
+            if velocity_xy is None:
+                vel, var = np.zeros(2), self._init_vel_var
+            else:
+                vel, var = check_position(velocity_xy, "velocity_xy"), self._seeded_vel_var
+            self._kf.x = np.array([z[0], z[1], vel[0], vel[1]])
+            self._kf.P = np.diag([self._r, self._r, var, var])
+        else:
+            f, q = self._transition(dt_s)
+            self._kf.predict(F=f, Q=q)
+            self._kf.update(z)
+        self._n_updates += 1
+
+    def predict(self, horizon_steps: int, step_s: float) -> Prediction:
+        """Roll the mean and covariance forward without touching the filter."""
+        h, step_s = check_horizon(horizon_steps, step_s)
+        require_initialized(self)
+        f, q = self._transition(step_s)
+        x, p = self._kf.x.copy(), self._kf.P.copy()
+        means, covs = np.empty((h, 2)), np.empty((h, 2, 2))
+        for k in range(h):
+            x, p = f @ x, f @ p @ f.T + q
+            means[k], covs[k] = x[:2], p[:2, :2]
+        return Prediction(means, covs, self._kf.x[2:4])
+
+    @property
+    def n_updates(self) -> int:
+        """Measurements fused since the last reset."""
+        return self._n_updates
+
+    @property
+    def initialized(self) -> bool:
+        return self._n_updates > 0
+
+    @property
+    def state_nbytes(self) -> int:
+        return int(self._kf.x.nbytes + self._kf.P.nbytes) if self.initialized else 0
+
+    @property
+    def estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """The filter's state ``[x, y, vx, vy]`` and covariance (not copies)."""
+        return self._kf.x, self._kf.P

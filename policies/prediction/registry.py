@@ -1,0 +1,30 @@
+"""Predictors by name: adding one is a file with its class and one entry in :data:`PREDICTORS`."""
+
+from __future__ import annotations
+
+import inspect
+
+from darrms_env.checks import choice, known_names
+from policies.prediction.base import Predictor
+from policies.prediction.cv import ConstantVelocityPredictor
+from policies.prediction.imm import IMMPredictor
+from policies.prediction.ukf import UnicyclePredictor
+
+PREDICTORS: dict[str, type] = {"cv": ConstantVelocityPredictor, "ukf": UnicyclePredictor, "imm": IMMPredictor}
+
+
+def predictor_names() -> tuple[str, ...]:
+    """The registered predictor names, for ``DarrmsParams.predictor`` and messages."""
+    return tuple(PREDICTORS)
+
+
+def make_predictor(kind: str, meas_std_m: float = 0.5, **kw: float) -> Predictor:
+    """Build a predictor by name (:data:`PREDICTORS`); ``kw`` go to its constructor.
+
+    ``meas_std_m`` is the sensor's position noise; 0 is allowed and floored at
+    ``MIN_MEAS_STD_M``. Unknown names or constructor parameters raise ``ValueError``.
+    """
+    choice("predictor", kind, predictor_names())
+    known = set(inspect.signature(PREDICTORS[kind]).parameters) - {"meas_std_m"}
+    known_names(f"{kind!r} predictor parameter(s)", kw, known)
+    return PREDICTORS[kind](meas_std_m=meas_std_m, **kw)
