@@ -6,12 +6,12 @@ clock (``time.perf_counter``) around the planner calls, after a warm-up call
 that builds every solver; everything else in the result is deterministic for
 a seed. The CLI calls :func:`run_planner_latency` and :func:`format_table`.
 
-The cases are seeded crossings: followers start 25 m from a common centre,
-heading for the antipode, so their 5 s plans meet; the leader (the
-non-cooperative agent's prediction, with sigma growing along the horizon)
-crosses between them. A "warm" solve is the replanning one: solve, advance
-one replanning period (1 s = 4 knots), perturb the state, and solve again
-from the shifted plan against the advanced obstacles.
+The cases are the seeded crossings of :mod:`benchmarks.cases` (4 s plans, as
+the DARRMS policy runs the planner). A "warm" solve is the replanning one:
+solve, advance one replanning period (1 s = 5 knots of 0.2 s), perturb the
+state, and solve again from the shifted plan against the advanced obstacles.
+Solves and fallbacks are read from the planner's one counter, its
+``accounting``.
 """
 
 from __future__ import annotations
@@ -21,88 +21,19 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.cases import PLANNER, REPLAN_KNOTS, advance, crossing_case, single_cases
 from darrms_env import DarrmsConfig
-from policies.darrms import DarrmsParams
-from policies.ordering import (
-    FollowerSpec,
-    LeaderPrediction,
+from policies.base import ComputeAccounting
+from policies.planning import (
+    BACKENDS,
+    FollowerPlanner,
     branch_and_bound_order,
     choose_order,
     exhaustive_order,
+    shift_plan,
 )
-from policies.stackelberg import BACKENDS, FollowerPlanner, ObstacleSet, shift_plan
 
 BARS_MS = {"single_solve_median": 5.0, "decision_3_followers_median": 60.0}
-POLICY = DarrmsParams()
-PLANNER = POLICY.planner
-"""The planner exactly as the DARRMS policy runs it (20 knots of 0.2 s)."""
-KNOT_DT_S = PLANNER.knot_dt_s
-REPLAN_KNOTS = round(POLICY.replan_period * DarrmsConfig().dt / KNOT_DT_S)
-"""One replanning period (10 env steps = 1 s) in knots."""
-
-
-# --------------------------------------------------------------------------
-# seeded cases
-# --------------------------------------------------------------------------
-def crossing_case(
-    rng: np.random.Generator,
-    n_followers: int,
-    n_knots: int = PLANNER.n_knots,
-    knot_dt_s: float = KNOT_DT_S,
-    with_leader: bool = True,
-    radius_m: float = 25.0,
-) -> tuple[list[FollowerSpec], LeaderPrediction | None]:
-    """Followers on a circle heading across it, and a leader crossing between them."""
-    base = rng.uniform(0.0, 2.0 * np.pi)
-    angles = base + np.arange(n_followers) * 2.0 * np.pi / max(n_followers, 1) + rng.normal(0.0, 0.25, n_followers)
-    followers = []
-    for i, a in enumerate(angles):
-        x0 = np.array(
-            [radius_m * np.cos(a), radius_m * np.sin(a), rng.uniform(6.0, 10.0), a + np.pi + rng.normal(0, 0.1)]
-        )
-        followers.append(FollowerSpec(i, x0, -2.5 * x0[:2] + rng.normal(0.0, 3.0, 2)))
-    leader = None
-    if with_leader:
-        b = base + np.pi / max(n_followers, 1) + rng.normal(0.0, 0.3)
-        start = 1.2 * radius_m * np.array([np.cos(b), np.sin(b)])
-        heading = -start / np.linalg.norm(start)
-        t = knot_dt_s * np.arange(n_knots + 1)
-        pos = start + rng.uniform(6.0, 10.0) * t[:, None] * heading
-        leader = LeaderPrediction(pos, 0.5 + 0.4 * t)
-    return followers, leader
-
-
-def advance(obstacles: ObstacleSet, steps: int) -> ObstacleSet:
-    """Constant-velocity obstacles ``steps`` knots later (the last velocity extrapolated)."""
-    if obstacles.count == 0:
-        return obstacles
-    vel = obstacles.positions[:, -1:] - obstacles.positions[:, -2:-1]
-    tail = obstacles.positions[:, -1:] + vel * np.arange(1, steps + 1)[None, :, None]
-    sig_tail = np.repeat(obstacles.sigma[:, -1:], steps, axis=1)
-    return ObstacleSet(
-        np.concatenate([obstacles.positions[:, steps:], tail], axis=1),
-        np.concatenate([obstacles.sigma[:, steps:], sig_tail], axis=1),
-        obstacles.active,
-    )
-
-
-def single_cases(
-    rng: np.random.Generator, count: int, n_obstacles: int, n_knots: int = PLANNER.n_knots, knot_dt_s: float = KNOT_DT_S
-) -> list[tuple[np.ndarray, np.ndarray, ObstacleSet]]:
-    """``count`` (x0, goal, obstacles) problems: follower 0 of a crossing, leader + other followers' paths."""
-    cases = []
-    for _ in range(count):
-        followers, leader = crossing_case(rng, n_obstacles + 1, n_knots, knot_dt_s)
-        trajs: list[tuple[np.ndarray, np.ndarray | None]] = []
-        if n_obstacles >= 1 and leader is not None:
-            trajs.append((leader.positions, leader.sigma))
-        for f in followers[1:n_obstacles]:
-            # Another follower driving straight at its current speed and heading.
-            t = knot_dt_s * np.arange(n_knots + 1)[:, None]
-            trajs.append((f.x0[:2] + f.x0[2] * t * np.array([np.cos(f.x0[3]), np.sin(f.x0[3])]), None))
-        me = followers[0]
-        cases.append((me.x0, me.goal, ObstacleSet.from_trajectories(trajs, n_knots)))
-    return cases
 
 
 # --------------------------------------------------------------------------
@@ -147,7 +78,7 @@ def measure_single_solves(backend: str, n_obstacles: int, repeats: int, seed: in
         "n_obstacles": n_obstacles,
         "warm": _summary(warm_t) | {"success_rate": warm_ok / repeats, "mean_iterations": float(np.mean(warm_it))},
         "cold": _summary(cold_t) | {"success_rate": cold_ok / repeats, "mean_iterations": float(np.mean(cold_it))},
-        "fallbacks": planner.stats.fallbacks,
+        "fallbacks": planner.accounting.fallbacks,
     }
 
 
@@ -169,13 +100,14 @@ def measure_decisions(n_followers: int, repeats: int, seed: int, jit: bool = Fal
     for name, run in methods.items():
         times, solves, fallbacks = [], [], 0
         for i, (followers, leader) in enumerate(cases):
+            planner.accounting = ComputeAccounting()
             t0 = time.perf_counter()
             result = run(followers, leader)
             elapsed = time.perf_counter() - t0
             if i == 0:
                 continue
             times.append(elapsed)
-            solves.append(result.solves)
+            solves.append(planner.accounting.solves)
             fallbacks += result.fallbacks
             best.setdefault(name, []).append(result.total_cost)
         out[name] = _summary(times) | {"mean_solves": float(np.mean(solves)), "fallbacks": fallbacks}

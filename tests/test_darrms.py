@@ -8,8 +8,8 @@ import pytest
 import darrms_env
 from policies.base import TeamPolicy
 from policies.darrms import DarrmsParams, DarrmsPolicy
+from policies.planning import PlannerConfig
 from policies.registry import POLICIES, make_policy
-from policies.stackelberg import PlannerConfig
 
 
 def _radius_of(action: np.ndarray, cfg: darrms_env.DarrmsConfig) -> float:
@@ -176,19 +176,16 @@ def test_a_shared_noncoop_does_not_join_teammates_who_cannot_see_each_other():
 
 def test_fallback_plans_are_flown(monkeypatch):
     """When every solve fails, agents fly the planner's braking fallback, not goal seeking."""
-    from policies import stackelberg
+    from policies.planning import backends
 
-    def broken(self, *args, **kwargs):
-        raise RuntimeError("solver blew up")
-
-    monkeypatch.setattr(stackelberg.FollowerPlanner, "_call", broken)
+    monkeypatch.setattr(backends, "status", lambda solver_stats: (False, "injected failure", 0))
     env = darrms_env.parallel_env(n_coop=1, n_noncoop=1)
     layout = {"starts": [[0, 0, 10, 0], [150, 1, 10, np.pi]], "goals": [[300, 0], [-300, 1]]}
     policy = DarrmsPolicy()
     trace = _episode(policy, env, layout, steps=60)
     assert policy.accounting.fallbacks > 0 and policy.accounting.fallbacks == policy.accounting.solves
-    plan, _ = policy._plans["coop_0"]
-    assert plan.fallback
+    plan = policy.plans.plan("coop_0")
+    assert plan is not None and plan.fallback
     accels = [darrms_env.to_physical(step["coop_0"][None], env.config)[0, 0] for step in trace[-10:]]
     assert min(accels) < 0  # braking from the fallback, where goal seeking would hold top speed
 
@@ -217,7 +214,7 @@ def test_fixed_radius_outside_the_configs_range_is_rejected_at_reset():
 
 def test_every_attended_noncoop_is_a_leader(monkeypatch):
     """With two non-cooperative agents in view, the game is played against both predictions."""
-    import policies.darrms as darrms
+    import policies.darrms.policy as darrms
 
     seen_leaders = []
     original = darrms.choose_order

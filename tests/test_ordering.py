@@ -7,17 +7,19 @@ import itertools
 import numpy as np
 import pytest
 
-from benchmarks.planner_latency import crossing_case
+from benchmarks.cases import crossing_case
 from darrms_env.config import DarrmsConfig
-from policies.ordering import (
+from policies.base import ComputeAccounting
+from policies.planning import (
+    FollowerPlanner,
     FollowerSpec,
-    LeaderPrediction,
     OrderCache,
+    PlannerConfig,
+    Trajectory,
     branch_and_bound_order,
     choose_order,
     exhaustive_order,
 )
-from policies.stackelberg import FollowerPlanner, PlannerConfig
 
 N = 20
 # Plans are solved to tol 1e-6 and every shared node is solved identically in both
@@ -33,6 +35,12 @@ def planner() -> FollowerPlanner:
     return p
 
 
+def counted(planner: FollowerPlanner, search, *args, **kwargs):
+    """A search's result and the solves it took, read from the planner's one counter."""
+    planner.accounting = ComputeAccounting()
+    return search(planner, *args, **kwargs), planner.accounting.solves
+
+
 def cases(n_followers: int, count: int, seed: int):
     rng = np.random.default_rng(seed)
     return [crossing_case(rng, n_followers) for _ in range(count)]
@@ -43,20 +51,20 @@ def test_branch_and_bound_matches_exhaustive_with_fewer_solves(planner, n_follow
     solves = {"exhaustive": [], "blind": [], "sibling": []}
     spread, sibling_gap = [], []
     for followers, leader in cases(n_followers, 20, seed):
-        ex = exhaustive_order(planner, followers, leader)
-        bb = branch_and_bound_order(planner, followers, leader)  # bound="blind"
-        sib = branch_and_bound_order(planner, followers, leader, bound="sibling")
+        ex, ex_solves = counted(planner, exhaustive_order, followers, leader)
+        bb, bb_solves = counted(planner, branch_and_bound_order, followers, leader)  # bound="blind"
+        sib, sib_solves = counted(planner, branch_and_bound_order, followers, leader, bound="sibling")
         assert bb.total_cost <= ex.total_cost * (1 + REL_TOL)
-        for result in (bb, sib):
+        for result, n_solves in ((bb, bb_solves), (sib, sib_solves)):
             assert result.total_cost >= ex.total_cost * (1 - 1e-9)  # exhaustive is the optimum of this tree
             assert not result.capped
-            assert result.solves <= ex.solves  # every node B&B solves is a node of the exhaustive tree
+            assert n_solves <= ex_solves  # every node B&B solves is a node of the exhaustive tree
         if bb.order == ex.order:
             for j, plan in ex.plans.items():
                 np.testing.assert_array_equal(bb.plans[j].states, plan.states)
-        solves["exhaustive"].append(ex.solves)
-        solves["blind"].append(bb.solves)
-        solves["sibling"].append(sib.solves)
+        solves["exhaustive"].append(ex_solves)
+        solves["blind"].append(bb_solves)
+        solves["sibling"].append(sib_solves)
         sibling_gap.append(sib.total_cost / ex.total_cost - 1)
         costs = np.array(list(ex.order_costs.values()))
         spread.append(costs.max() / costs.min() - 1)
@@ -71,10 +79,9 @@ def test_branch_and_bound_matches_exhaustive_with_fewer_solves(planner, n_follow
 
 def test_exhaustive_counts_every_node_once(planner):
     ((followers, leader),) = cases(3, 1, 5)
-    before = planner.stats.solves
-    ex = exhaustive_order(planner, followers, leader)
+    ex, solves = counted(planner, exhaustive_order, followers, leader)
     # 3 blind nodes (2 starts each) + 6 + 6 deeper nodes, shared prefixes solved once.
-    assert ex.solves == 3 * 2 + 6 + 6 == planner.stats.solves - before
+    assert solves == 3 * 2 + 6 + 6
     assert ex.nodes_expanded == 1 + 3 + 6
     assert len(ex.order_costs) == 6
     assert sorted(ex.order) == [0, 1, 2] and set(ex.plans) == {0, 1, 2}
@@ -115,9 +122,9 @@ def test_choose_order_dispatches_and_keeps_order_while_set_unchanged(planner):
     assert first.method == "branch_and_bound"
     # Same interaction set, listed in another order: the order (by id) is kept, F solves.
     shuffled = [followers[i] for i in (2, 0, 3, 1)]
-    again = choose_order(planner, shuffled, leader, cache=cache)
+    again, solves = counted(planner, choose_order, shuffled, leader, cache=cache)
     assert again.method == "cached" and cache.hits == 1
-    assert again.solves == 4
+    assert solves == 4
     assert again.order_ids(shuffled) == first.order_ids(followers)
     # A changed set searches again.
     smaller = choose_order(planner, followers[:3], leader, cache=cache)
@@ -129,19 +136,19 @@ def test_without_leader_and_degenerate_sizes(planner):
     ex = exhaustive_order(planner, followers, None)
     bb = branch_and_bound_order(planner, followers, None)
     assert bb.total_cost <= ex.total_cost * (1 + REL_TOL)
-    empty = choose_order(planner, [], None)
-    assert empty.order == () and empty.solves == 0
-    one = choose_order(planner, followers[:1], None)
-    assert one.order == (0,) and one.solves == 1
+    empty, solves = counted(planner, choose_order, [], None)
+    assert empty.order == () and solves == 0
+    one, solves = counted(planner, choose_order, followers[:1], None)
+    assert one.order == (0,) and solves == 1
 
 
 def test_warm_plans_by_index_are_used(planner):
     ((followers, leader),) = cases(3, 1, 19)
     first = exhaustive_order(planner, followers, leader)
-    iters = planner.stats.solver_iterations
+    iters = planner.accounting.solver_iterations
     again = exhaustive_order(planner, followers, leader, warm=first.plans)  # keyed by index, as returned
     assert again.total_cost <= first.total_cost * (1 + REL_TOL)
-    assert planner.stats.solver_iterations > iters
+    assert planner.accounting.solver_iterations > iters
     with pytest.raises(ValueError, match="warm"):
         exhaustive_order(planner, followers, leader, warm={7: first.plans[0]})
 
@@ -152,12 +159,12 @@ def test_bad_inputs_raise(planner):
         FollowerSpec(9, np.array([0.0, np.nan, 1.0, 0.0]), np.zeros(2))
     with pytest.raises(ValueError, match="goal"):
         FollowerSpec(9, np.zeros(4), np.zeros(3))
-    with pytest.raises(ValueError, match="duplicate ids"):
+    with pytest.raises(ValueError, match="'follower ids'.*distinct ids"):
         exhaustive_order(planner, [followers[0], followers[0]], leader)
-    with pytest.raises(ValueError, match="leader"):
-        exhaustive_order(planner, followers, LeaderPrediction(np.zeros((N, 2)), np.zeros(N)))
-    with pytest.raises(ValueError, match="leader"):
-        LeaderPrediction(np.zeros((N + 1, 2)), -np.ones(N + 1))
+    with pytest.raises(ValueError, match="'leader knots'"):
+        exhaustive_order(planner, followers, Trajectory(np.zeros((N, 2)), np.zeros(N)))
+    with pytest.raises(ValueError, match="sigma"):
+        Trajectory(np.zeros((N + 1, 2)), -np.ones(N + 1))
     with pytest.raises(ValueError, match="node_cap"):
         branch_and_bound_order(planner, followers, leader, node_cap=-1)
     with pytest.raises(ValueError, match="bound"):

@@ -277,5 +277,5 @@ def test_seeded_velocity_predicts_motion_from_one_observation(kind):
 
 
 def test_unknown_predictor_parameters_are_named():
-    with pytest.raises(ValueError, match=r"\['foo'\] are unknown; allowed"):
+    with pytest.raises(ValueError, match=r"parameter\(s\) \['foo'\]; allowed"):
         make_predictor("cv", foo=1.0)

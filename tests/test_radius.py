@@ -11,6 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq, minimize_scalar
 
+from policies.darrms import DarrmsParams
+from policies.planning import PlannerConfig
 from policies.radius import (
     RadiusCost,
     RadiusResult,
@@ -364,11 +366,25 @@ def test_default_weights_small_when_calm_large_for_fast_head_on():
 
 def test_builder_maps_strategy_to_horizon_and_clamps_opening_speed():
     w = RadiusWeights()
-    assert radius_cost(w, v_close=3.0, sigma=1.0, n=2, interacting=True).horizon_s == w.horizon_star_s
+    assert radius_cost(w, v_close=3.0, sigma=1.0, n=2, interacting=True).horizon_s == PlannerConfig().horizon_s
     assert radius_cost(w, v_close=3.0, sigma=1.0, n=2, interacting=False).horizon_s == w.horizon_opt_s
     assert radius_cost(w, v_close=-4.0, sigma=1.0, n=2, interacting=True).v_close == 0.0
     cost = radius_cost(w, v_close=3.0, sigma=1.5, n=2, interacting=True)
-    assert cost.d_req_m == required_distance(3.0, w.horizon_star_s, 1.5, w.d_safe_m, w.kappa)
+    assert cost.d_req_m == required_distance(3.0, 5.0, 1.5, 8.0, 2.0)
+
+
+def test_radius_derives_its_safety_terms_from_the_planner():
+    """One home per number: the planner's d_safe, kappa and horizon; the radius adds a buffer and a gain."""
+    w, planner = RadiusWeights(), PlannerConfig(knot_dt_s=0.2, d_safe_m=5.0, kappa=1.5)
+    cost = radius_cost(w, planner, v_close=3.0, sigma=1.5, n=2, interacting=True)
+    assert cost.horizon_s == planner.horizon_s == 4.0
+    assert cost.d_safe_m == planner.d_safe_m + w.d_buffer_m == 7.0
+    assert cost.kappa == w.kappa_gain * planner.kappa == 3.0
+    # The policy's defaults keep the historical values: 8 m, 2 sigma, the 4 s planning horizon.
+    policy = DarrmsParams()
+    assert policy.radius.d_safe_m(policy.planner) == 8.0
+    assert policy.radius.kappa(policy.planner) == 2.0
+    assert policy.radius.horizon_s(policy.planner, True) == 4.0
 
 
 # --- validation ------------------------------------------------------------------------------
@@ -412,8 +428,8 @@ def test_bad_cost_parameter_raises_naming_it(name, value):
 
 @pytest.mark.parametrize(
     ("name", "value"),
-    [("alpha", 0.0), ("w_risk", -1.0), ("softness_m", 0.0), ("kappa", math.nan), ("horizon_opt_s", -1.0)]
-    + [("horizon_star_s", math.inf), ("d_safe_m", -0.1), ("sigma_max_m", -1.0)],
+    [("alpha", 0.0), ("w_risk", -1.0), ("softness_m", 0.0), ("kappa_gain", math.nan), ("horizon_opt_s", -1.0)]
+    + [("horizon_opt_s", math.inf), ("d_buffer_m", -0.1), ("sigma_max_m", -1.0)],
 )
 def test_bad_weight_raises_naming_it(name, value):
     with pytest.raises(ValueError, match=rf"'{name}' = "):

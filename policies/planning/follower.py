@@ -55,8 +55,8 @@ class _Shape:
 
 
 @dataclass(frozen=True)
-class _Instance:
-    """One solve's problem: its compiled shape, start, obstacles and parameter vector."""
+class Problem:
+    """One solve's problem: its compiled shape, start, obstacles (as NLP rows) and filled parameter vector."""
 
     shape: _Shape
     x0: np.ndarray
@@ -138,7 +138,7 @@ class FollowerPlanner:
         flagged fallback plan (``fallback=True``) and counts it.
         """
         n_starts = integer("n_starts", n_starts, 1, 64)
-        inst = self.instance(x0, goal_xy, obstacles)
+        inst = self.problem(x0, goal_xy, obstacles)
         best: Plan | None = None
         failure, failed_iters = "", 0
         for guess, duals in self._starts(inst, warm)[:n_starts]:
@@ -151,7 +151,7 @@ class FollowerPlanner:
             return self._fallback(inst, failure, failed_iters)
         return best
 
-    def instance(self, x0: np.ndarray, goal_xy: np.ndarray, obstacles: Sequence[Trajectory] = ()) -> _Instance:
+    def problem(self, x0: np.ndarray, goal_xy: np.ndarray, obstacles: Sequence[Trajectory] = ()) -> Problem:
         """The checked problem of one solve (its parameter vector filled by name)."""
         x0 = finite_array("x0", x0, (STATE_DIM,))
         goal_xy = finite_array("goal_xy", goal_xy, (2,))
@@ -161,21 +161,21 @@ class FollowerPlanner:
         bounds = {"v_max": b.v_max, "a_min": b.a_min, "a_max": b.a_max, "omega_max": b.omega_max}
         values: dict[str, Any] = {name: bounds[name] if name in bounds else getattr(c, name) for name in SCALARS}
         values.update(x0=x0, goal=goal_xy, obs=rows.positions, r2=rows.r2, row_scale=rows.scale)
-        return _Instance(sh, x0, rows, sh.layout.params.fill(values))
+        return Problem(sh, x0, rows, sh.layout.params.fill(values))
 
-    def cost(self, inst: _Instance, states: np.ndarray, controls: np.ndarray) -> float:
+    def cost(self, inst: Problem, states: np.ndarray, controls: np.ndarray) -> float:
         """The true penalised NLP cost of a trajectory (with the slack it needs)."""
         return inst.cost(inst.decision(states, controls))
 
     def dynamics_residual(self, states: np.ndarray, controls: np.ndarray) -> float:
         """Largest ``|x_{k+1} - rk4(x_k, u_k)|`` of the planner's own dynamics rows on a trajectory."""
-        inst = self.instance(np.asarray(states[0], dtype=float), np.zeros(2))
+        inst = self.problem(np.asarray(states[0], dtype=float), np.zeros(2))
         lay = inst.shape.layout
         g = np.asarray(inst.shape.problem.g_fn(lay.decision(states, controls), inst.p)).ravel()
         return float(np.abs(g[lay.gap_rows]).max())
 
     # --- internals -------------------------------------------------------
-    def _solve_from(self, inst: _Instance, guess: np.ndarray, duals: Duals | None) -> tuple[Plan | None, str, int]:
+    def _solve_from(self, inst: Problem, guess: np.ndarray, duals: Duals | None) -> tuple[Plan | None, str, int]:
         """One counted solve: the plan, or ``None`` with the reason and iterations spent."""
         self.accounting.solves += 1
         try:
@@ -193,7 +193,7 @@ class FollowerPlanner:
         plan = self._plan(inst, w[lay.x_idx], controls, w[lay.s_idx], float(out["f"]), iters, status, False, out)
         return plan, "", iters
 
-    def _call(self, inst: _Instance, guess: np.ndarray, duals: Duals | None) -> tuple[dict[str, Any], dict[str, Any]]:
+    def _call(self, inst: Problem, guess: np.ndarray, duals: Duals | None) -> tuple[dict[str, Any], dict[str, Any]]:
         """One solver call; counts the bytes of every vector passed in and kept from it.
 
         Counted: the parameter vector, the primal guess, the dual guesses when
@@ -215,7 +215,7 @@ class FollowerPlanner:
         self.accounting.planner_bytes += sum(out[key].nbytes for key in keep)
         return out, sh.problem.solver.stats()
 
-    def _starts(self, inst: _Instance, warm: Plan | Sequence[Plan] | None) -> list[tuple[np.ndarray, Duals | None]]:
+    def _starts(self, inst: Problem, warm: Plan | Sequence[Plan] | None) -> list[tuple[np.ndarray, Duals | None]]:
         """Seed candidates and warm plans, cheapest first by the true penalised cost.
 
         A goal-seeking guess that runs through an obstacle leaves the solver in
@@ -241,7 +241,7 @@ class FollowerPlanner:
         ranked.sort(key=lambda r: r[:3])
         return [(w, duals) for _, _, _, w, duals in ranked]
 
-    def _warm_vector(self, inst: _Instance, plan: Plan) -> np.ndarray | None:
+    def _warm_vector(self, inst: Problem, plan: Plan) -> np.ndarray | None:
         """A warm plan as a decision vector starting at ``x0``; ``None`` if it holds NaN."""
         n = self.cfg.n_knots
         if plan.states.shape != (n + 1, STATE_DIM) or plan.controls.shape != (n, CONTROL_DIM):
@@ -269,7 +269,7 @@ class FollowerPlanner:
         sig = np.stack([t.sigma for t in trajs])
         return ObstacleRows.build(pos, (self.cfg.d_safe_m + self.cfg.kappa * sig) ** 2)
 
-    def _fallback(self, inst: _Instance, status: str, iters: int = 0) -> Plan:
+    def _fallback(self, inst: Problem, status: str, iters: int = 0) -> Plan:
         """Brake at a_min and turn away from the nearest obstacle, through the shared model."""
         self.accounting.fallbacks += 1
         obs_pos, b = inst.obstacles.positions, self.bounds
@@ -291,7 +291,7 @@ class FollowerPlanner:
 
     def _plan(
         self,
-        inst: _Instance,
+        inst: Problem,
         states: np.ndarray,
         controls: np.ndarray,
         slack: np.ndarray,

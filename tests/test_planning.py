@@ -1,4 +1,4 @@
-"""The follower planner: shared dynamics, safety, fallbacks, counters and warm starts."""
+"""The follower planner (policies.planning): shared dynamics, safety, fallbacks, counters and warm starts."""
 
 from __future__ import annotations
 
@@ -9,16 +9,19 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from benchmarks.cases import advance
 from darrms_env.config import DarrmsConfig
 from darrms_env.dynamics import ControlBounds, casadi_step_function, step, wrap_angle
-from policies import stackelberg as sk
-from policies.stackelberg import (
+from policies.base import ComputeAccounting
+from policies.planning import (
+    BACKENDS,
     FollowerPlanner,
-    ObstacleSet,
     Plan,
     PlannerConfig,
-    rollout,
+    Trajectory,
+    replay,
     rollout_goal_seeking,
+    safety_margin,
     shift_plan,
 )
 
@@ -37,18 +40,11 @@ def fresh(**changes) -> FollowerPlanner:
     return FollowerPlanner(ENV, PlannerConfig(**changes))
 
 
-def head_on(speed: float = 10.0, start_x: float = 60.0) -> ObstacleSet:
+def head_on(speed: float = 10.0, start_x: float = 60.0, sigma: float = 0.0) -> list[Trajectory]:
     """An obstacle on the follower's path, driving straight at it."""
     t = DT * np.arange(N + 1)
     pos = np.stack([start_x - speed * t, np.zeros(N + 1)], axis=1)
-    return ObstacleSet.from_trajectories([(pos, None)], N)
-
-
-def shifted_obstacles(obs: ObstacleSet, steps: int) -> ObstacleSet:
-    """The same constant-velocity obstacles ``steps`` knots later."""
-    vel = obs.positions[:, -1:] - obs.positions[:, -2:-1]
-    tail = obs.positions[:, -1:] + vel * np.arange(1, steps + 1)[None, :, None]
-    return ObstacleSet(np.concatenate([obs.positions[:, steps:], tail], axis=1), obs.sigma, obs.active)
+    return [Trajectory(pos, np.full(N + 1, sigma))]
 
 
 # --------------------------------------------------------------------------
@@ -95,8 +91,7 @@ def test_planner_dynamics_rows_equal_numpy_model_within_bounds(planner):
 def test_planned_trajectory_replays_through_env_model(planner):
     plan = planner.solve(np.array([0.0, 0.0, 8.0, 0.3]), np.array([120.0, 40.0]), head_on())
     assert plan.success
-    replay = rollout(plan.states[0], plan.controls, BOUNDS, DT)
-    np.testing.assert_allclose(replay, plan.states, atol=1e-5)
+    np.testing.assert_allclose(replay(plan.states[0], plan.controls, BOUNDS, DT), plan.states, atol=1e-5)
 
 
 # --------------------------------------------------------------------------
@@ -123,17 +118,13 @@ def test_plan_beats_goal_seeking_rollout_cost(planner):
     gamma = Plan(states, controls, DT, math.nan, success=False)
     # Offer the rollout as the only warm plan: the solve can only improve on it.
     assert planner.solve(x0, goal, warm=gamma).cost <= plan.cost + 1e-6 * abs(plan.cost)
-    empty = planner._check_obstacles(planner.empty_obstacles())
-    w = planner._warm_vector(planner.shape(0), x0, gamma, *empty)
-    p = planner._parameters(x0, goal, *empty)
-    assert plan.cost <= float(planner.shape(0).problem.cost_fn(w, p)) + 1e-9
+    assert plan.cost <= planner.cost(planner.problem(x0, goal), states, controls) + 1e-9
 
 
 @pytest.mark.parametrize("sigma", [0.0, 2.0])
 def test_head_on_keeps_clearance_and_progresses(planner, sigma):
     x0, goal = np.array([0.0, 0.0, 8.0, 0.0]), np.array([150.0, 0.0])
-    obs = head_on()
-    obs.sigma[:] = sigma
+    obs = head_on(sigma=sigma)
     plan = planner.solve(x0, goal, obs)
     assert plan.success and not plan.fallback
     required = planner.cfg.d_safe_m + planner.cfg.kappa * sigma
@@ -141,24 +132,32 @@ def test_head_on_keeps_clearance_and_progresses(planner, sigma):
     assert plan.min_margin_m >= -1e-3
     assert plan.max_slack < 1e-4
     # Exact distances, recomputed here rather than trusted from the plan.
-    d = np.linalg.norm(plan.positions()[1:] - obs.positions[0, 1:], axis=1)
+    d = np.linalg.norm(plan.positions()[1:] - obs[0].positions[1:], axis=1)
     assert d.min() >= required - 1e-3
     assert np.linalg.norm(goal - plan.positions()[-1]) < np.linalg.norm(goal - x0[:2]) - 20.0
 
 
-def test_inactive_slots_are_ignored(planner):
+def test_no_obstacles_is_the_blind_problem(planner):
     x0, goal = np.array([0.0, 0.0, 8.0, 0.0]), np.array([150.0, 0.0])
-    obs = head_on()
-    obs.active[:] = False
     free = planner.solve(x0, goal)
-    masked = planner.solve(x0, goal, obs)
-    assert masked.cost == pytest.approx(free.cost, rel=1e-6)
+    empty = planner.solve(x0, goal, [])
+    assert empty.cost == pytest.approx(free.cost, rel=1e-6)
+
+
+def test_safety_row_is_metres_of_clearance():
+    """The one safety row: (d^2 - r^2) / (2 r) has unit slope at the boundary d = r."""
+    r = 6.0
+    scale = 0.5 / r
+    assert safety_margin(r**2, r**2, scale) == 0.0
+    eps = 1e-6
+    slope = (safety_margin((r + eps) ** 2, r**2, scale) - safety_margin((r - eps) ** 2, r**2, scale)) / (2 * eps)
+    assert slope == pytest.approx(1.0, rel=1e-6)
 
 
 def test_all_backends_agree_and_stay_silent(capfd):
     x0, goal = np.array([0.0, 0.0, 8.0, 0.0]), np.array([150.0, 0.0])
     costs = {}
-    for backend in sk.BACKENDS:
+    for backend in BACKENDS:
         p = fresh(backend=backend)
         plan = p.solve(x0, goal, head_on())
         assert plan.success, (backend, plan.status)
@@ -181,10 +180,10 @@ def test_iteration_cap_gives_counted_fallback():
     obs = head_on(start_x=30.0)
     plan = p.solve(np.array([0.0, 0.0, 10.0, 0.0]), np.array([150.0, 0.0]), obs)
     assert plan.fallback and not plan.success
-    assert p.stats.fallbacks == 1 and p.stats.solves == 1
+    assert p.accounting.fallbacks == 1 and p.accounting.solves == 1
     # Brakes at a_min through the shared model and turns away from the obstacle.
     assert np.all(np.diff(plan.states[:, 2]) <= 1e-12)
-    np.testing.assert_allclose(rollout(plan.states[0], plan.controls, BOUNDS, DT), plan.states, atol=1e-12)
+    np.testing.assert_allclose(replay(plan.states[0], plan.controls, BOUNDS, DT), plan.states, atol=1e-12)
     assert plan.controls[0, 1] != 0.0
     assert np.isfinite(plan.cost)
 
@@ -202,7 +201,7 @@ def test_solver_exception_gives_counted_fallback(monkeypatch):
     monkeypatch.setattr(p.shape(1).problem, "solver", Boom())
     plan = p.solve(np.array([0.0, 0.0, 10.0, 0.0]), np.array([150.0, 0.0]), head_on())
     assert plan.fallback and "injected" in plan.status
-    assert p.stats.fallbacks == 1
+    assert p.accounting.fallbacks == 1
 
 
 @settings(max_examples=50, deadline=None)
@@ -212,7 +211,7 @@ def test_solver_exception_gives_counted_fallback(monkeypatch):
     )
 )
 def test_any_non_finite_x0_raises_naming_it(planner, x0):
-    with pytest.raises(ValueError, match="'x0'.*not finite"):
+    with pytest.raises(ValueError, match=r"(?s)'x0'.*allowed: finite"):
         planner.solve(np.array(x0), np.array([10.0, 0.0]))
 
 
@@ -232,16 +231,17 @@ def test_bad_vectors_raise_naming_parameter(planner, kwargs, name):
 
 
 def test_bad_obstacles_raise(planner):
-    traj = (np.zeros((N + 1, 2)), None)
-    too_many = ObstacleSet.from_trajectories([traj] * (planner.cfg.max_obstacles + 1), N)
+    traj = Trajectory.certain(np.zeros((N + 1, 2)))
     with pytest.raises(ValueError, match="at most max_obstacles = 4"):
-        planner.solve(np.zeros(4), np.ones(2), too_many)
-    wrong = ObstacleSet.from_trajectories([(np.zeros((N, 2)), None)], N - 1)
-    with pytest.raises(ValueError, match="obstacles"):
-        planner.solve(np.zeros(4), np.ones(2), wrong)
-    nan = ObstacleSet.from_trajectories([(np.full((N + 1, 2), np.nan), None)], N)
-    with pytest.raises(ValueError, match="obstacles"):
-        planner.solve(np.zeros(4), np.ones(2), nan)
+        planner.solve(np.zeros(4), np.ones(2), [traj] * (planner.cfg.max_obstacles + 1))
+    with pytest.raises(ValueError, match="'obstacle knots' = 20"):
+        planner.solve(np.zeros(4), np.ones(2), [Trajectory.certain(np.zeros((N, 2)))])
+    with pytest.raises(TypeError, match="'obstacles'"):
+        planner.solve(np.zeros(4), np.ones(2), [(np.zeros((N + 1, 2)), None)])
+    with pytest.raises(ValueError, match="'trajectory positions'"):
+        Trajectory.certain(np.full((N + 1, 2), np.nan))
+    with pytest.raises(ValueError, match="'trajectory sigma'"):
+        Trajectory(np.zeros((N + 1, 2)), -np.ones(N + 1))
     bad_warm = Plan(np.zeros((N, 4)), np.zeros((N - 1, 2)), DT, 0.0, True)
     with pytest.raises(ValueError, match="warm"):
         planner.solve(np.zeros(4), np.ones(2), warm=bad_warm)
@@ -261,22 +261,29 @@ def test_bad_config_raises(field, value):
 # --------------------------------------------------------------------------
 def test_bytes_are_the_vectors_really_exchanged():
     p = fresh()
-    assert p.stats.bytes_processed == 0
+    assert p.accounting.planner_bytes == 0
     p.solve(np.array([0.0, 0.0, 8.0, 0.0]), np.array([150.0, 0.0]))
     lay = p.shape(0).layout
     # p and primal guess in, primal solution out (float64); fatrop ignores multipliers, so none are kept.
-    assert p.stats.bytes_processed == 8 * (lay.n_p + 2 * lay.n_w)
+    assert p.accounting.planner_bytes == 8 * (lay.n_p + 2 * lay.n_w)
     ipopt = fresh(backend="ipopt")
     ipopt.solve(np.array([0.0, 0.0, 8.0, 0.0]), np.array([150.0, 0.0]))
     # IPOPT warm-starts from multipliers: both vectors come back and are counted.
-    assert ipopt.stats.bytes_processed == 8 * (lay.n_p + 2 * lay.n_w + lay.n_w + lay.n_g)
-    first = p.stats.bytes_processed
+    assert ipopt.accounting.planner_bytes == 8 * (lay.n_p + 2 * lay.n_w + lay.n_w + lay.n_g)
+    first = p.accounting.planner_bytes
     plan = p.solve(np.array([0.0, 0.0, 8.0, 0.0]), np.array([150.0, 0.0]), head_on())
-    assert p.stats.bytes_processed > first
-    p.solve(plan.states[4], np.array([150.0, 0.0]), shifted_obstacles(head_on(), 4), warm=shift_plan(plan, 4))
-    assert p.stats.solves == 3
-    assert p.stats.solver_iterations > 0
-    assert p.stats.as_dict()["solves"] == 3
+    assert p.accounting.planner_bytes > first
+    p.solve(plan.states[4], np.array([150.0, 0.0]), advance(head_on(), 4), warm=shift_plan(plan, 4))
+    assert p.accounting.solves == 3
+    assert p.accounting.solver_iterations > 0
+    assert p.accounting.as_dict()["solves"] == 3
+
+
+def test_planner_counts_into_the_accounting_it_is_given():
+    shared = ComputeAccounting()
+    p = FollowerPlanner(ENV, PlannerConfig(), accounting=shared)
+    p.solve(np.array([0.0, 0.0, 8.0, 0.0]), np.array([150.0, 0.0]), head_on())
+    assert shared.solves == 1 and shared.planner_bytes > 0 and shared is p.accounting
 
 
 def test_solver_is_built_once_per_shape():
@@ -296,7 +303,7 @@ def test_warm_start_needs_fewer_iterations_than_cold(planner):
         obs = head_on(speed=rng.uniform(6, 10), start_x=rng.uniform(50, 80))
         plan = planner.solve(x0, goal, obs)
         x1 = plan.states[4] + np.array([0.2, -0.1, 0.05, 0.01])
-        later = shifted_obstacles(obs, 4)
+        later = advance(obs, 4)
         cold = planner.solve(x1, goal, later)
         warm = planner.solve(x1, goal, later, warm=shift_plan(plan, 4))
         assert cold.success and warm.success
