@@ -23,6 +23,7 @@ import numpy as np
 
 from benchmarks.cases import PLANNER, REPLAN_KNOTS, advance, crossing_case, single_cases
 from darrms_env import DarrmsConfig
+from darrms_env.checks import integer
 from policies.base import ComputeAccounting
 from policies.planning import (
     BACKENDS,
@@ -131,8 +132,7 @@ def run_planner_latency(
     ``repeats`` cases per configuration (plus one untimed warm-up case);
     ``jit=True`` also compiles the NLP to C (needs a C compiler).
     """
-    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
-        raise ValueError(f"benchmark parameter 'repeats' = {repeats!r} is not allowed; allowed: integer >= 1")
+    repeats = integer("repeats", repeats, 1)
     single = [measure_single_solves(b, m, repeats, seed, jit) for b in backends for m in obstacle_counts]
     decisions = [measure_decisions(n, repeats, seed, jit) for n in follower_counts]
     default = PLANNER

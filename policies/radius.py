@@ -53,10 +53,6 @@ from policies.planning.config import PlannerConfig
 # --- helpers ------------------------------------------------------------------------------
 
 
-def _real(name: str, value: object, low: float, *, open_low: bool = False) -> float:
-    return real(name, value, low, open_low=open_low)
-
-
 def _sigmoid(z: float) -> float:
     """Logistic function on a Python float without overflow (the solver loop is scalar)."""
     if z >= 0.0:
@@ -78,19 +74,19 @@ def required_distance(v_close: float, horizon_s: float, sigma: float, d_safe: fl
     ``v_close`` is the closing speed (m/s, >= 0), ``sigma`` the prediction uncertainty (m),
     ``d_safe`` the safety distance (m), ``kappa`` (>= 0) how many sigmas to add.
     """
-    v_close = _real("v_close", v_close, 0.0)
-    horizon_s = _real("horizon_s", horizon_s, 0.0)
-    sigma = _real("sigma", sigma, 0.0)
-    d_safe = _real("d_safe", d_safe, 0.0)
-    kappa = _real("kappa", kappa, 0.0)
+    v_close = real("v_close", v_close, 0.0)
+    horizon_s = real("horizon_s", horizon_s, 0.0)
+    sigma = real("sigma", sigma, 0.0)
+    d_safe = real("d_safe", d_safe, 0.0)
+    kappa = real("kappa", kappa, 0.0)
     return v_close * horizon_s + d_safe + kappa * sigma
 
 
 def _unseen_reach(v_self: float, v_max: float, horizon_s: float, d_safe: float) -> float:
-    v_self = _real("v_self", v_self, 0.0)
-    v_max = _real("v_max", v_max, 0.0)
-    horizon_s = _real("horizon_s", horizon_s, 0.0)
-    d_safe = _real("d_safe", d_safe, 0.0)
+    v_self = real("v_self", v_self, 0.0)
+    v_max = real("v_max", v_max, 0.0)
+    horizon_s = real("horizon_s", horizon_s, 0.0)
+    d_safe = real("d_safe", d_safe, 0.0)
     return (v_max + v_self) * horizon_s + d_safe
 
 
@@ -113,7 +109,7 @@ def radius_lower_bound(sigma_max: float, v_self: float, v_max: float, horizon_s:
     ``r >= reach - sigma_max``. The result may be negative (no constraint in effect);
     :func:`optimise_radius` takes ``max(R_min, r_sigma)``.
     """
-    sigma_max = _real("sigma_max", sigma_max, 0.0)
+    sigma_max = real("sigma_max", sigma_max, 0.0)
     return _unseen_reach(v_self, v_max, horizon_s, d_safe) - sigma_max
 
 
@@ -144,15 +140,15 @@ class RadiusCost:
 
     def __post_init__(self) -> None:
         checked = {
-            "alpha": _real("alpha", self.alpha, 0.0, open_low=True),
+            "alpha": real("alpha", self.alpha, 0.0, open_low=True),
             "n": integer("n", self.n, 0),
-            "w_risk": _real("w_risk", self.w_risk, 0.0),
-            "softness_m": _real("softness_m", self.softness_m, 0.0, open_low=True),
-            "v_close": _real("v_close", self.v_close, 0.0),
-            "horizon_s": _real("horizon_s", self.horizon_s, 0.0),
-            "sigma": _real("sigma", self.sigma, 0.0),
-            "d_safe_m": _real("d_safe_m", self.d_safe_m, 0.0),
-            "kappa": _real("kappa", self.kappa, 0.0),
+            "w_risk": real("w_risk", self.w_risk, 0.0),
+            "softness_m": real("softness_m", self.softness_m, 0.0, open_low=True),
+            "v_close": real("v_close", self.v_close, 0.0),
+            "horizon_s": real("horizon_s", self.horizon_s, 0.0),
+            "sigma": real("sigma", self.sigma, 0.0),
+            "d_safe_m": real("d_safe_m", self.d_safe_m, 0.0),
+            "kappa": real("kappa", self.kappa, 0.0),
         }
         for name, value in checked.items():
             object.__setattr__(self, name, value)
@@ -223,14 +219,14 @@ class RadiusResult:
 
 
 def _check_solver_args(r_min: float, r_max: float, r0: float, r_sigma: float, max_iter: int, tol: float) -> tuple:
-    r_min = _real("r_min", r_min, 0.0)
-    r_max = _real("r_max", r_max, 0.0)
+    r_min = real("r_min", r_min, 0.0)
+    r_max = real("r_max", r_max, 0.0)
     if r_min >= r_max:
         fail("r_min", r_min, f"r_min < r_max (= {r_max})")
     r0 = real("r0", r0)  # clipped into the feasible interval
     r_sigma = real("r_sigma", r_sigma, allow_inf=True)
     max_iter = integer("max_iter", max_iter, 0)
-    tol = _real("tol", tol, 0.0, open_low=True)
+    tol = real("tol", tol, 0.0, open_low=True)
     return r_min, r_max, r0, r_sigma, max_iter, tol
 
 
