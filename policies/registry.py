@@ -10,7 +10,7 @@ from policies.base import TeamPolicy
 from policies.baselines import GoalSeekingPolicy
 from policies.darrms import DarrmsParams, DarrmsPolicy, FixedRadiusPolicy, FullAttentionPolicy
 from policies.radius import RadiusWeights
-from policies.stackelberg import PlannerConfig
+from policies.planning import PlannerConfig
 
 POLICIES: dict[str, Callable[..., TeamPolicy]] = {
     "fixed": FixedRadiusPolicy,
