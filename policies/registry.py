@@ -9,8 +9,8 @@ from typing import Any
 from policies.base import TeamPolicy
 from policies.baselines import GoalSeekingPolicy
 from policies.darrms import DarrmsParams, DarrmsPolicy, FixedRadiusPolicy, FullAttentionPolicy
-from policies.radius import RadiusWeights
 from policies.planning import PlannerConfig
+from policies.radius import RadiusWeights
 
 POLICIES: dict[str, Callable[..., TeamPolicy]] = {
     "fixed": FixedRadiusPolicy,
