@@ -59,51 +59,54 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a non-negative integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a non-negative integer")
-    return value
+_non_negative_int = _number(int, 0, strict=False, allowed="a non-negative integer")
 
 
-def _key_value(text: str) -> tuple[str, object]:
-    key, sep, raw = text.partition("=")
-    if not sep or not key:
-        raise argparse.ArgumentTypeError(f"--set {text!r}: expected KEY=VALUE, e.g. max_steps=600")
+def _setting(text: str) -> tuple[str, str, Any]:
+    from benchmarks.settings import parse_setting
+
     try:
-        value = json.loads(raw)
-    except json.JSONDecodeError:
-        value = raw  # a bare string, e.g. scenario=random
-    return key.strip(), value
+        return parse_setting(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _policy_names(text: str) -> list[str]:
+    return [p.strip() for p in text.split(",") if p.strip()]
 
 
 def _add_world_options(p: argparse.ArgumentParser, default_family: str | None) -> None:
-    from darrms_env import SCENARIOS
+    from darrms_env import noncoop_behavior_names, scenario_names
 
+    scripted = noncoop_behavior_names(scripted_only=True)
+    learned = [b for b in noncoop_behavior_names() if b not in scripted]
     family_default = f" (default {default_family})" if default_family else " (default circle_crossing)"
-    p.add_argument("--scenario-family", choices=SCENARIOS, default=default_family, help="scenario" + family_default)
+    p.add_argument(
+        "--scenario-family", choices=scenario_names(), default=default_family, help="scenario" + family_default
+    )
     p.add_argument(
         "--noncoop-behavior",
-        choices=("straight", "erratic"),
-        help="scripted non-cooperative behaviour (default straight); 'external' needs a learner, not a team policy",
+        choices=scripted,
+        help=f"scripted non-cooperative behaviour (default straight); {', '.join(map(repr, learned)) or 'no other'} "
+        "needs a learner, not a team policy",
     )
     p.add_argument("--n-coop", type=_positive_int, help="cooperative agents (default 3)")
     p.add_argument("--n-noncoop", type=_non_negative_int, help="non-cooperative agents (default 1)")
     p.add_argument(
         "--set",
-        dest="env_set",
-        type=_key_value,
+        dest="settings",
+        type=_setting,
         action="append",
         default=[],
-        metavar="KEY=VALUE",
-        help="any other DarrmsConfig field, repeatable (e.g. --set max_steps=600 --set pos_noise_std=0)",
+        metavar="[SECTION.]KEY=VALUE",
+        help="any parameter, repeatable: a world field (--set max_steps=600, or world.max_steps=600) or a "
+        "policy one (--set policy.replan_period=5 --set planner.kappa=2 --set radius.alpha=1e-4)",
     )
 
 
 def _add_run_parser(sub: argparse._SubParsersAction) -> None:
+    from benchmarks.executors import BACKENDS
+
     run = sub.add_parser(
         "run",
         help="the paired benchmark: every policy on the same seeded scenarios",
@@ -114,12 +117,15 @@ def _add_run_parser(sub: argparse._SubParsersAction) -> None:
         "--scenarios", type=_positive_int, default=20, help="scenarios per policy (default 20; the paper ran 500)"
     )
     run.add_argument(
-        "--policies", default="fixed,darrms", help="comma-separated policies, baseline first (default fixed,darrms)"
+        "--policies",
+        type=_policy_names,
+        default="fixed,darrms",
+        help="comma-separated policies, baseline first (default fixed,darrms)",
     )
     _add_world_options(run, None)
     run.add_argument("--seed", type=_seed, default=0, help="base seed; scenario i gets derive_seed(seed, i)")
     run.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, help="parallel episodes")
-    run.add_argument("--backend", choices=("local", "ray"), default="local", help="process pool or Ray")
+    run.add_argument("--backend", choices=BACKENDS, default="local", help="process pool or Ray")
     run.add_argument("--address", help="Ray cluster address, passed to ray.init (only with --backend ray)")
     run.add_argument("--out", help="output directory (default runs/<UTC timestamp>)")
     run.add_argument("--resume", action="store_true", help="finish the run in --out, skipping recorded episodes")
@@ -152,16 +158,19 @@ def _fail(command: str, message: str) -> int:
     return 2
 
 
-def _env_overrides(args: argparse.Namespace) -> dict[str, object]:
-    overrides: dict[str, object] = dict(args.env_set)
+def _overrides(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+    """The world's overrides (``--set`` and the named options, which win) and the policies' by section."""
+    from benchmarks.settings import group
+
+    world, policy = group(args.settings)
     named = {
         "scenario": args.scenario_family,
         "noncoop_behavior": args.noncoop_behavior,
         "n_coop": args.n_coop,
         "n_noncoop": args.n_noncoop,
     }
-    overrides.update({k: v for k, v in named.items() if v is not None})
-    return overrides
+    world.update({k: v for k, v in named.items() if v is not None})
+    return world, policy
 
 
 def _writable_dir_problem(path: Path) -> str | None:
@@ -178,30 +187,15 @@ def _writable_dir_problem(path: Path) -> str | None:
 def _run(args: argparse.Namespace) -> int:
     from datetime import datetime, timezone
 
-    from benchmarks import runner
-    from benchmarks.records import RunDirError
+    from benchmarks.tasks import make_tasks
 
-    names = [p.strip() for p in args.policies.split(",") if p.strip()]
-    if not names:
-        return _fail("run", "--policies is empty; give e.g. fixed,darrms")
-    if len(set(names)) != len(names):
-        return _fail("run", f"--policies {args.policies!r} names a policy twice")
-    for name in names:
-        problem = runner.policy_problem(name)
-        if problem:
-            return _fail("run", problem)
     if args.address and args.backend != "ray":
         return _fail("run", "--address is for --backend ray")
-    if args.backend == "ray":
-        try:
-            import ray  # noqa: F401
-        except ImportError:
-            return _fail("run", "--backend ray needs Ray, which is not installed: pip install 'darrms-env[ray]'")
     if args.resume and not args.out:
         return _fail("run", "--resume needs --out DIR, the directory of the run to finish")
-    overrides = _env_overrides(args)
+    env_overrides, policy_overrides = _overrides(args)
     try:
-        tasks = runner.make_tasks(names, args.scenarios, args.seed, overrides)
+        tasks = make_tasks(args.policies, args.scenarios, args.seed, env_overrides, policy_overrides=policy_overrides)
     except ValueError as e:
         return _fail("run", str(e))
     out = Path(args.out or f"runs/{datetime.now(timezone.utc).strftime('%Y%m%d-%H%M%S')}")
@@ -210,15 +204,25 @@ def _run(args: argparse.Namespace) -> int:
         return _fail("run", problem)
     run_info = {
         "argv": list(sys.argv[1:]) if args.argv is None else list(args.argv),
-        "policies": names,
+        "policies": args.policies,
         "scenarios": args.scenarios,
         "seed": args.seed,
-        "env_overrides": overrides,
+        "env_overrides": env_overrides,
+        "policy_overrides": policy_overrides,
         "workers": args.workers,
         "backend": args.backend,
     }
+    code, records = _execute(args, tasks, out, run_info)
+    return code if code is not None else _report(records, args.policies, tasks[0], out, plots=not args.no_plots)
+
+
+def _execute(args: argparse.Namespace, tasks: list, out: Path, run_info: dict) -> tuple[int | None, list[dict]]:
+    """The run's records, or the exit code it stopped with."""
+    from benchmarks.executors import BackendUnavailable, EpisodeError, run_benchmark
+    from benchmarks.records import RunDirError
+
     try:
-        records = runner.run_benchmark(
+        records = run_benchmark(
             tasks,
             out,
             workers=args.workers,
@@ -228,37 +232,35 @@ def _run(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
             run_info=run_info,
         )
-    except RunDirError as e:
-        return _fail("run", str(e))
-    except runner.BackendUnavailable as e:
-        return _fail("run", str(e))
-    except runner.EpisodeError as e:
+    except (RunDirError, BackendUnavailable) as e:
+        return _fail("run", str(e)), []
+    except EpisodeError as e:
         print(f"darrms-bench run: {e}", file=sys.stderr)
         print(
             f"darrms-bench run: finished episodes are kept in {out}; fix the policy, then rerun with "
             f"--resume --out {out}",
             file=sys.stderr,
         )
-        return 1
+        return 1, []
     except KeyboardInterrupt:
         print(
             f"darrms-bench run: interrupted; finished episodes are kept in {out}; continue with --resume --out {out}",
             file=sys.stderr,
         )
-        return 130
-    return _report(records, names, tasks[0].config, out, plots=not args.no_plots)
+        return 130, []
+    return None, records
 
 
-def _report(records: list[dict], names: list[str], config: object, out: Path, plots: bool) -> int:
+def _report(records: list[dict], names: list[str], task: Any, out: Path, plots: bool) -> int:
     from benchmarks.summary import format_markdown, key_ratios, summarize, write_summary
 
-    summary = summarize(records, names, config=config.to_dict())
+    summary = summarize(records, names, config=task.settings)
     paths = write_summary(summary, out)
     plot_paths: list[str] = []
     if plots:
         from benchmarks.plots import write_plots
 
-        plot_paths = [str(p) for p in write_plots(records, out, names, config.collision_distance)]
+        plot_paths = [str(p) for p in write_plots(records, out, names, task.config.collision_distance)]
     print(format_markdown(summary))
     final = {
         "summary": str(paths["json"]),
@@ -276,19 +278,19 @@ def _report(records: list[dict], names: list[str], config: object, out: Path, pl
 
 
 def _render(args: argparse.Namespace) -> int:
-    from benchmarks import runner
+    from benchmarks.tasks import derive_seed, make_tasks
     from benchmarks.video import render_scenario, video_problem
 
-    problem = runner.policy_problem(args.policy) or video_problem(args.out)
+    problem = video_problem(args.out)
     if problem:
         return _fail("render", problem)
-    overrides = _env_overrides(args)
+    env_overrides, policy_overrides = _overrides(args)
     try:
-        cfg = runner.make_tasks([args.policy], 1, args.seed, overrides)[0].config
+        cfg = make_tasks([args.policy], 1, args.seed, env_overrides, policy_overrides=policy_overrides)[0].config
     except ValueError as e:
         return _fail("render", str(e))
     index = args.scenario_index
-    seed = runner.derive_seed(args.seed, index) if index is not None else args.seed
+    seed = derive_seed(args.seed, index) if index is not None else args.seed
     out = Path(args.out)
     figure = Path(args.figure) if args.figure else out.with_suffix(".png")
     for target in {out.parent, figure.parent}:
@@ -296,7 +298,15 @@ def _render(args: argparse.Namespace) -> int:
         if problem:
             return _fail("render", problem.replace("--out", "output"))
     result = render_scenario(
-        args.policy, seed, out, overrides, scenario_index=index or 0, fps=args.fps, every=args.every, figure_path=figure
+        args.policy,
+        seed,
+        out,
+        env_overrides,
+        policy_overrides=policy_overrides,
+        scenario_index=index or 0,
+        fps=args.fps,
+        every=args.every,
+        figure_path=figure,
     )
     rec = result["record"]
     print(
@@ -310,8 +320,6 @@ def _render(args: argparse.Namespace) -> int:
 
 
 def _docs(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from benchmarks import docs
 
     if args.write:

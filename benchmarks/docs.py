@@ -7,19 +7,42 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from pathlib import Path
+from typing import Any
 
-from darrms_env import DarrmsConfig, observation_table, parameter_table
+from benchmarks.settings import SECTIONS, WORLD
+from darrms_env import DarrmsConfig, observation_table
 from darrms_env import actions as act
+from darrms_env.checks import ParamSet, parameter_rows
+from policies.registry import section_values
 
 
-def parameters_markdown() -> str:
+def parameter_markdown(section: str) -> str:
+    """One parameter set's table; ``default`` is what a run gets without ``--set`` (e.g. the policy's planner)."""
     rows = ["| parameter | default | unit | allowed | meaning |", "|---|---|---|---|---|"]
     rows += [
-        f"| `{r['name']}` | {r['default']} | {r['unit']} | {r['allowed']} | {r['meaning']} |" for r in parameter_table()
+        f"| `{r['name']}` | {r['default']} | {r['unit']} | {r['allowed']} | {r['meaning']} |"
+        for r in _rows(SECTIONS[section], _defaults(section))
     ]
     return "\n".join(rows)
+
+
+def _defaults(section: str) -> Any:
+    return DarrmsConfig() if section == WORLD else section_values()[section]
+
+
+def _rows(cls: type, defaults: Any) -> list[dict[str, str]]:
+    if issubclass(cls, ParamSet):
+        rows = parameter_rows(cls)
+    else:  # a set not yet declared with ``param``: its fields' types stand in for the ranges
+        rows = [
+            {"name": f.name, "default": "", "unit": "-", "allowed": str(f.type).replace(" | ", " or "), "meaning": ""}
+            for f in dataclasses.fields(cls)
+            if not dataclasses.is_dataclass(getattr(defaults, f.name))
+        ]
+    return [{**r, "default": repr(getattr(defaults, r["name"]))} for r in rows]
 
 
 def action_markdown() -> str:
@@ -31,7 +54,7 @@ def blocks() -> dict[str, str]:
     return {
         "observation": observation_table(DarrmsConfig()),
         "action": action_markdown(),
-        "parameters": parameters_markdown(),
+        **{section: parameter_markdown(section) for section in SECTIONS},
     }
 
 

@@ -1,17 +1,20 @@
-"""Benchmark figures (matplotlib, Agg backend: no display needed).
+"""Benchmark figures (matplotlib, Agg backend: no display needed), one per metric with a ``plot``.
 
-- ``radius_over_time.png``: the mean cooperative attention radius per
-  simulated second, mean across episodes with a 10-90 % band, per policy;
-- ``time_to_goal.png``: the distribution of time-to-goal of every
-  cooperative agent that arrived, per policy;
-- ``compute_vs_safety.png``: ``data_kBps`` against the episode's minimum
-  separation, one point per episode, with the collision distance marked.
+A metric's :class:`~benchmarks.metrics.Plot` names its file, texts and kind:
+
+- ``trace``: a per-second list per episode (``radius_trace``), the mean
+  across episodes with a 10-90 % band, per policy (``radius_over_time.png``);
+- ``distribution``: a histogram of the values, or of the items of per-agent
+  lists, with the mean dashed (``time_to_goal.png``);
+- ``against_separation``: the value against the episode's minimum
+  separation, one point per episode, with the collision distance marked
+  (``compute_vs_safety.png`` for ``data_kBps``).
 """
 
 from __future__ import annotations
 
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -21,34 +24,31 @@ matplotlib.use("Agg")  # must precede pyplot; benchmarks run headless
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-PLOT_FILES = ("radius_over_time.png", "time_to_goal.png", "compute_vs_safety.png")
+from benchmarks import metrics  # noqa: E402
+from benchmarks.metrics import Metric  # noqa: E402
+from benchmarks.records import by_policy  # noqa: E402
+
 # tab10 without red, which marks the non-cooperative agent in every figure of the project.
 POLICY_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22")
 
 
-def _by_policy(records: Sequence[Mapping[str, Any]], policies: Sequence[str] | None) -> dict[str, list]:
-    order = list(policies) if policies is not None else list(dict.fromkeys(r["policy"] for r in records))
-    groups: dict[str, list] = {p: [] for p in order}
-    for r in records:
-        if r["policy"] in groups:
-            groups[r["policy"]].append(r)
-    return groups
+def _colour(k: int) -> str:
+    return POLICY_COLOURS[k % len(POLICY_COLOURS)]
 
 
-def _traces(records: Sequence[Mapping[str, Any]]) -> np.ndarray:
+def _traces(records: Sequence[Mapping[str, Any]], field: str) -> np.ndarray:
     """Episodes x seconds, NaN once an episode has ended."""
-    length = max((len(r["radius_trace"]) for r in records), default=0)
+    length = max((len(r[field]) for r in records), default=0)
     out = np.full((len(records), length), np.nan)
     for i, r in enumerate(records):
-        values = [np.nan if v is None else v for v in r["radius_trace"]]
+        values = [np.nan if v is None else v for v in r[field]]
         out[i, : len(values)] = values
     return out
 
 
-def plot_radius_over_time(records: Sequence[Mapping[str, Any]], path: Path, policies: Sequence[str] | None = None):
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
-    for k, (name, rs) in enumerate(_by_policy(records, policies).items()):
-        traces = _traces(rs)
+def plot_trace(ax: Any, groups: Mapping[str, list], metric: Metric, collision_distance_m: float | None) -> None:
+    for k, (name, rs) in enumerate(groups.items()):
+        traces = _traces(rs, metric.field)
         if traces.size == 0:
             continue
         running = np.sum(~np.isnan(traces), axis=0)
@@ -58,71 +58,80 @@ def plot_radius_over_time(records: Sequence[Mapping[str, Any]], path: Path, poli
             warnings.simplefilter("ignore", RuntimeWarning)
             mean = np.nanmean(traces, axis=0)[keep]
             lo, hi = np.nanpercentile(traces, [10, 90], axis=0)[:, keep]
-        colour = POLICY_COLOURS[k % len(POLICY_COLOURS)]
-        ax.plot(t, mean, color=colour, lw=2, label=f"{name} (mean of {len(rs)} episodes)")
-        ax.fill_between(t, lo, hi, color=colour, alpha=0.2, lw=0, label=f"{name} 10-90 %")
-    ax.set_xlabel("simulated time (s)")
-    ax.set_ylabel("cooperative attention radius (m)")
-    ax.set_title("Attention radius over time")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="best")
-    return _save(fig, path)
+        ax.plot(t, mean, color=_colour(k), lw=2, label=f"{name} (mean of {len(rs)} episodes)")
+        ax.fill_between(t, lo, hi, color=_colour(k), alpha=0.2, lw=0, label=f"{name} 10-90 %")
 
 
-def plot_time_to_goal(records: Sequence[Mapping[str, Any]], path: Path, policies: Sequence[str] | None = None):
-    groups = _by_policy(records, policies)
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
-    data = {n: [t for r in rs for t in r["time_to_goal_s"] if t is not None] for n, rs in groups.items()}
+def _items(record: Mapping[str, Any], field: str) -> list[Any]:
+    value = record[field]
+    return list(value) if isinstance(value, (list, tuple)) else [value]
+
+
+def plot_distribution(ax: Any, groups: Mapping[str, list], metric: Metric, collision_distance_m: float | None) -> None:
+    assert metric.plot is not None
+    field, present = metric.field, metric.plot.present
+    data = {n: [v for r in rs for v in _items(r, field) if v is not None] for n, rs in groups.items()}
     values = [v for vs in data.values() for v in vs]
-    if values:
-        lo, hi = min(values), max(values)
-        bins = np.linspace(lo - 0.5, hi + 0.5, 30)
-        for k, (name, vs) in enumerate(data.items()):
-            colour = POLICY_COLOURS[k % len(POLICY_COLOURS)]
-            total = sum(len(r["time_to_goal_s"]) for r in groups[name])
-            if vs:
-                ax.hist(vs, bins=bins, histtype="stepfilled", alpha=0.25, color=colour)
-                ax.hist(
-                    vs, bins=bins, histtype="step", lw=1.5, color=colour, label=f"{name}: {len(vs)}/{total} arrived"
-                )
-                ax.axvline(float(np.mean(vs)), color=colour, ls="--", lw=1.2)
-            else:
-                ax.plot([], [], color=colour, label=f"{name}: 0/{total} arrived")
-    else:
-        ax.text(0.5, 0.5, "no cooperative agent arrived", ha="center", va="center", transform=ax.transAxes)
-    ax.set_xlabel("time to destination (s); dashed: mean")
-    ax.set_ylabel("cooperative agents")
-    ax.set_title("Distribution of time to destination")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="best")
-    return _save(fig, path)
+    if not values:
+        ax.text(0.5, 0.5, metric.plot.empty, ha="center", va="center", transform=ax.transAxes)
+        return
+    bins = np.linspace(min(values) - 0.5, max(values) + 0.5, 30)
+    for k, (name, vs) in enumerate(data.items()):
+        label = f"{name}: {len(vs)}/{sum(len(_items(r, field)) for r in groups[name])} {present}"
+        if not vs:
+            ax.plot([], [], color=_colour(k), label=label)
+            continue
+        ax.hist(vs, bins=bins, histtype="stepfilled", alpha=0.25, color=_colour(k))
+        ax.hist(vs, bins=bins, histtype="step", lw=1.5, color=_colour(k), label=label)
+        ax.axvline(float(np.mean(vs)), color=_colour(k), ls="--", lw=1.2)
 
 
-def plot_compute_vs_safety(
+def plot_against_separation(
+    ax: Any, groups: Mapping[str, list], metric: Metric, collision_distance_m: float | None
+) -> None:
+    for k, (name, rs) in enumerate(groups.items()):
+        pts = [(r["min_separation_m"], r[metric.field]) for r in rs]
+        pts = [(x, y) for x, y in pts if x is not None and y is not None]
+        if pts:
+            x, y = np.array(pts).T
+            ax.scatter(x, y, s=18, alpha=0.7, color=_colour(k), edgecolor="none", label=name)
+    if collision_distance_m is not None:
+        ax.axvline(collision_distance_m, color="#d62728", ls=":", lw=1.5, label="collision distance")
+
+
+PLOTTERS: dict[str, Callable[[Any, Mapping[str, list], Metric, float | None], None]] = {
+    "trace": plot_trace,
+    "distribution": plot_distribution,
+    "against_separation": plot_against_separation,
+}
+
+
+def plot_files() -> tuple[str, ...]:
+    return tuple(m.plot.file for m in metrics.plotted() if m.plot)
+
+
+PLOT_FILES = plot_files()
+
+
+def plot_metric(
     records: Sequence[Mapping[str, Any]],
+    metric: Metric,
     path: Path,
     policies: Sequence[str] | None = None,
     collision_distance_m: float | None = None,
-):
+) -> Path:
+    """One metric's figure, per policy, as its :class:`~benchmarks.metrics.Plot` says."""
+    spec = metric.plot
+    if spec is None:
+        raise ValueError(f"metric {metric.key!r} has no plot")
     fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
-    for k, (name, rs) in enumerate(_by_policy(records, policies).items()):
-        pts = [(r["min_separation_m"], r["data_kBps"]) for r in rs]
-        pts = [(x, y) for x, y in pts if x is not None and y is not None]
-        colour = POLICY_COLOURS[k % len(POLICY_COLOURS)]
-        if pts:
-            x, y = np.array(pts).T
-            ax.scatter(x, y, s=18, alpha=0.7, color=colour, edgecolor="none", label=name)
-    if collision_distance_m is not None:
-        ax.axvline(collision_distance_m, color="#d62728", ls=":", lw=1.5, label="collision distance")
-    ax.set_xlabel("minimum separation in the episode (m)")
-    ax.set_ylabel("data rate per agent (kB/s)")
-    ax.set_title("Compute against safety (one point per episode)")
+    PLOTTERS[spec.kind](ax, by_policy(records, policies), metric, collision_distance_m)
+    ax.set_xlabel(spec.xlabel)
+    ax.set_ylabel(spec.ylabel)
+    ax.set_title(spec.title)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="best")
-    return _save(fig, path)
-
-
-def _save(fig: Any, path: Path) -> Path:
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -135,11 +144,8 @@ def write_plots(
     policies: Sequence[str] | None = None,
     collision_distance_m: float | None = None,
 ) -> list[Path]:
-    """All three figures into ``out_dir``; returns their paths."""
+    """Every plotted metric's figure into ``out_dir``; returns their paths."""
     out = Path(out_dir)
-    a, b, c = (out / name for name in PLOT_FILES)
     return [
-        plot_radius_over_time(records, a, policies),
-        plot_time_to_goal(records, b, policies),
-        plot_compute_vs_safety(records, c, policies, collision_distance_m),
+        plot_metric(records, m, out / m.plot.file, policies, collision_distance_m) for m in metrics.plotted() if m.plot
     ]

@@ -18,7 +18,7 @@ import hashlib
 import json
 import math
 import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +56,18 @@ def dumps_line(record: Mapping[str, Any]) -> str:
 def record_key(record: Mapping[str, Any]) -> tuple[str, int, int, str]:
     """What identifies an episode: (policy, scenario_index, seed, config_hash)."""
     return (str(record["policy"]), int(record["scenario_index"]), int(record["seed"]), str(record["config_hash"]))
+
+
+def by_policy(
+    records: Sequence[Mapping[str, Any]], policies: Sequence[str] | None = None
+) -> dict[str, list[Mapping[str, Any]]]:
+    """Records grouped by policy, in the order of ``policies`` (default: first appearance); others dropped."""
+    order = list(policies) if policies is not None else list(dict.fromkeys(r["policy"] for r in records))
+    groups: dict[str, list[Mapping[str, Any]]] = {p: [] for p in order}
+    for r in records:
+        if r["policy"] in groups:
+            groups[r["policy"]].append(r)
+    return groups
 
 
 def config_hash(config: Mapping[str, Any]) -> str:

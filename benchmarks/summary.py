@@ -1,6 +1,8 @@
 """Aggregate episode records into the paper's Table, with paired differences.
 
-Per policy (``summary["policies"][name]``):
+Every summarised quantity is a row of :data:`benchmarks.metrics.METRICS` (its
+``reducer``, ``label``, ``fmt`` and ``paired``); this module only applies
+them. Per policy (``summary["policies"][name]``), with today's table:
 
 - ``episodes``; ``collisions`` (sum of colliding pairs, the non-cooperative
   agent included) and ``collision_episodes``; ``success_rate`` (all
@@ -29,77 +31,37 @@ from __future__ import annotations
 
 import csv
 import math
-import statistics
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from scipy import stats
 
-from benchmarks.records import to_json_value, write_json
+from benchmarks import metrics
+from benchmarks.records import by_policy, to_json_value, write_json
 
-# Summary metric -> the per-episode record field that is paired.
-PAIRED_METRICS = {
-    "time_to_goal_s": "mean_time_to_goal_s",
-    "data_kBps": "data_kBps",
-    "planner_cpu_ms_per_s": "planner_cpu_ms_per_s",
-}
-POLICY_KEYS = (
-    "episodes",
-    "collisions",
-    "collision_episodes",
-    "success_rate",
-    "time_to_goal_s",
-    "makespan_s",
-    "attention_radius_m",
-    "interaction_fraction",
-    "data_kBps",
-    "solves",
-    "fallbacks",
-    "safety_overrides",
-    "planner_cpu_ms_per_s",
-    "min_separation_m",
-)
 PAIRED_KEYS = ("n_pairs", "baseline_mean", "mean", "ratio", "diff_mean", "diff_ci95")
 CONFIDENCE = 0.95
 
 
-def _present(values: Iterable[Any]) -> list[float]:
-    out = []
-    for v in values:
-        if v is not None and math.isfinite(float(v)):
-            out.append(float(v))
-    return out
+def policy_keys() -> tuple[str, ...]:
+    """A policy's summary keys, in table order."""
+    return tuple(m.key for m in metrics.summarised())
 
 
-def _mean(values: Iterable[Any]) -> float | None:
-    xs = _present(values)
-    return float(np.mean(xs)) if xs else None
+def paired_metrics() -> dict[str, str]:
+    """Summary metric -> the per-episode record field that is paired."""
+    return {m.key: m.pair_field for m in metrics.paired()}
+
+
+POLICY_KEYS = policy_keys()
+PAIRED_METRICS = paired_metrics()
 
 
 def policy_summary(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    """The Table's column for one policy's records."""
-    n = len(records)
-    arrived = [t for r in records for t in r["time_to_goal_s"] if t is not None]
-    cpu = _present(r["planner_cpu_ms_per_s"] for r in records)
-    seps = _present(r["min_separation_m"] for r in records)
-    return {
-        "episodes": n,
-        "collisions": int(sum(r["collisions"] for r in records)),
-        "collision_episodes": int(sum(r["collisions"] > 0 for r in records)),
-        "success_rate": sum(bool(r["success"]) for r in records) / n if n else None,
-        "time_to_goal_s": _mean(arrived),
-        "makespan_s": _mean(r["makespan_s"] for r in records),
-        "attention_radius_m": _mean(r["attention_radius_mean_m"] for r in records),
-        "interaction_fraction": _mean(r["interaction_fraction"] for r in records),
-        "data_kBps": _mean(r["data_kBps"] for r in records),
-        "solves": _mean(r["solves"] for r in records),
-        "fallbacks": int(sum(r["fallbacks"] for r in records)),
-        "safety_overrides": int(sum(r["safety_overrides"] for r in records)),
-        "planner_cpu_ms_per_s": statistics.median(cpu) if cpu else None,
-        "min_separation_m": min(seps) if seps else None,
-    }
+    """The Table's column for one policy's records: each summarised metric's reducer over its field."""
+    return {m.key: m.reducer([r[m.field] for r in records]) for m in metrics.summarised()}  # type: ignore[misc]
 
 
 def paired_difference(baseline: Sequence[float], other: Sequence[float]) -> dict[str, Any]:
@@ -156,23 +118,18 @@ def summarize(
     ``policies`` fixes the column order; the first is the baseline. By default
     the order is that of first appearance in ``records``.
     """
-    order = list(policies) if policies is not None else list(dict.fromkeys(r["policy"] for r in records))
-    by_policy: dict[str, list[Mapping[str, Any]]] = {p: [] for p in order}
-    for r in records:
-        if r["policy"] in by_policy:
-            by_policy[r["policy"]].append(r)
+    groups = by_policy(records, policies)
+    names = list(groups)
     paired: dict[str, Any] = {}
-    if order:
-        base_name = order[0]
-        for name in order[1:]:
-            entry: dict[str, Any] = {"baseline": base_name}
-            for metric, field in PAIRED_METRICS.items():
-                entry[metric] = paired_difference(*_pairs(by_policy[base_name], by_policy[name], field))
-            paired[name] = entry
+    for name in names[1:]:
+        entry: dict[str, Any] = {"baseline": names[0]}
+        for metric, field in paired_metrics().items():
+            entry[metric] = paired_difference(*_pairs(groups[names[0]], groups[name], field))
+        paired[name] = entry
     summary = {
-        "n_scenarios": len({r["scenario_index"] for r in records if r["policy"] in by_policy}),
+        "n_scenarios": len({r["scenario_index"] for r in records if r["policy"] in groups}),
         "config": dict(config) if config is not None else {},
-        "policies": {p: policy_summary(rs) for p, rs in by_policy.items()},
+        "policies": {p: policy_summary(rs) for p, rs in groups.items()},
         "paired": paired,
     }
     return to_json_value(summary)
@@ -185,26 +142,17 @@ def _fmt(value: Any, spec: str) -> str:
     return format(value, spec)
 
 
-TABLE_ROWS = (
-    ("Average attention radius (m)", lambda s: _fmt(s["attention_radius_m"], ".2f")),
-    ("Average time to destination (s)", lambda s: _fmt(s["time_to_goal_s"], ".3f")),
-    ("Average resource consumption rate (kB/s)", lambda s: _fmt(s["data_kBps"], ".2f")),
-    ("Makespan, all arrived (s)", lambda s: _fmt(s["makespan_s"], ".3f")),
-    ("Collisions (pairs / episodes with one)", lambda s: f"{s['collisions']} / {s['collision_episodes']}"),
-    ("Success rate", lambda s: _fmt(s["success_rate"], ".1%")),
-    ("Interaction fraction", lambda s: _fmt(s["interaction_fraction"], ".3f")),
-    ("Solves per episode", lambda s: _fmt(s["solves"], ".1f")),
-    ("Fallbacks (total)", lambda s: str(s["fallbacks"])),
-    ("Safety overrides (total)", lambda s: str(s["safety_overrides"])),
-    ("Planner CPU (ms per agent-second, median)", lambda s: _fmt(s["planner_cpu_ms_per_s"], ".3f")),
-    ("Minimum separation (m)", lambda s: _fmt(s["min_separation_m"], ".2f")),
-    ("Episodes", lambda s: str(s["episodes"])),
-)
-PAIRED_LABELS = {
-    "time_to_goal_s": "time to destination (s)",
-    "data_kBps": "resource consumption rate (kB/s)",
-    "planner_cpu_ms_per_s": "planner CPU (ms/s, means: noisy)",
-}
+def _cell(metric: metrics.Metric, policy: Mapping[str, Any]) -> str:
+    if callable(metric.fmt):
+        return metric.fmt(policy)
+    return _fmt(policy[metric.key], metric.fmt)
+
+
+def table_rows() -> list[metrics.Metric]:
+    """The rows of summary.md: the paper's Table first, then every other labelled metric in table order."""
+    labelled = [m for m in metrics.summarised() if m.label]
+    paper = sorted((m for m in labelled if m.paper_row is not None), key=lambda m: m.paper_row or 0)
+    return paper + [m for m in labelled if m.paper_row is None]
 
 
 def _md_table(header: list[str], rows: list[list[str]], align: str) -> list[str]:
@@ -225,30 +173,34 @@ def format_markdown(summary: Mapping[str, Any]) -> str:
         f"(`{cfg.get('noncoop_behavior', '?')}`); baseline: `{names[0] if names else '-'}`.",
         "",
     ]
-    rows = [[label] + [cell(summary["policies"][p]) for p in names] for label, cell in TABLE_ROWS]
+    rows = [[m.label or ""] + [_cell(m, summary["policies"][p]) for p in names] for m in table_rows()]
     lines += _md_table(["Metric"] + [f"`{p}`" for p in names], rows, "---")
     if summary["paired"]:
         lines += ["", f"Paired differences against the baseline (policy minus baseline, {CONFIDENCE:.0%} CI):", ""]
-        prow = []
-        for name, entry in summary["paired"].items():
-            for metric, label in PAIRED_LABELS.items():
-                e = entry[metric]
-                ci = e["diff_ci95"]
-                prow.append(
-                    [
-                        f"`{name}` vs `{entry['baseline']}`",
-                        label,
-                        str(e["n_pairs"]),
-                        _fmt(e["baseline_mean"], ".4g"),
-                        _fmt(e["mean"], ".4g"),
-                        _fmt(e["ratio"], ".3f"),
-                        _fmt(e["diff_mean"], "+.4g"),
-                        f"[{ci[0]:+.4g}, {ci[1]:+.4g}]" if ci else "n/a",
-                    ]
-                )
         header = ["Comparison", "Metric", "Pairs", "Baseline mean", "Policy mean", "Ratio", "Mean diff", "95% CI"]
-        lines += _md_table(header, prow, "---")
+        lines += _md_table(header, _paired_rows(summary["paired"]), "---")
     return "\n".join(lines) + "\n"
+
+
+def _paired_rows(paired: Mapping[str, Any]) -> list[list[str]]:
+    rows = []
+    for name, entry in paired.items():
+        for m in metrics.paired():
+            e = entry[m.key]
+            ci = e["diff_ci95"]
+            rows.append(
+                [
+                    f"`{name}` vs `{entry['baseline']}`",
+                    m.paired or "",
+                    str(e["n_pairs"]),
+                    _fmt(e["baseline_mean"], ".4g"),
+                    _fmt(e["mean"], ".4g"),
+                    _fmt(e["ratio"], ".3f"),
+                    _fmt(e["diff_mean"], "+.4g"),
+                    f"[{ci[0]:+.4g}, {ci[1]:+.4g}]" if ci else "n/a",
+                ]
+            )
+    return rows
 
 
 def csv_rows(summary: Mapping[str, Any]) -> list[dict[str, Any]]:
@@ -256,9 +208,9 @@ def csv_rows(summary: Mapping[str, Any]) -> list[dict[str, Any]]:
     rows = []
     for i, (name, s) in enumerate(summary["policies"].items()):
         row: dict[str, Any] = {"policy": name, "role": "baseline" if i == 0 else "compared"}
-        row.update({k: s.get(k) for k in POLICY_KEYS})
+        row.update({k: s.get(k) for k in policy_keys()})
         entry = summary["paired"].get(name, {})
-        for metric in PAIRED_METRICS:
+        for metric in paired_metrics():
             e = entry.get(metric, {})
             ci = e.get("diff_ci95") or [None, None]
             row[f"{metric}_n_pairs"] = e.get("n_pairs")
@@ -287,4 +239,4 @@ def write_summary(summary: Mapping[str, Any], out_dir: str | Path) -> dict[str, 
 
 def key_ratios(summary: Mapping[str, Any]) -> dict[str, dict[str, float | None]]:
     """``{policy: {metric: ratio}}`` for every compared policy, for the CLI's last JSON line."""
-    return {name: {m: entry[m]["ratio"] for m in PAIRED_METRICS} for name, entry in summary["paired"].items()}
+    return {name: {m: entry[m]["ratio"] for m in paired_metrics()} for name, entry in summary["paired"].items()}

@@ -25,7 +25,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from benchmarks.runner import EpisodeTask, run_episode  # noqa: E402
+from benchmarks.episode import run_episode  # noqa: E402
+from benchmarks.tasks import EpisodeTask, PolicyOverrides  # noqa: E402
+from darrms_env.checks import integer, real  # noqa: E402
 
 VIDEO_SUFFIXES = (".gif", ".mp4")
 NONCOOP_COLOUR = "#d62728"
@@ -87,6 +89,7 @@ def render_scenario(
     out_path: str | Path,
     env_overrides: Mapping[str, Any] | None = None,
     *,
+    policy_overrides: PolicyOverrides | None = None,
     scenario_index: int = 0,
     fps: float = 10.0,
     every: int = 2,
@@ -99,12 +102,13 @@ def render_scenario(
     problem = video_problem(out_path)
     if problem:
         raise ValueError(problem)
-    if every < 1 or not fps > 0:
-        raise ValueError(f"every={every}, fps={fps}; allowed: every >= 1, fps > 0")
+    integer("every", every, 1)
+    real("fps", fps, 0.0, open_low=True)
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     out = Path(out_path)
     figure = Path(figure_path) if figure_path is not None else out.with_suffix(".png")
-    task = EpisodeTask(scenario_index, int(seed), policy, dict(env_overrides or {}), record_trace=True)
+    sections = {name: dict(values) for name, values in (policy_overrides or {}).items()}
+    task = EpisodeTask(scenario_index, int(seed), policy, dict(env_overrides or {}), sections, record_trace=True)
     writer = _VideoWriter(out, fps)
 
     def grab(env: Any) -> None:

@@ -1,4 +1,9 @@
-"""Policies by name, and the parameter sets a benchmark may override, for ``--policies`` and ``--set``."""
+"""Policies by name, and the parameter sets a benchmark may override, for ``--policies`` and ``--set``.
+
+Adding a policy is one row of :data:`POLICIES`: a name and a factory that
+takes the team's :class:`DarrmsParams` (built from the run's ``--set``
+sections) and returns a fresh :class:`~policies.base.TeamPolicy`.
+"""
 
 from __future__ import annotations
 
@@ -6,56 +11,55 @@ import dataclasses
 from collections.abc import Callable, Mapping
 from typing import Any
 
+from darrms_env import checks
 from policies.base import TeamPolicy
 from policies.baselines import GoalSeekingPolicy
 from policies.darrms import DarrmsParams, DarrmsPolicy, FixedRadiusPolicy, FullAttentionPolicy
 from policies.radius import RadiusWeights
 from policies.stackelberg import PlannerConfig
 
-POLICIES: dict[str, Callable[..., TeamPolicy]] = {
+POLICIES: dict[str, Callable[[DarrmsParams], TeamPolicy]] = {
     "fixed": FixedRadiusPolicy,
     "darrms": DarrmsPolicy,
     "full_attention": FullAttentionPolicy,
-    "goal_seeking": GoalSeekingPolicy,
+    "goal_seeking": lambda params: GoalSeekingPolicy(),  # no parameters: a --set of a paired run leaves it alone
 }
 PARAM_SETS: dict[str, type] = {"policy": DarrmsParams, "planner": PlannerConfig, "radius": RadiusWeights}
-"""The policies' parameter sets by section name (``--set planner.kappa=2``). The world's is ``darrms_env``'s."""
-PARAMETRISED = frozenset({"fixed", "darrms", "full_attention"})
-"""Policies built from :class:`DarrmsParams`; the others have no parameters to set."""
+"""The policies' parameter sets by section name (``--set planner.kappa=2``). The world's is ``darrms_env``'s.
+
+``policy`` is :class:`DarrmsParams` itself; every other section is the
+:class:`DarrmsParams` field of the same name."""
+
+Sections = Mapping[str, Mapping[str, Any]]
 
 
-def darrms_params(sections: Mapping[str, Mapping[str, Any]] | None = None) -> DarrmsParams:
+def section_values(params: DarrmsParams | None = None) -> dict[str, Any]:
+    """Each section's parameter set as ``params`` (default: the defaults) holds it."""
+    params = params if params is not None else DarrmsParams()
+    return {name: params if name == "policy" else getattr(params, name) for name in PARAM_SETS}
+
+
+def darrms_params(sections: Sections | None = None) -> DarrmsParams:
     """:class:`DarrmsParams` with per-section overrides; unknown sections or names raise ``ValueError``."""
     sections = dict(sections or {})
-    unknown = sorted(set(sections) - set(PARAM_SETS))
-    if unknown:
-        raise ValueError(f"unknown parameter section(s) {unknown}; allowed: {sorted(PARAM_SETS)}")
-    base = DarrmsParams()
-    nested = {}
-    for name, attr in (("planner", "planner"), ("radius", "radius")):
-        if sections.get(name):
-            nested[attr] = _replace(getattr(base, attr), sections[name])
-    return _replace(base, {**dict(sections.get("policy", {})), **nested})
+    checks.known_names("parameter section(s)", sections, PARAM_SETS)
+    current = section_values()
+    nested = {name: _replace(current[name], sections[name]) for name in sections if name != "policy"}
+    return _replace(current["policy"], {**dict(sections.get("policy", {})), **nested})
 
 
 def _replace(obj: Any, changes: Mapping[str, Any]) -> Any:
-    known = {f.name for f in dataclasses.fields(obj)}
-    unknown = sorted(set(changes) - known)
-    if unknown:
-        raise ValueError(f"unknown {type(obj).__name__} parameter(s) {unknown}; allowed: {sorted(known)}")
+    checks.known_names(f"{type(obj).__name__} parameter(s)", changes, [f.name for f in dataclasses.fields(obj)])
     return dataclasses.replace(obj, **changes) if changes else obj
 
 
-def make_policy(name: str, sections: Mapping[str, Mapping[str, Any]] | None = None) -> TeamPolicy:
+def make_policy(name: str, sections: Sections | None = None) -> TeamPolicy:
     """A fresh policy; unknown names raise ``ValueError`` listing the known ones.
 
     ``sections`` overrides parameter sets by section (see :data:`PARAM_SETS`);
     a policy without parameters (``goal_seeking``) ignores them, so one
     ``--set`` serves every policy of a paired run.
     """
-    try:
-        factory = POLICIES[name]
-    except KeyError:
-        raise ValueError(f"policy {name!r} is unknown; known policies: {sorted(POLICIES)}") from None
-    params = darrms_params(sections)
-    return factory(params) if name in PARAMETRISED else factory()
+    if name not in POLICIES:
+        checks.fail("policy", name, f"one of the known policies {sorted(POLICIES)}")
+    return POLICIES[name](darrms_params(sections))

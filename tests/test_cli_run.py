@@ -16,8 +16,10 @@ import pytest
 
 from benchmarks import cli
 from benchmarks import records as rec_io
+from benchmarks.episode import run_episode
+from benchmarks.metrics import TIMING_FIELDS, strip_timing
 from benchmarks.plots import PLOT_FILES
-from benchmarks.runner import TIMING_FIELDS, EpisodeTask, run_episode, strip_timing
+from benchmarks.tasks import EpisodeTask
 from policies.baselines import GoalSeekingPolicy
 
 
@@ -107,6 +109,7 @@ def _bad_option_cases(tmp_path: Path):
     return {
         "unknown policy": (["--policies", "goal_seeking,nope"], "known policies"),
         "duplicate policy": (["--policies", "goal_seeking,goal_seeking"], "twice"),
+        "empty policies": (["--policies", ","], "'policies' = []"),
         "zero scenarios": (["--scenarios", "0"], "positive integer"),
         "negative scenarios": (["--scenarios", "-3"], "positive integer"),
         "zero workers": (["--workers", "0"], "positive integer"),
@@ -116,6 +119,11 @@ def _bad_option_cases(tmp_path: Path):
         "unknown parameter": (["--set", "bogus=1"], "unknown DarrmsConfig parameter"),
         "bad --set": (["--set", "novalue"], "KEY=VALUE"),
         "out of range": (["--set", "dt=5"], "'dt'"),
+        "out of range, sectioned": (["--set", "world.dt=5"], "'dt'"),
+        "not a number": (["--set", "dt=fast"], "'dt' = 'fast'"),
+        "unknown section": (["--set", "plannr.kappa=2"], "allowed: ['planner', 'policy', 'radius', 'world']"),
+        "unknown policy parameter": (["--set", "planner.kapa=2"], "unknown PlannerConfig parameter"),
+        "nested set": (["--set", "policy.planner=3"], "--set planner.NAME=VALUE"),
         "zero coop": (["--n-coop", "0"], "positive integer"),
         "unwritable out": (["--out", str(a_file / "sub")], "not a writable directory"),
         "address without ray": (["--address", "auto"], "--backend ray"),
@@ -201,3 +209,48 @@ def test_a_killed_run_resumes_without_losing_or_repeating_episodes(tmp_path, cap
     assert summary["policies"]["goal_seeking"]["episodes"] == n
     assert len(json.loads((out / "run.json").read_text())["resumed_utc"]) == 1
     assert rec_io.load_records(records)[2] is False
+
+
+def test_set_reads_each_parameter_set_by_its_declared_kind():
+    from benchmarks.settings import parse_setting
+
+    assert parse_setting("dt=0.05") == ("world", "dt", 0.05)
+    assert parse_setting("world.max_steps=600") == ("world", "max_steps", 600)
+    assert parse_setting("scenario=random") == ("world", "scenario", "random")
+    assert parse_setting("k_neighbors=null") == ("world", "k_neighbors", None)
+    assert parse_setting("policy.replan_period=5") == ("policy", "replan_period", 5)
+    assert parse_setting("planner.kappa=2") == ("planner", "kappa", 2.0)
+    assert isinstance(parse_setting("planner.kappa=2")[2], float)
+    assert parse_setting("planner.jit=true") == ("planner", "jit", True)
+    assert parse_setting("radius.alpha=1e-4") == ("radius", "alpha", 1e-4)
+    assert parse_setting("policy.fixed_radius_m=None") == ("policy", "fixed_radius_m", None)
+
+
+def test_choices_come_from_the_registries():
+    import darrms_env
+
+    parser = cli.build_parser()
+    for name in darrms_env.scenario_names():
+        assert parser.parse_args(["run", "--scenario-family", name]).scenario_family == name
+    for name in darrms_env.noncoop_behavior_names(scripted_only=True):
+        assert parser.parse_args(["run", "--noncoop-behavior", name]).noncoop_behavior == name
+
+
+def test_policy_settings_are_recorded_with_the_run(tmp_path, capsys):
+    out = tmp_path / "tuned"
+    argv = ["run", "--policies", "goal_seeking", "--scenarios", "1", "--out", str(out), "--no-plots", "--no-progress"]
+    settings = ["--set", "planner.kappa=2", "--set", "world.max_steps=100"]
+    assert cli.main([*argv, *settings]) == 0
+    manifest = json.loads((out / "run.json").read_text())
+    assert manifest["args"]["policy_overrides"] == {"planner": {"kappa": 2.0}}
+    assert manifest["args"]["env_overrides"] == {"max_steps": 100}
+    (config,) = manifest["identity"]["configs"].values()
+    assert config["policy_overrides"] == {"planner": {"kappa": 2.0}} and config["max_steps"] == 100
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["config"]["policy_overrides"] == {"planner": {"kappa": 2.0}}
+    capsys.readouterr()
+    assert _exit_code([*argv, *settings, "--resume"]) == 0  # the same settings: the same run
+    assert _exit_code([*argv, "--resume"]) == 2  # without them: another run
+    assert "different run" in capsys.readouterr().err
+    assert _exit_code([*argv, "--resume", "--set", "planner.kappa=3", "--set", "world.max_steps=100"]) == 2
+    assert "different run" in capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""The episode runner: records, seeds, determinism, pools, resume and failures."""
+"""Tasks, episodes and executors: records, seeds, determinism, policy overrides, pools, resume and failures."""
 
 from __future__ import annotations
 
@@ -8,17 +8,11 @@ import numpy as np
 import pytest
 
 from benchmarks import records as rec_io
-from benchmarks.runner import (
-    RECORD_FIELDS,
-    TIMING_FIELDS,
-    EpisodeError,
-    EpisodeTask,
-    derive_seed,
-    make_tasks,
-    run_benchmark,
-    run_episode,
-    strip_timing,
-)
+from benchmarks.episode import run_episode
+from benchmarks.executors import EpisodeError, run_benchmark
+from benchmarks.metrics import RECORD_FIELDS, TIMING_FIELDS, strip_timing
+from benchmarks.tasks import EpisodeTask, derive_seed, load_policy, make_tasks, run_identity
+from darrms_env import DarrmsConfig
 from policies.baselines import GoalSeekingPolicy
 
 FAIL_SCENARIO = 2
@@ -181,3 +175,55 @@ def test_bad_arguments_fail_before_any_episode(tmp_path):
         make_tasks(["goal_seeking"], 0)
     with pytest.raises(ValueError, match="backend"):
         run_benchmark(make_tasks(["goal_seeking"], 1), tmp_path, backend="dask")
+    with pytest.raises(ValueError, match="'policy' = 'nope'"):
+        make_tasks(["goal_seeking", "nope"], 1)
+    with pytest.raises(ValueError, match="twice"):
+        make_tasks(["goal_seeking", "goal_seeking"], 1)
+    with pytest.raises(ValueError, match="'n_coop' = 0"):
+        make_tasks(["goal_seeking"], 1, env_overrides={"n_coop": 0})
+    assert not any(tmp_path.iterdir())
+
+
+def test_the_external_refusal_names_the_scripted_behaviours():
+    import darrms_env
+
+    with pytest.raises(ValueError) as info:
+        make_tasks(["goal_seeking"], 1, env_overrides={"noncoop_behavior": "external"})
+    assert str(list(darrms_env.noncoop_behavior_names(scripted_only=True))) in str(info.value)
+
+
+def test_policy_overrides_reach_the_policy_and_the_run_identity():
+    default = make_tasks(["darrms", "goal_seeking"], 2)
+    tuned = make_tasks(["darrms", "goal_seeking"], 2, policy_overrides={"planner": {"kappa": 2.0}, "radius": {}})
+    assert tuned[0].policy_overrides == {"planner": {"kappa": 2.0}}  # empty sections dropped
+    assert load_policy(tuned[0].policy, tuned[0].policy_overrides).params.planner.kappa == 2.0
+    assert load_policy("darrms").params.planner.kappa != 2.0
+    # Without policy overrides the hash is the world config's, as it always was.
+    assert default[0].config_hash == rec_io.config_hash(DarrmsConfig().to_dict())
+    assert tuned[0].config_hash != default[0].config_hash
+    assert run_identity(tuned) != run_identity(default)
+    assert run_identity(tuned)["configs"][tuned[0].config_hash]["policy_overrides"] == {"planner": {"kappa": 2.0}}
+    assert [t.seed for t in tuned] == [t.seed for t in default]
+
+
+def test_policy_overrides_change_behaviour_and_resume_refuses_a_mix(tmp_path):
+    tasks = make_tasks(["darrms"], 1, base_seed=2)
+    tuned = make_tasks(["darrms"], 1, base_seed=2, policy_overrides={"policy": {"replan_period": 3}})
+    a, b = run_episode(tasks[0]), run_episode(tuned[0])
+    assert a["config_hash"] != b["config_hash"] and a["solves"] != b["solves"]
+    run_benchmark(tasks, tmp_path, progress=False)
+    with pytest.raises(rec_io.RunDirError, match="different run"):
+        run_benchmark(tuned, tmp_path, resume=True, progress=False)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        ({"plannr": {"kappa": 2.0}}, "unknown parameter section"),
+        ({"planner": {"kapa": 2.0}}, "unknown PlannerConfig parameter"),
+        ({"policy": {"replan_period": 0}}, "replan_period"),
+    ],
+)
+def test_bad_policy_overrides_fail_before_any_episode(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        make_tasks(["darrms"], 1, policy_overrides=overrides)

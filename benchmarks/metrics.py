@@ -1,0 +1,336 @@
+"""The metrics table: one row per quantity, read by the records, the summary, its CSV/Markdown and the plots.
+
+A row (:class:`Metric`) says how an episode yields the quantity (``source``,
+stored in the record field ``record``), how a policy's summary aggregates it
+(``reducer`` over the policy's records, stored as ``summary``), how
+``summary.md`` shows it (``label``, ``fmt``, ``paper_row``), whether it is
+compared pair by pair against the baseline (``paired``), whether it measures
+time rather than behaviour (``timing``), and whether it has a figure
+(``plot``). Records hold the fields in table order, and so do the summary and
+its CSV; the Markdown table shows the paper's Table rows first.
+
+Adding a metric is adding a row, e.g. the planner's iterations per solve::
+
+    Metric(
+        "iterations_per_solve",
+        lambda ep: ep.accounting.solver_iterations / ep.accounting.solves if ep.accounting.solves else None,
+        reducer=mean, label="Solver iterations per solve", fmt=".1f",
+    ),
+
+A source reads an :class:`benchmarks.episode.Episode`: the task, the world's
+config, ``steps``, ``collisions``, the per-step ``stats`` of the cooperative
+agents, the policy's ``accounting`` (``policies.base.ComputeAccounting``), and
+the CPU and wall time spent.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+import darrms_env
+from benchmarks.tasks import SCHEMA_VERSION, planner_version
+
+if TYPE_CHECKING:
+    from benchmarks.episode import Episode
+
+RADIUS_TRACE_DT_S = 1.0
+
+
+# --- reducers: a policy's per-episode values -> its summary value --------------------------------
+def _present(values: Iterable[Any]) -> list[float]:
+    return [float(v) for v in values if v is not None and math.isfinite(float(v))]
+
+
+def mean(values: Sequence[Any]) -> float | None:
+    """Mean of the values present (each episode weighs the same)."""
+    xs = _present(values)
+    return float(np.mean(xs)) if xs else None
+
+
+def mean_of_items(values: Sequence[Sequence[Any]]) -> float | None:
+    """Mean over the items of per-episode lists (e.g. over every agent that arrived)."""
+    return mean([t for v in values for t in v if t is not None])
+
+
+def median(values: Sequence[Any]) -> float | None:
+    xs = _present(values)
+    return statistics.median(xs) if xs else None
+
+
+def minimum(values: Sequence[Any]) -> float | None:
+    xs = _present(values)
+    return min(xs) if xs else None
+
+
+def total(values: Sequence[Any]) -> int:
+    """Sum of counts: events that should not happen are totalled, not averaged."""
+    return int(sum(values))
+
+
+def count(values: Sequence[Any]) -> int:
+    return len(values)
+
+
+def count_positive(values: Sequence[Any]) -> int:
+    return int(sum(v > 0 for v in values))
+
+
+def fraction(values: Sequence[Any]) -> float | None:
+    """Share of episodes where the value is true."""
+    return sum(bool(v) for v in values) / len(values) if values else None
+
+
+# --- the row ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Plot:
+    """A figure of one metric, per policy: its ``kind`` is one of :data:`benchmarks.plots.PLOTTERS`."""
+
+    file: str
+    kind: str
+    title: str
+    xlabel: str
+    ylabel: str
+    present: str = "with a value"  # what an item with a value is, in the legend (``distribution``)
+    empty: str = "no values"  # the figure's text when no episode has one
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One quantity: how an episode yields it and how a summary aggregates, shows and pairs it."""
+
+    record: str | None  # the record field; None: a summary-only row computed from ``reads``
+    source: Callable[[Episode], Any] | None = None
+    reducer: Callable[[Sequence[Any]], Any] | None = None  # the policy's values -> summary value
+    summary: str | None = None  # the summary key, when it differs from ``record``
+    reads: str | None = None  # the record field the reducer reads, when it differs from ``record``
+    label: str | None = None  # the row in summary.md
+    fmt: str | Callable[[Mapping[str, Any]], str] = ""  # format spec, or the whole cell from the policy's summary
+    paper_row: int | None = None  # its row in the paper's Table: such rows are shown first, in that order
+    paired: str | None = None  # label of its paired difference against the baseline
+    pairs_on: str | None = None  # the per-episode record field paired, when it differs from ``reads``
+    timing: bool = False  # measures the machine, not the behaviour: differs between runs of one task
+    plot: Plot | None = None
+
+    @property
+    def key(self) -> str:
+        """The summary key."""
+        return self.summary or self.record or ""
+
+    @property
+    def field(self) -> str:
+        """The record field the summary reads."""
+        return self.reads or self.record or ""
+
+    @property
+    def pair_field(self) -> str:
+        return self.pairs_on or self.field
+
+
+def _kbps(amount: Callable[[Episode], float]) -> Callable[[Episode], float | None]:
+    return lambda ep: ep.per_agent_second(amount(ep), 1000.0)
+
+
+METRICS: tuple[Metric, ...] = (
+    # --- what was played ---------------------------------------------------------------------
+    Metric("schema_version", lambda ep: SCHEMA_VERSION),
+    Metric("planner_version", lambda ep: planner_version()),
+    Metric("env_version", lambda ep: darrms_env.__version__),
+    Metric("config_hash", lambda ep: ep.task.config_hash),
+    Metric("seed", lambda ep: ep.task.seed),
+    Metric("scenario_index", lambda ep: ep.task.scenario_index),
+    Metric("policy", lambda ep: ep.task.policy),
+    Metric("scenario", lambda ep: ep.config.scenario),
+    Metric("noncoop_behavior", lambda ep: ep.config.noncoop_behavior),
+    Metric("n_coop", lambda ep: ep.config.n_coop),
+    Metric("n_noncoop", lambda ep: ep.config.n_noncoop),
+    Metric("dt_s", lambda ep: ep.config.dt),
+    Metric("steps", lambda ep: ep.steps),
+    Metric("sim_time_s", lambda ep: ep.steps * ep.config.dt),
+    Metric("coop_agent_seconds", lambda ep: ep.agent_seconds),
+    # --- outcome -----------------------------------------------------------------------------
+    Metric(
+        "time_to_goal_s",
+        lambda ep: ep.time_to_goal,
+        reducer=mean_of_items,
+        label="Average time to destination (s)",
+        fmt=".3f",
+        paper_row=2,
+        paired="time to destination (s)",
+        pairs_on="mean_time_to_goal_s",
+        plot=Plot(
+            "time_to_goal.png",
+            "distribution",
+            "Distribution of time to destination",
+            "time to destination (s); dashed: mean",
+            "cooperative agents",
+            present="arrived",
+            empty="no cooperative agent arrived",
+        ),
+    ),
+    Metric("collided", lambda ep: [ep.stats.collided[a] for a in ep.stats.coop]),
+    Metric("mean_time_to_goal_s", lambda ep: float(np.mean(ep.arrived_times)) if ep.arrived_times else None),
+    Metric(
+        "makespan_s",
+        lambda ep: max(ep.arrived_times) if ep.all_arrived else None,
+        reducer=mean,
+        label="Makespan, all arrived (s)",
+        fmt=".3f",
+    ),
+    Metric("arrived", lambda ep: len(ep.arrived_times)),
+    Metric(
+        "collisions",
+        lambda ep: ep.collisions,
+        reducer=total,
+        label="Collisions (pairs / episodes with one)",
+        fmt=lambda s: f"{s['collisions']} / {s['collision_episodes']}",
+    ),
+    Metric(None, summary="collision_episodes", reads="collisions", reducer=count_positive),
+    Metric(
+        "success",
+        lambda ep: ep.all_arrived and ep.collisions == 0,
+        summary="success_rate",
+        reducer=fraction,
+        label="Success rate",
+        fmt=".1%",
+    ),
+    # --- attention ---------------------------------------------------------------------------
+    Metric(
+        "attention_radius_mean_m",
+        lambda ep: float(ep.radii.mean()) if ep.radii is not None else None,
+        summary="attention_radius_m",
+        reducer=mean,
+        label="Average attention radius (m)",
+        fmt=".2f",
+        paper_row=1,
+    ),
+    Metric("radius_p5_m", lambda ep: ep.radius_percentile(5)),
+    Metric("radius_p50_m", lambda ep: ep.radius_percentile(50)),
+    Metric("radius_p95_m", lambda ep: ep.radius_percentile(95)),
+    Metric(
+        "interaction_fraction",
+        lambda ep: (
+            ep.accounting.interacting_agent_steps / ep.accounting.agent_steps if ep.accounting.agent_steps else None
+        ),
+        reducer=mean,
+        label="Interaction fraction",
+        fmt=".3f",
+    ),
+    # --- compute -----------------------------------------------------------------------------
+    Metric(
+        "data_kBps",
+        _kbps(lambda ep: ep.accounting.data_bytes),
+        reducer=mean,
+        label="Average resource consumption rate (kB/s)",
+        fmt=".2f",
+        paper_row=3,
+        paired="resource consumption rate (kB/s)",
+        plot=Plot(
+            "compute_vs_safety.png",
+            "against_separation",
+            "Compute against safety (one point per episode)",
+            "minimum separation in the episode (m)",
+            "data rate per agent (kB/s)",
+        ),
+    ),
+    Metric("perception_kBps", _kbps(lambda ep: ep.accounting.perception_bytes)),
+    Metric("prediction_kBps", _kbps(lambda ep: ep.accounting.prediction_bytes)),
+    Metric("message_kBps", _kbps(lambda ep: ep.accounting.message_bytes)),
+    Metric("planner_kBps", _kbps(lambda ep: ep.accounting.planner_bytes)),
+    Metric("solves", lambda ep: ep.accounting.solves, reducer=mean, label="Solves per episode", fmt=".1f"),
+    Metric("solver_iterations", lambda ep: ep.accounting.solver_iterations),
+    Metric("fallbacks", lambda ep: ep.accounting.fallbacks, reducer=total, label="Fallbacks (total)"),
+    Metric(
+        "safety_overrides", lambda ep: ep.accounting.safety_overrides, reducer=total, label="Safety overrides (total)"
+    ),
+    Metric(
+        "planner_cpu_ms_per_s",
+        lambda ep: ep.per_agent_second(ep.cpu_s * 1000.0),
+        reducer=median,  # CPU time is noisy
+        label="Planner CPU (ms per agent-second, median)",
+        fmt=".3f",
+        paired="planner CPU (ms/s, means: noisy)",
+        timing=True,
+    ),
+    Metric("wall_time_s", lambda ep: ep.wall_time_s, timing=True),
+    # --- safety and the radius over time -----------------------------------------------------
+    Metric("min_separation_m", lambda ep: ep.stats.min_sep, reducer=minimum, label="Minimum separation (m)", fmt=".2f"),
+    Metric("radius_trace_dt_s", lambda ep: RADIUS_TRACE_DT_S),
+    Metric(
+        "radius_trace",
+        lambda ep: ep.stats.radius_trace(),
+        plot=Plot(
+            "radius_over_time.png",
+            "trace",
+            "Attention radius over time",
+            "simulated time (s)",
+            "cooperative attention radius (m)",
+        ),
+    ),
+    Metric(None, summary="episodes", reads="policy", reducer=count, label="Episodes"),
+)
+
+
+def table() -> tuple[Metric, ...]:
+    """The table as it is now (read at call time, so a row added to :data:`METRICS` is seen everywhere)."""
+    return METRICS
+
+
+def record_fields() -> tuple[str, ...]:
+    return tuple(m.record for m in table() if m.record)
+
+
+def timing_fields() -> tuple[str, ...]:
+    return tuple(m.record for m in table() if m.record and m.timing)
+
+
+def summarised() -> tuple[Metric, ...]:
+    return tuple(m for m in table() if m.reducer is not None)
+
+
+def paired() -> tuple[Metric, ...]:
+    return tuple(m for m in summarised() if m.paired)
+
+
+def plotted() -> tuple[Metric, ...]:
+    return tuple(m for m in table() if m.plot is not None)
+
+
+RECORD_FIELDS = record_fields()
+TIMING_FIELDS = timing_fields()
+"""The only record fields that differ between two runs of one task: they measure time."""
+
+
+def strip_timing(record: Mapping[str, Any]) -> dict[str, Any]:
+    """A record without its timing fields, for determinism checks."""
+    timing = set(timing_fields())
+    return {k: v for k, v in record.items() if k not in timing}
+
+
+__all__ = [
+    "METRICS",
+    "RADIUS_TRACE_DT_S",
+    "RECORD_FIELDS",
+    "TIMING_FIELDS",
+    "Metric",
+    "Plot",
+    "count",
+    "count_positive",
+    "fraction",
+    "mean",
+    "mean_of_items",
+    "median",
+    "minimum",
+    "paired",
+    "plotted",
+    "record_fields",
+    "strip_timing",
+    "summarised",
+    "table",
+    "timing_fields",
+]

@@ -1,0 +1,188 @@
+"""What one benchmark episode is: its task, its seed, its policy and the identity of a run.
+
+An :class:`EpisodeTask` names one episode: a scenario index, its seed, a policy,
+the world's overrides and the policy's. :func:`make_tasks` builds and checks a
+whole paired run before any episode starts.
+
+Seeds. The episode seed of scenario ``i`` under base seed ``b`` is
+``SeedSequence(b, spawn_key=(i,)).generate_state(1, uint64)[0] >> 11``, which
+is the first word of ``SeedSequence(b).spawn(i + 1)[i]`` cut to 53 bits (exact
+in any JSON reader). It depends on ``b`` and ``i`` only, never on the policy,
+so every policy meets the same scenario: the benchmark is paired. The env is
+reset with that seed and the policy gets the same seed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+import darrms_env
+import policies
+from benchmarks import records as rec_io
+from darrms_env import DarrmsConfig, make_config
+from darrms_env.checks import fail, integer
+from policies.base import TeamPolicy
+from policies.registry import POLICIES, darrms_params, make_policy
+
+SCHEMA_VERSION = 1
+
+PolicyOverrides = Mapping[str, Mapping[str, Any]]
+"""Policy parameter overrides by section, e.g. ``{"planner": {"kappa": 2.0}}`` (see ``policies.registry``)."""
+
+
+def planner_version() -> str:
+    return str(getattr(policies, "__version__", "unknown"))
+
+
+def derive_seed(base_seed: int, scenario_index: int) -> int:
+    """The episode seed of one scenario: a function of the base seed and index only (53 bits)."""
+    integer("scenario_index", scenario_index, 0)
+    ss = np.random.SeedSequence(int(base_seed), spawn_key=(int(scenario_index),))
+    return int(ss.generate_state(1, np.uint64)[0] >> np.uint64(11))
+
+
+# --- policies by name ------------------------------------------------------------------------
+def load_policy(name: str, sections: PolicyOverrides | None = None) -> TeamPolicy:
+    """A fresh policy: a registry name, or ``"package.module:factory"`` for a policy of your own.
+
+    ``sections`` reach registry policies; a ``module:factory`` is called without arguments.
+    """
+    if ":" in name:
+        module, _, attr = name.partition(":")
+        try:
+            factory = getattr(importlib.import_module(module), attr)
+        except (ImportError, AttributeError) as e:
+            raise ValueError(f"policy {name!r} cannot be loaded: {e}") from None
+        return factory()
+    return make_policy(name, sections)
+
+
+def policy_problem(name: str) -> str | None:
+    """Why ``name`` cannot be used as a policy, or ``None`` if it can."""
+    if ":" in name:
+        module, _, attr = name.partition(":")
+        try:
+            mod = importlib.import_module(module)
+        except ImportError as e:
+            return f"policy {name!r}: cannot import module {module!r} ({e})"
+        if not callable(getattr(mod, attr, None)):
+            return f"policy {name!r}: module {module!r} has no callable {attr!r}"
+        return None
+    if name not in POLICIES:
+        return f"'policy' = {name!r} is not allowed; allowed: one of the known policies {sorted(POLICIES)} or module:factory"
+    return None
+
+
+# --- tasks ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class EpisodeTask:
+    """One (scenario, policy) episode. ``env_overrides`` are DarrmsConfig fields,
+    ``policy_overrides`` parameter sets by section (``{"planner": {"kappa": 2.0}}``)."""
+
+    scenario_index: int
+    seed: int
+    policy: str
+    env_overrides: dict[str, Any] = field(default_factory=dict, hash=False)
+    policy_overrides: dict[str, dict[str, Any]] = field(default_factory=dict, hash=False)
+    record_trace: bool = False
+
+    @property
+    def config(self) -> DarrmsConfig:
+        return make_config(**self.env_overrides)
+
+    @property
+    def settings(self) -> dict[str, Any]:
+        """Everything that shapes the episode besides seed and policy name: the world's parameters,
+        and ``policy_overrides`` when there are any (so a default run keeps its config hash)."""
+        settings = self.config.to_dict()
+        if self.policy_overrides:
+            settings["policy_overrides"] = self.policy_overrides
+        return settings
+
+    @property
+    def config_hash(self) -> str:
+        return rec_io.config_hash(self.settings)
+
+    @property
+    def key(self) -> tuple[str, int, int, str]:
+        return (self.policy, self.scenario_index, self.seed, self.config_hash)
+
+    def describe(self) -> str:
+        return f"policy={self.policy!r}, scenario_index={self.scenario_index}, seed={self.seed}"
+
+
+def make_tasks(
+    policy_names: Sequence[str],
+    n_scenarios: int,
+    base_seed: int = 0,
+    env_overrides: Mapping[str, Any] | None = None,
+    record_trace: bool = False,
+    policy_overrides: PolicyOverrides | None = None,
+) -> list[EpisodeTask]:
+    """Every policy on every scenario, interleaved by scenario so a partial run is already paired.
+
+    Everything is checked here (policies, world and policy parameters), so a
+    bad option fails before any episode runs.
+    """
+    overrides = dict(env_overrides or {})
+    sections = {s: dict(v) for s, v in (policy_overrides or {}).items() if v}
+    _check_run(make_config(**overrides), policy_names, n_scenarios)
+    darrms_params(sections)  # unknown sections, names or values raise here
+    return [
+        EpisodeTask(i, derive_seed(base_seed, i), p, overrides, sections, record_trace)
+        for i in range(n_scenarios)
+        for p in policy_names
+    ]
+
+
+def _check_run(cfg: DarrmsConfig, policy_names: Sequence[str], n_scenarios: int) -> None:
+    scripted = darrms_env.noncoop_behavior_names(scripted_only=True)
+    if cfg.noncoop_behavior not in scripted:
+        fail(
+            "noncoop_behavior",
+            cfg.noncoop_behavior,
+            f"one of {list(scripted)} (team policies drive only the cooperative agents; the others need a script)",
+        )
+    integer("n_coop", cfg.n_coop, 1)
+    integer("n_scenarios", n_scenarios, 1)
+    if not policy_names or len(set(policy_names)) != len(policy_names):
+        fail("policies", list(policy_names), "at least one policy, none named twice")
+    for name in policy_names:
+        problem = policy_problem(name)
+        if problem:
+            raise ValueError(problem)
+
+
+def run_identity(tasks: Sequence[EpisodeTask]) -> dict[str, Any]:
+    """What must match for ``--resume`` to add to a run: versions, the task set, the configs."""
+    keys = sorted(t.key for t in tasks)
+    configs = {t.config_hash: t.settings for t in tasks}
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "planner_version": planner_version(),
+        "env_version": darrms_env.__version__,
+        "n_tasks": len(tasks),
+        "policies": list(dict.fromkeys(t.policy for t in tasks)),
+        "tasks_sha256": hashlib.sha256(json.dumps(keys).encode()).hexdigest(),
+        "configs": configs,
+    }
+
+
+__all__ = [
+    "SCHEMA_VERSION",
+    "EpisodeTask",
+    "PolicyOverrides",
+    "derive_seed",
+    "load_policy",
+    "make_tasks",
+    "planner_version",
+    "policy_problem",
+    "run_identity",
+]
