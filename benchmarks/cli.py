@@ -41,6 +41,7 @@ def _number(kind: type, low: float, strict: bool, allowed: str) -> Callable[[str
 _positive_float = _number(float, 0.0, strict=True, allowed="a positive finite number")
 _positive_int = _number(int, 1, strict=False, allowed="a positive integer")
 _seed = _number(int, 0, strict=False, allowed="an integer >= 0")
+_non_negative_int = _number(int, 0, strict=False, allowed="a non-negative integer")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -59,9 +60,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-_non_negative_int = _number(int, 0, strict=False, allowed="a non-negative integer")
-
-
 def _setting(text: str) -> tuple[str, str, Any]:
     from benchmarks.settings import parse_setting
 
@@ -76,22 +74,25 @@ def _policy_names(text: str) -> list[str]:
 
 
 def _add_world_options(p: argparse.ArgumentParser, default_family: str | None) -> None:
-    from darrms_env import noncoop_behavior_names, scenario_names
+    from darrms_env import DarrmsConfig, noncoop_behavior_names, scenario_names
 
+    world = DarrmsConfig()
     scripted = noncoop_behavior_names(scripted_only=True)
-    learned = [b for b in noncoop_behavior_names() if b not in scripted]
-    family_default = f" (default {default_family})" if default_family else " (default circle_crossing)"
+    learned = ", ".join(repr(b) for b in noncoop_behavior_names() if b not in scripted) or "no other"
     p.add_argument(
-        "--scenario-family", choices=scenario_names(), default=default_family, help="scenario" + family_default
+        "--scenario-family",
+        choices=scenario_names(),
+        default=default_family,
+        help=f"scenario (default {default_family or world.scenario})",
     )
     p.add_argument(
         "--noncoop-behavior",
         choices=scripted,
-        help=f"scripted non-cooperative behaviour (default straight); {', '.join(map(repr, learned)) or 'no other'} "
-        "needs a learner, not a team policy",
+        help=f"scripted non-cooperative behaviour (default {world.noncoop_behavior}); {learned} needs a learner, "
+        "not a team policy",
     )
-    p.add_argument("--n-coop", type=_positive_int, help="cooperative agents (default 3)")
-    p.add_argument("--n-noncoop", type=_non_negative_int, help="non-cooperative agents (default 1)")
+    p.add_argument("--n-coop", type=_positive_int, help=f"cooperative agents (default {world.n_coop})")
+    p.add_argument("--n-noncoop", type=_non_negative_int, help=f"non-cooperative agents (default {world.n_noncoop})")
     p.add_argument(
         "--set",
         dest="settings",
