@@ -147,23 +147,14 @@ def plot_trajectories(
     attention circles are drawn.
     """
     pos = np.asarray(trace["positions"], dtype=float)  # (T+1, n, 2)
-    radii = np.asarray(trace["radii"], dtype=float)
     alive = np.asarray(trace["alive"], dtype=bool)
     goals = np.asarray(trace["goals"], dtype=float)
     noncoop = np.asarray(trace["noncoop"], dtype=bool)
     names = list(trace["names"])
     collided = list(trace.get("collided", [False] * len(names)))
-    dt = float(trace["dt_s"])
     last = _alive_until(alive)
+    colours = _agent_colours(noncoop)
     fig, ax = plt.subplots(figsize=(6.5, 6.5), dpi=110)
-    k = 0
-    colours = []
-    for i in range(len(names)):
-        if noncoop[i]:
-            colours.append(NONCOOP_COLOUR)
-        else:
-            colours.append(COOP_COLOURS[k % len(COOP_COLOURS)])
-            k += 1
     for i, name in enumerate(names):
         path_xy = pos[: last[i] + 1, i]
         c = colours[i]
@@ -173,17 +164,49 @@ def plot_trajectories(
         ax.plot(*goals[i], "*", color=c, ms=14, mec="black", mew=0.8)
         if collided[i]:
             ax.plot(*path_xy[-1], "X", color="black", ms=11)
+    _draw_attention(ax, trace, last, colours, instants)
+    _finish_axes(ax, pos, goals, title)
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
+def _agent_colours(noncoop: np.ndarray) -> list[str]:
+    """Red for non-cooperative agents; the cooperative ones take the palette in turn."""
+    colours, k = [], 0
+    for is_noncoop in noncoop:
+        if is_noncoop:
+            colours.append(NONCOOP_COLOUR)
+        else:
+            colours.append(COOP_COLOURS[k % len(COOP_COLOURS)])
+            k += 1
+    return colours
+
+
+def _draw_attention(
+    ax: Any, trace: Mapping[str, Any], last: np.ndarray, colours: list[str], instants: Sequence[float]
+) -> None:
+    pos = np.asarray(trace["positions"], dtype=float)
+    radii = np.asarray(trace["radii"], dtype=float)
+    alive = np.asarray(trace["alive"], dtype=bool)
+    noncoop = np.asarray(trace["noncoop"], dtype=bool)
+    dt = float(trace["dt_s"])
     t_end = len(pos) - 1
     for frac in instants:
         # Index 0 is the reset, before any policy chose a radius: start at step 1.
         t = max(1, int(round(frac * t_end))) if t_end >= 1 else 0
-        for i in range(len(names)):
+        for i in range(len(colours)):
             if noncoop[i] or t > last[i] or not alive[t - 1 if t else 0, i]:
                 continue
             circle = plt.Circle(pos[t, i], radii[t, i], fill=False, color=colours[i], alpha=0.45, lw=1, ls=":")
             ax.add_patch(circle)
             ax.plot(*pos[t, i], ".", color=colours[i], ms=6)
             ax.annotate(f"{t * dt:.0f} s", pos[t, i], textcoords="offset points", xytext=(4, 4), fontsize=7)
+
+
+def _finish_axes(ax: Any, pos: np.ndarray, goals: np.ndarray, title: str) -> None:
     pts = np.concatenate([pos.reshape(-1, 2), goals])
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     pad = 0.08 * float(np.max(hi - lo)) + 5.0
@@ -194,7 +217,7 @@ def plot_trajectories(
     ax.set_ylabel("y (m)")
     ax.grid(alpha=0.3)
     ax.set_title(title or "Trajectories", fontsize=10)
-    handles, labels = ax.get_legend_handles_labels()
+    handles, _labels = ax.get_legend_handles_labels()
     marker_keys = [
         plt.Line2D([], [], marker="o", ls="", color="grey", mec="black", label="start"),
         plt.Line2D([], [], marker="*", ls="", color="grey", mec="black", ms=12, label="goal"),
@@ -202,8 +225,3 @@ def plot_trajectories(
         plt.Line2D([], [], ls=":", color="grey", label="attention radius"),
     ]
     ax.legend(handles=handles + marker_keys, fontsize=7, loc="best")
-    fig.tight_layout()
-    out = Path(path)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
