@@ -6,23 +6,20 @@ Public API (``policies`` and user code use only these names)::
     env = darrms_env.parallel_env(n_coop=3, n_noncoop=1)        # native ParallelEnv
     aec = darrms_env.env()                                       # AEC form
     from darrms_env import darrms_v0                             # versioned module
+
+Extension points are registries: :func:`register_scenario` adds a layout and
+:func:`register_noncoop_behavior` a non-cooperative behaviour; the config's
+choices, :func:`scenario_names` and :func:`noncoop_behavior_names` read them.
 """
 
 from darrms_env.actions import ACTION_DIM, from_physical, to_physical
-from darrms_env.config import (
-    NONCOOP_BEHAVIORS,
-    SCENARIOS,
-    DarrmsConfig,
-    make_config,
-    noncoop_behavior_names,
-    parameter_table,
-    scenario_names,
-)
+from darrms_env.config import DarrmsConfig, make_config, parameter_table
 from darrms_env.control import casadi_law, goal_seeking_control, goal_seeking_controls
 from darrms_env.dynamics import (
     CONTROL_DIM,
     STATE_DIM,
     THETA,
+    XY,
     ControlBounds,
     V,
     X,
@@ -37,6 +34,13 @@ from darrms_env.dynamics import (
 )
 from darrms_env.env import INFO_KEYS, DarrmsParallelEnv
 from darrms_env.factories import env, parallel_env, raw_env
+from darrms_env.noncoop import (
+    NoncoopBehavior,
+    get_noncoop_behavior,
+    noncoop_behavior_names,
+    register_noncoop_behavior,
+    unregister_noncoop_behavior,
+)
 from darrms_env.observation import (
     EGO_DIM,
     SLOT_DIM,
@@ -45,12 +49,25 @@ from darrms_env.observation import (
     observation_table,
     perception_bytes,
 )
+from darrms_env.rendering import PALETTE, Palette, RenderFrame
+from darrms_env.scenarios import Scenario, get_scenario, register_scenario, scenario_names, unregister_scenario
 
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str) -> tuple[str, ...]:
+    """``SCENARIOS`` and ``NONCOOP_BEHAVIORS``: the registries' names when read, never a stale copy."""
+    if name == "SCENARIOS":
+        return scenario_names()
+    if name == "NONCOOP_BEHAVIORS":
+        return noncoop_behavior_names()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "ACTION_DIM",
     "NONCOOP_BEHAVIORS",
+    "PALETTE",
     "SCENARIOS",
     "CONTROL_DIM",
     "EGO_DIM",
@@ -60,16 +77,23 @@ __all__ = [
     "THETA",
     "V",
     "X",
+    "XY",
     "Y",
     "ControlBounds",
     "DarrmsConfig",
     "DarrmsParallelEnv",
     "DecodedObservation",
+    "NoncoopBehavior",
+    "Palette",
+    "RenderFrame",
+    "Scenario",
     "casadi_math",
     "casadi_step_function",
     "decode",
     "env",
     "from_physical",
+    "get_noncoop_behavior",
+    "get_scenario",
     "casadi_law",
     "goal_seeking_control",
     "goal_seeking_controls",
@@ -81,11 +105,15 @@ __all__ = [
     "parameter_table",
     "perception_bytes",
     "raw_env",
+    "register_noncoop_behavior",
+    "register_scenario",
     "rhs",
     "rk4",
     "saturate",
     "step",
     "to_physical",
+    "unregister_noncoop_behavior",
+    "unregister_scenario",
     "wrap_angle",
 ]
 

@@ -13,13 +13,17 @@ the braking and throttle bounds differ.
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 from gymnasium import spaces
 
-from darrms_env.config import DarrmsConfig
+if TYPE_CHECKING:
+    from darrms_env.config import DarrmsConfig
 
 ACTION_DIM = 3
+ACCEL, OMEGA, RADIUS = range(ACTION_DIM)
+"""Columns of an action, normalised or physical; ``(ACCEL, OMEGA)`` are also a control ``(a, omega)``."""
 
 
 def action_space() -> spaces.Box:

@@ -181,7 +181,7 @@ def param(
     if kind is None:
         kind = _infer_kind(sample)
     if kind not in KINDS:
-        raise ValueError(f"'kind' = {kind!r} is not allowed; allowed: one of {list(KINDS)}")
+        fail("kind", kind, f"one of {list(KINDS)}")
     meta = {
         "unit": unit,
         "doc": doc,
@@ -208,7 +208,7 @@ def _infer_kind(sample: Any) -> str:
         return "choice"
     if isinstance(sample, ParamSet):
         return "nested"
-    raise ValueError(f"'default' = {short(sample)} is not allowed; allowed: a float, int, str, bool or ParamSet")
+    fail("default", sample, "a float, int, str, bool or ParamSet")
 
 
 def choices_of(f: dataclasses.Field) -> tuple[str, ...]:

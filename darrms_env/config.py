@@ -12,21 +12,22 @@ from typing import Any
 
 from darrms_env.checks import ParamSet, build, fail, parameter_rows
 from darrms_env.checks import param as _param
+from darrms_env.noncoop import noncoop_behavior_names
+from darrms_env.scenarios import scenario_names
 
-SCENARIOS = ("circle_crossing", "random", "symmetric")
-NONCOOP_BEHAVIORS = ("straight", "erratic", "external")
 COLLISION_MODES = ("terminate", "count")
-SCRIPTED_NONCOOP_BEHAVIORS = ("straight", "erratic")
 
 
-def scenario_names() -> tuple[str, ...]:
-    """Every scenario family the env can lay out."""
-    return SCENARIOS
-
-
-def noncoop_behavior_names(scripted_only: bool = False) -> tuple[str, ...]:
-    """Every non-cooperative behaviour; ``scripted_only`` leaves out those that need a learner's actions."""
-    return SCRIPTED_NONCOOP_BEHAVIORS if scripted_only else NONCOOP_BEHAVIORS
+def __getattr__(name: str) -> tuple[str, ...]:
+    """``SCENARIOS``, ``NONCOOP_BEHAVIORS`` and ``SCRIPTED_NONCOOP_BEHAVIORS``, read from the registries."""
+    lists = {
+        "SCENARIOS": scenario_names,
+        "NONCOOP_BEHAVIORS": noncoop_behavior_names,
+        "SCRIPTED_NONCOOP_BEHAVIORS": lambda: noncoop_behavior_names(scripted_only=True),
+    }
+    if name in lists:
+        return lists[name]()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
@@ -60,7 +61,7 @@ class DarrmsConfig(ParamSet):
     pos_noise_std: float = _param(0.5, "m", "Gaussian noise on perceived neighbour positions", 0.0, 100.0)
     vel_noise_std: float = _param(0.5, "m/s", "Gaussian noise on perceived neighbour velocities", 0.0, 100.0)
     # --- scenarios -----------------------------------------------------------
-    scenario: str = _param("circle_crossing", "-", "start/goal generator", choices=SCENARIOS)
+    scenario: str = _param("circle_crossing", "-", "start/goal generator", choices=scenario_names)
     scenario_radius: float = _param(
         150.0, "m", "circle radius (circle_crossing) / half side (symmetric)", 1.0, 10_000.0
     )
@@ -72,7 +73,7 @@ class DarrmsConfig(ParamSet):
     goal_jitter: float = _param(10.0, "m", "random offset of goals from the antipode (circle_crossing)", 0.0, 1_000.0)
     start_speed: float = _param(0.0, "m/s", "initial speed of every agent", 0.0, 100.0)
     # --- non-cooperative agents ----------------------------------------------
-    noncoop_behavior: str = _param("straight", "-", "how non-cooperative agents move", choices=NONCOOP_BEHAVIORS)
+    noncoop_behavior: str = _param("straight", "-", "how non-cooperative agents move", choices=noncoop_behavior_names)
     noncoop_speed: float = _param(10.0, "m/s", "cruise speed of scripted non-cooperative agents", 0.0, 100.0)
     erratic_speed_std: float = _param(3.0, "m/s", "std of 'erratic' speed-target perturbations", 0.0, 100.0)
     erratic_turn_std: float = _param(0.6, "rad/s", "std of 'erratic' turn-rate perturbations", 0.0, 10.0)
@@ -104,19 +105,19 @@ class DarrmsConfig(ParamSet):
 
     def _check_relations(self) -> None:
         if self.n_coop + self.n_noncoop < 1:
-            _fail("n_coop + n_noncoop", self.n_coop + self.n_noncoop, "at least 1 agent in the world")
+            fail("n_coop + n_noncoop", self.n_coop + self.n_noncoop, "at least 1 agent in the world")
         if self.n_coop + self.n_noncoop > 256:
-            _fail("n_coop + n_noncoop", self.n_coop + self.n_noncoop, "at most 256 agents")
+            fail("n_coop + n_noncoop", self.n_coop + self.n_noncoop, "at most 256 agents")
         if self.r_min >= self.r_max:
-            _fail("r_min", self.r_min, f"r_min < r_max (= {self.r_max})")
+            fail("r_min", self.r_min, f"r_min < r_max (= {self.r_max})")
         if self.r_max > self.r_obs:
-            _fail("r_max", self.r_max, f"r_max <= r_obs (= {self.r_obs}); attention cannot exceed the sensor")
+            fail("r_max", self.r_max, f"r_max <= r_obs (= {self.r_obs}); attention cannot exceed the sensor")
         if not self.r_min <= self.baseline_radius <= self.r_max:
-            _fail("baseline_radius", self.baseline_radius, f"[r_min, r_max] = [{self.r_min}, {self.r_max}]")
+            fail("baseline_radius", self.baseline_radius, f"[r_min, r_max] = [{self.r_min}, {self.r_max}]")
         if self.noncoop_speed > self.v_max:
-            _fail("noncoop_speed", self.noncoop_speed, f"<= v_max (= {self.v_max})")
+            fail("noncoop_speed", self.noncoop_speed, f"<= v_max (= {self.v_max})")
         if self.start_speed > self.v_max:
-            _fail("start_speed", self.start_speed, f"<= v_max (= {self.v_max})")
+            fail("start_speed", self.start_speed, f"<= v_max (= {self.v_max})")
 
     # --- derived quantities ---------------------------------------------------
     @property
@@ -135,10 +136,6 @@ class DarrmsConfig(ParamSet):
     def collision_distance(self) -> float:
         """Centre distance below which two bodies overlap."""
         return 2.0 * self.body_radius
-
-
-def _fail(name: str, value: Any, allowed: str) -> None:
-    fail(name, value, allowed)
 
 
 def parameter_table() -> list[dict[str, str]]:

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from darrms_env import dynamics
-from darrms_env.dynamics import ControlBounds
+from darrms_env.dynamics import THETA, ControlBounds, V, X, Y
 
 LAW_NUMPY = SimpleNamespace(
     cos=np.cos,
@@ -57,8 +57,8 @@ def goal_seeking_control(
     biases the aim to one side, which gives the planner seeds that pass an
     obstacle left or right.
     """
-    x, y, v, th = state[0], state[1], state[2], state[3]
-    dx, dy = goal_xy[0] - x, goal_xy[1] - y
+    x, y, v, th = state[X], state[Y], state[V], state[THETA]
+    dx, dy = goal_xy[X] - x, goal_xy[Y] - y
     e = m.atan2(dy, dx) + heading_offset - th
     err = m.atan2(m.sin(e), m.cos(e))
     omega = m.fmin(m.fmax(heading_gain * err, -bounds.omega_max), bounds.omega_max)

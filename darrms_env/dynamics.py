@@ -19,15 +19,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from types import SimpleNamespace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from darrms_env.config import DarrmsConfig
+if TYPE_CHECKING:  # the config imports the registries, which use the dynamics
+    from darrms_env.config import DarrmsConfig
 
 STATE_DIM = 4
 CONTROL_DIM = 2
 X, Y, V, THETA = range(STATE_DIM)
+XY = slice(X, Y + 1)
+"""The position columns ``(x, y)`` of a state, e.g. ``states[:, XY]``."""
 
 NUMPY_MATH = SimpleNamespace(cos=np.cos, sin=np.sin, fmin=np.minimum, fmax=np.maximum, vstack=np.array)
 

@@ -1,4 +1,13 @@
-"""The DARRMS world as a native PettingZoo ``ParallelEnv``."""
+"""The DARRMS world as a native PettingZoo ``ParallelEnv``: orchestration only.
+
+Each step validates the actions, actuates (acting agents from their actions,
+scripted ones from their :mod:`~darrms_env.noncoop` behaviour), integrates
+(:mod:`~darrms_env.dynamics`), checks collisions (:mod:`~darrms_env.proximity`),
+rewards (:mod:`~darrms_env.rewards`) and observes
+(:mod:`~darrms_env.observation`); the layout comes from a
+:mod:`~darrms_env.scenarios` scenario. The scenario and the behaviour are looked
+up once, when the env is built.
+"""
 
 from __future__ import annotations
 
@@ -10,12 +19,16 @@ from pettingzoo import ParallelEnv
 
 from darrms_env import actions as act
 from darrms_env import observation as ob
-from darrms_env import proximity, scenarios
+from darrms_env import proximity
+from darrms_env.checks import fail, finite_array
 from darrms_env.config import DarrmsConfig, make_config
-from darrms_env.dynamics import THETA, ControlBounds, V, X, Y
+from darrms_env.dynamics import CONTROL_DIM, THETA, XY, ControlBounds, V, X, Y
 from darrms_env.dynamics import step as dynamics_step
-from darrms_env.noncoop import NoncoopDriver
+from darrms_env.noncoop import get_noncoop_behavior, noncoop_behavior_names
+from darrms_env.proximity import Proximity
 from darrms_env.rendering import RENDER_MODES, Renderer, RenderFrame
+from darrms_env.rewards import rewards as step_rewards
+from darrms_env.scenarios import get_scenario, reset_layout
 
 STATE_FIELDS = ("x", "y", "v", "cos_heading", "sin_heading", "goal_x", "goal_y", "attention_radius", "alive", "noncoop")
 """Per-agent columns of :meth:`DarrmsParallelEnv.state`, every world agent in turn."""
@@ -64,13 +77,18 @@ class DarrmsParallelEnv(ParallelEnv):
     and :func:`darrms_env.decode` gives a named view.
 
     ## Rewards
-    Per agent and step: ``w_progress`` per metre of progress to the goal,
-    ``goal_bonus`` on arrival, ``-collision_penalty`` on a collision,
-    ``-time_penalty``, and ``-attention_cost * (r_att / R_max)^2``.
+    Per agent and step (:mod:`darrms_env.rewards`): ``w_progress`` per metre
+    of progress to the goal, ``goal_bonus`` on arrival, ``-collision_penalty``
+    on a collision, ``-time_penalty``, and ``-attention_cost * (r_att / R_max)^2``.
 
     ## Starting State
-    From the ``scenario`` generator (``circle_crossing``, ``random``,
-    ``symmetric``) or ``reset(options={"starts": ..., "goals": ...})``.
+    From the registered scenario named by ``scenario`` (built in:
+    ``circle_crossing``, ``random``, ``symmetric``; add one with
+    :func:`darrms_env.register_scenario`) or from
+    ``reset(options={"starts": ..., "goals": ...})``. Non-cooperative agents
+    follow the registered ``noncoop_behavior`` (``straight``, ``erratic``, or
+    ``external``, whose agents take actions; add one with
+    :func:`darrms_env.register_noncoop_behavior`).
 
     ## Episode End
     An agent terminates on reaching its goal or, with
@@ -93,40 +111,32 @@ class DarrmsParallelEnv(ParallelEnv):
             overrides["max_steps"] = overrides.pop("max_cycles")
         self.config = cfg = make_config(config, **overrides)
         if render_mode is not None and render_mode not in RENDER_MODES:
-            raise ValueError(f"render_mode={render_mode!r} is not supported; allowed: None, {list(RENDER_MODES)}")
+            fail("render_mode", render_mode, f"None or one of {list(RENDER_MODES)}")
         self.render_mode = render_mode
         self.metadata = {**type(self).metadata, "render_fps": cfg.render_fps}
+        self._scenario = get_scenario(cfg.scenario)
+        self._behavior = get_noncoop_behavior(cfg.noncoop_behavior)
         self.coop_agents = [f"coop_{i}" for i in range(cfg.n_coop)]
         self.noncoop_agents = [f"noncoop_{i}" for i in range(cfg.n_noncoop)]
         self.world_agents = self.coop_agents + self.noncoop_agents
-        external = cfg.noncoop_behavior == "external"
-        self.possible_agents = self.coop_agents + (self.noncoop_agents if external else [])
+        scripted = self._behavior.scripted
+        self.possible_agents = self.coop_agents + ([] if scripted else self.noncoop_agents)
         if not self.possible_agents:
-            raise ValueError(
-                f"no agent takes actions: n_coop={cfg.n_coop} and noncoop_behavior={cfg.noncoop_behavior!r}; "
-                "allowed: n_coop >= 1, or noncoop_behavior='external'"
+            fail(
+                "n_coop",
+                cfg.n_coop,
+                f">= 1, since noncoop_behavior = {cfg.noncoop_behavior!r} is scripted and no agent would take "
+                f"actions; or a behaviour whose agents act, one of {_acting_behaviors()}",
             )
         self._world_index = {name: i for i, name in enumerate(self.world_agents)}
         self._noncoop_mask = np.arange(cfg.n_agents) >= cfg.n_coop
-        self._scripted = np.flatnonzero(self._noncoop_mask) if not external else np.empty(0, dtype=np.int64)
+        self._scripted = np.flatnonzero(self._noncoop_mask) if scripted else np.empty(0, dtype=np.int64)
+        self._acting = np.ones(cfg.n_agents, dtype=bool)
+        self._acting[self._scripted] = False
         self._bounds = ControlBounds.from_config(cfg)
         self.observation_spaces = {a: ob.observation_space(cfg) for a in self.possible_agents}
         self.action_spaces = {a: act.action_space() for a in self.possible_agents}
-        bound = ob.GOAL_BOUND_M
-        limits = {
-            "x": (-bound, bound),
-            "y": (-bound, bound),
-            "v": (0.0, cfg.v_max),
-            "cos_heading": (-1.0, 1.0),
-            "sin_heading": (-1.0, 1.0),
-            "goal_x": (-bound, bound),
-            "goal_y": (-bound, bound),
-            "attention_radius": (0.0, cfg.r_max),
-            "alive": (0.0, 1.0),
-            "noncoop": (0.0, 1.0),
-        }
-        low, high = np.array([limits[f] for f in STATE_FIELDS], dtype=np.float32).T
-        self.state_space = spaces.Box(np.tile(low, cfg.n_agents), np.tile(high, cfg.n_agents))
+        self.state_space = _state_space(cfg)
         self.agents: list[str] = []
         self._agent_set: set[str] = set()
         self._rngs: list[np.random.Generator] | None = None
@@ -144,7 +154,7 @@ class DarrmsParallelEnv(ParallelEnv):
 
     def _check_agent(self, agent: str, where: str) -> str:
         if agent not in self.action_spaces:
-            raise ValueError(f"{where}: unknown agent {agent!r}; allowed: {self.possible_agents}")
+            fail(f"{where}(agent)", agent, f"one of {self.possible_agents}")
         return agent
 
     # --- episode ----------------------------------------------------------------
@@ -156,24 +166,25 @@ class DarrmsParallelEnv(ParallelEnv):
             # Independent streams, so that e.g. sensor noise never shifts the scenario.
             self._rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3)]
         scenario_rng, self._noise_rng, noncoop_rng = self._rngs
-        starts, goals = scenarios.generate(cfg, scenario_rng, options)
+        starts, goals = reset_layout(self._scenario, cfg, scenario_rng, options)
         self._states = starts.astype(np.float64).copy()
         self._goals = goals.astype(np.float64).copy()
         self._alive = np.ones(cfg.n_agents, dtype=bool)
         self._radii = np.full(cfg.n_agents, cfg.r_max)
         self._radii[self._scripted] = cfg.r_min  # scripted agents ignore everyone
-        self._goal_dist = np.linalg.norm(self._goals - self._states[:, :2], axis=1)
-        self._driver = NoncoopDriver(cfg, noncoop_rng)
+        self._goal_dist = np.linalg.norm(self._goals - self._states[:, XY], axis=1)
+        self._driver = self._behavior(cfg, noncoop_rng) if self._behavior.scripted else None
         self._step_count = 0
         self.collisions = 0
         self._contacts: set[tuple[int, int]] = set()
         # Ring buffer of positions for rendering trails; not kept when nothing renders.
         self._trails = None
         if self.render_mode is not None:
-            self._trails = np.repeat(self._states[None, :, :2], max(cfg.trail_length, 1), axis=0)
+            self._trails = np.repeat(self._states[None, :, XY], max(cfg.trail_length, 1), axis=0)
         self._update_alive()
         self._set_agents(list(self.possible_agents))
-        sep = proximity.check(self._states[:, :2], self._states[:, :2], cfg.collision_distance, 0.0).min_separation
+        xy = self._states[:, XY]
+        sep = proximity.check(xy, xy, cfg.collision_distance, 0.0).min_separation
         zeros = np.zeros(cfg.n_agents, dtype=bool)
         obs, infos = self._observe(
             self.agents, self._row[self._agent_idx], sep, zeros, zeros, zeros[: len(self.agents)]
@@ -195,15 +206,65 @@ class DarrmsParallelEnv(ParallelEnv):
             return {}, {}, {}, {}, {}
         u, clipped = self._validate(actions)
         phys = act.to_physical(u, cfg)
-        idx, alive = self._agent_idx, self._alive_idx
-        self._radii[idx] = phys[:, 2]
-        controls = np.zeros((cfg.n_agents, 2))
-        controls[idx] = phys[:, :2]
+        before, after = self._integrate(self._actuate(phys))
+        prox = self._collide(before, after)
+        reached, progress_m = self._arrive(after)
+        rows = self._row[self._agent_idx]
+        reward = step_rewards(cfg, progress_m, reached, prox.collided, rows, phys[:, act.RADIUS])
+        stepping = self.agents
+        obs, infos = self._observe(stepping, rows, prox.min_separation, prox.collided, reached, clipped)
+        done = reached | prox.collided if cfg.collision_mode == "terminate" else reached
+        terms, truncs = self._end(stepping, rows, done)
+        if self.render_mode == "human":
+            self.render()
+        return obs, dict(zip(stepping, reward.tolist(), strict=True)), terms, truncs, infos
+
+    # --- the phases of a step ---------------------------------------------------------
+    def _validate(self, actions: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+        """Stack the living agents' actions, raising on anything malformed, clipping the rest."""
+        if not isinstance(actions, dict):
+            fail("actions", actions, "a dict of agent name -> action")
+        if actions.keys() != self._agent_set:
+            self._raise_for_agents(actions)
+        try:
+            raw = np.array([actions[a] for a in self.agents])
+            u = raw.astype(np.float64) if raw.dtype.kind in "biuf" else None
+        except (TypeError, ValueError):
+            u = None
+        if u is None or u.shape != (len(self.agents), act.ACTION_DIM) or not np.isfinite(u).all():
+            # The slow path, only to say which agent's action is wrong and how.
+            for a in self.agents:
+                finite_array(f"actions[{a!r}]", actions[a], (act.ACTION_DIM,))
+            raise AssertionError("unreachable: some action was malformed")
+        clipped = (np.abs(u) > 1.0).any(axis=1)
+        return np.minimum(np.maximum(u, -1.0, out=u), 1.0, out=u), clipped
+
+    def _raise_for_agents(self, actions: dict[str, Any]) -> None:
+        for a in actions:
+            if a not in self._agent_set:
+                why = "is done and has left the world" if a in self.possible_agents else "is unknown"
+                fail("actions agent", a, f"one of the living agents {self.agents} ({a!r} {why})")
+        missing = [a for a in self.agents if a not in actions]
+        fail("actions agents", list(actions), f"an action for every agent in env.agents; missing {missing}")
+
+    def _actuate(self, phys: np.ndarray) -> np.ndarray:
+        """Every world agent's control: the acting agents' from ``phys``, the scripted ones' from their behaviour."""
+        cfg = self.config
+        idx = self._agent_idx
+        self._radii[idx] = phys[:, act.RADIUS]
+        controls = np.zeros((cfg.n_agents, CONTROL_DIM))
+        controls[idx] = phys[:, :CONTROL_DIM]
         scripted = self._scripted[self._alive[self._scripted]]
         if len(scripted):
             controls[scripted] = self._driver.controls(
                 scripted - cfg.n_coop, self._states[scripted], self._goals[scripted], self._step_count
             )
+        return controls
+
+    def _integrate(self, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Advance the living agents one step; their states before and after."""
+        cfg = self.config
+        alive = self._alive_idx
         everyone = len(alive) == cfg.n_agents  # the common case: skip gathers and scatters
         before = self._states if everyone else self._states[alive]
         after = dynamics_step(before, controls if everyone else controls[alive], self._bounds, cfg.dt)
@@ -213,45 +274,44 @@ class DarrmsParallelEnv(ParallelEnv):
             self._states[alive] = after
         self._step_count += 1
         if self._trails is not None:
-            self._trails[self._step_count % len(self._trails)] = self._states[:, :2]
+            self._trails[self._step_count % len(self._trails)] = self._states[:, XY]
+        return before, after
 
-        prox = proximity.check(before[:, :2], after[:, :2], cfg.collision_distance, cfg.v_max * cfg.dt)
+    def _collide(self, before: np.ndarray, after: np.ndarray) -> Proximity:
+        """Swept separations and collisions of the living agents over the step."""
+        cfg = self.config
+        prox = proximity.check(before[:, XY], after[:, XY], cfg.collision_distance, cfg.v_max * cfg.dt)
         # Count each contact once, when it starts (in 'count' mode a contact can last steps).
+        alive = self._alive_idx
         contacts = {(int(alive[i]), int(alive[j])) for i, j in prox.pairs}
         self.collisions += len(contacts - self._contacts)
         self._contacts = contacts
-        goals = self._goals if everyone else self._goals[alive]
-        goal_dist = np.hypot(goals[:, 0] - after[:, X], goals[:, 1] - after[:, Y])
-        reached = goal_dist <= cfg.goal_tolerance
-        progress = self._goal_dist[alive] - goal_dist
-        self._goal_dist[alive] = goal_dist
-        done = reached | prox.collided if cfg.collision_mode == "terminate" else reached
-        # Rewards in the living agents' rows, then the attention cost of each acting agent.
-        shared = (
-            cfg.w_progress * progress
-            + cfg.goal_bonus * reached
-            - cfg.collision_penalty * prox.collided
-            - cfg.time_penalty
-        )
-        rows = self._row[idx]
-        reward = shared[rows] - cfg.attention_cost * (phys[:, 2] / cfg.r_max) ** 2
+        return prox
 
-        stepping = self.agents
-        obs, infos = self._observe(stepping, rows, prox.min_separation, prox.collided, reached, clipped)
-        truncate = self._step_count >= cfg.max_steps
-        rewards = dict(zip(stepping, reward.tolist(), strict=True))
+    def _arrive(self, after: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Which living agents reached their goal, and each one's progress toward it (m)."""
+        cfg = self.config
+        alive = self._alive_idx
+        goals = self._goals if len(alive) == cfg.n_agents else self._goals[alive]
+        goal_dist = np.hypot(goals[:, X] - after[:, X], goals[:, Y] - after[:, Y])
+        reached = goal_dist <= cfg.goal_tolerance
+        progress_m = self._goal_dist[alive] - goal_dist
+        self._goal_dist[alive] = goal_dist
+        return reached, progress_m
+
+    def _end(self, stepping: list[str], rows: np.ndarray, done: np.ndarray) -> tuple[dict[str, bool], dict[str, bool]]:
+        """Terminations and truncations; agents that ended leave the world."""
+        truncate = self._step_count >= self.config.max_steps
         terms = dict(zip(stepping, done[rows].tolist(), strict=True))
         truncs = dict.fromkeys(stepping, truncate)
         if truncate:
             self._alive[:] = False
         elif done.any():
-            self._alive[alive[done]] = False
+            self._alive[self._alive_idx[done]] = False
         if truncate or done.any():
             self._update_alive()
             self._set_agents([a for a in stepping if self._alive[self._world_index[a]]])
-        if self.render_mode == "human":
-            self.render()
-        return obs, rewards, terms, truncs, infos
+        return terms, truncs
 
     def _update_alive(self) -> None:
         self._alive_idx = np.flatnonzero(self._alive)
@@ -262,44 +322,6 @@ class DarrmsParallelEnv(ParallelEnv):
         self.agents = agents
         self._agent_set = set(agents)
         self._agent_idx = np.array([self._world_index[a] for a in agents], dtype=np.int64)
-
-    def _validate(self, actions: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-        """Stack the living agents' actions, raising on anything malformed, clipping the rest."""
-        if not isinstance(actions, dict):
-            raise ValueError(f"actions must be a dict of agent name -> action, got {type(actions).__name__}")
-        if actions.keys() != self._agent_set:
-            self._raise_for_agents(actions)
-        try:
-            raw = np.array([actions[a] for a in self.agents])
-            u = raw.astype(np.float64) if raw.dtype.kind in "biuf" else None
-        except (TypeError, ValueError):
-            u = None
-        if u is None or u.shape != (len(self.agents), act.ACTION_DIM) or not np.isfinite(u).all():
-            self._raise_for_values(actions)
-        clipped = (np.abs(u) > 1.0).any(axis=1)
-        return np.minimum(np.maximum(u, -1.0, out=u), 1.0, out=u), clipped
-
-    def _raise_for_agents(self, actions: dict[str, Any]) -> None:
-        for a in actions:
-            if a not in self._agent_set:
-                why = "is done and has left the world" if a in self.possible_agents else "is unknown"
-                raise ValueError(f"actions: agent {a!r} {why}; allowed agents now: {self.agents}")
-        missing = [a for a in self.agents if a not in actions]
-        raise ValueError(f"actions: no action for living agent(s) {missing}; every agent in env.agents must act")
-
-    def _raise_for_values(self, actions: dict[str, Any]) -> None:
-        for a in self.agents:
-            x = np.asarray(actions[a])
-            if x.dtype.kind not in "biuf":
-                raise ValueError(f"actions[{a!r}] = {actions[a]!r} is not real-valued (dtype {x.dtype})")
-            x = x.astype(np.float64)
-            if x.shape != (act.ACTION_DIM,):
-                raise ValueError(f"actions[{a!r}] has shape {x.shape}; allowed: ({act.ACTION_DIM},)")
-            if not np.isfinite(x).all():
-                raise ValueError(
-                    f"actions[{a!r}] = {x.tolist()} contains NaN or inf; allowed: finite values in [-1, 1]"
-                )
-        raise AssertionError("unreachable: some action was malformed")
 
     def _observe(
         self,
@@ -326,7 +348,21 @@ class DarrmsParallelEnv(ParallelEnv):
             self._noise_rng,
         )
         self._perception, self._perceived_ids = p, alive
-        world = alive[rows]
+        obs = {a: p.obs[r] for a, r in zip(agents, rows.tolist(), strict=True)}
+        return obs, self._infos(agents, rows, p, min_sep, collided, reached, clipped)
+
+    def _infos(
+        self,
+        agents: list[str],
+        rows: np.ndarray,
+        p: ob.Perception,
+        min_sep: np.ndarray,
+        collided: np.ndarray,
+        reached: np.ndarray,
+        clipped: np.ndarray,
+    ) -> dict[str, dict[str, Any]]:
+        """The infos of :data:`INFO_KEYS`, one dict per agent, as plain Python numbers where scalar."""
+        world = self._alive_idx[rows]
         # One bulk conversion to Python scalars: per-element float() dominates at small N.
         pose = self._states[world].tolist()
         goal = self._goals[world].tolist()
@@ -344,10 +380,9 @@ class DarrmsParallelEnv(ParallelEnv):
         ids = p.neighbor_ids[rows]
         kin = p.neighbor_kin[rows]
         world = world.tolist()
-        obs, infos = {}, {}
+        infos = {}
         for n, a in enumerate(agents):
             (x, y, v, th), (gx, gy), f = pose[n], goal[n], flags[n]
-            obs[a] = p.obs[rows[n]]
             infos[a] = {
                 "agent_id": world[n],
                 "is_noncoop": f[0],
@@ -369,7 +404,7 @@ class DarrmsParallelEnv(ParallelEnv):
                 "neighbor_pos": kin[n, :, :2],
                 "neighbor_vel": kin[n, :, 2:],
             }
-        return obs, infos
+        return infos
 
     # --- global views -----------------------------------------------------------
     def state(self) -> np.ndarray:
@@ -381,8 +416,8 @@ class DarrmsParallelEnv(ParallelEnv):
             s[:, V],
             np.cos(s[:, THETA]),
             np.sin(s[:, THETA]),
-            self._goals[:, 0],
-            self._goals[:, 1],
+            self._goals[:, X],
+            self._goals[:, Y],
             self._radii,
             self._alive,
             self._noncoop_mask,
@@ -412,15 +447,17 @@ class DarrmsParallelEnv(ParallelEnv):
             return None
         if self._renderer is None:  # pygame itself is imported lazily by the Renderer
             self._renderer = Renderer(self.config, self.render_mode)
-        return self._renderer.render(self._frame())
+        return self._renderer.render(self.render_frame())
 
-    def _frame(self) -> RenderFrame:
+    def render_frame(self) -> RenderFrame:
+        """What :meth:`render` draws, as plain numpy (no pygame): for custom renderers and videos."""
         edges = []
         if self._perception is not None:
             for r, i in enumerate(self._perceived_ids):
-                edges.extend((int(i), int(j)) for j in self._perception.neighbor_ids[r] if j >= 0)
+                if self._acting[i]:  # scripted agents perceive too, but attend to no one
+                    edges.extend((int(i), int(j)) for j in self._perception.neighbor_ids[r] if j >= 0)
         return RenderFrame(
-            positions=self._states[:, :2].copy(),
+            positions=self._states[:, XY].copy(),
             headings=self._states[:, THETA].copy(),
             speeds=self._states[:, V].copy(),
             goals=self._goals.copy(),
@@ -452,3 +489,27 @@ class DarrmsParallelEnv(ParallelEnv):
         state = self.__dict__.copy()
         state["_renderer"] = None  # pygame surfaces do not pickle; they are rebuilt lazily
         return state
+
+
+def _state_space(cfg: DarrmsConfig) -> spaces.Box:
+    """The bounds of :meth:`DarrmsParallelEnv.state`, column by column of :data:`STATE_FIELDS`."""
+    bound = ob.GOAL_BOUND_M
+    limits = {
+        "x": (-bound, bound),
+        "y": (-bound, bound),
+        "v": (0.0, cfg.v_max),
+        "cos_heading": (-1.0, 1.0),
+        "sin_heading": (-1.0, 1.0),
+        "goal_x": (-bound, bound),
+        "goal_y": (-bound, bound),
+        "attention_radius": (0.0, cfg.r_max),
+        "alive": (0.0, 1.0),
+        "noncoop": (0.0, 1.0),
+    }
+    low, high = np.array([limits[f] for f in STATE_FIELDS], dtype=np.float32).T
+    return spaces.Box(np.tile(low, cfg.n_agents), np.tile(high, cfg.n_agents))
+
+
+def _acting_behaviors() -> list[str]:
+    scripted = set(noncoop_behavior_names(scripted_only=True))
+    return [b for b in noncoop_behavior_names() if b not in scripted]

@@ -19,8 +19,9 @@ import numpy as np
 from gymnasium import spaces
 from scipy.spatial import cKDTree
 
+from darrms_env.checks import fail
 from darrms_env.config import DarrmsConfig
-from darrms_env.dynamics import THETA, V
+from darrms_env.dynamics import THETA, XY, V
 from darrms_env.proximity import KDTREE_MIN_AGENTS
 
 GOAL_BOUND_M = 1.0e4  # goal offsets are clipped here so the Box stays finite
@@ -138,7 +139,7 @@ def perceive(
     rot[:, 0, 1], rot[:, 1, 0] = -s, s
     obs[:, 0] = states[:, V]
     obs[:, 1], obs[:, 2] = c, s
-    obs[:, 3:5] = ((goals - states[:, :2])[:, None, :] @ rot)[:, 0]
+    obs[:, 3:5] = ((goals - states[:, XY])[:, None, :] @ rot)[:, 0]
     obs[:, 5] = radii
     obs[:, 6] = cfg.r_obs
     neighbor_ids = np.full((m, k), -1, dtype=np.int64)
@@ -147,11 +148,11 @@ def perceive(
         _clip_into(obs, low, high)
         return Perception(obs, neighbor_ids, np.zeros(m, dtype=np.int64), neighbor_kin)
 
-    idx, dist = _nearest_within(states[:, :2], np.minimum(radii, cfg.r_obs), k, cfg.r_obs)
+    idx, dist = _nearest_within(states[:, XY], np.minimum(radii, cfg.r_obs), k, cfg.r_obs)
     present = np.isfinite(dist)
     kk = idx.shape[1]
     kin = np.empty((m, 4))
-    kin[:, :2] = states[:, :2]
+    kin[:, :2] = states[:, XY]
     kin[:, 2] = states[:, V] * c
     kin[:, 3] = states[:, V] * s
     rel = kin[idx] - kin[:, None, :]  # (m, kk, 4) world frame
@@ -208,9 +209,7 @@ def decode(obs: np.ndarray) -> DecodedObservation:
     """Structured view of a flat observation; works for one or a batch."""
     obs = np.asarray(obs)
     if obs.shape[-1] < EGO_DIM or (obs.shape[-1] - EGO_DIM) % SLOT_DIM:
-        raise ValueError(
-            f"observation has last dimension {obs.shape[-1]}; allowed: {EGO_DIM} + {SLOT_DIM} * K for K >= 0"
-        )
+        fail("observation last dimension", obs.shape[-1], f"{EGO_DIM} + {SLOT_DIM} * K for K >= 0")
     slots = obs[..., EGO_DIM:].reshape(*obs.shape[:-1], -1, SLOT_DIM)
     return DecodedObservation(
         speed=obs[..., 0],

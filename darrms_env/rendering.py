@@ -15,9 +15,11 @@ attention circle (agent colour, light fill; outline only above 32),
 trails, attended-neighbour edges (arrow from the attending agent to the one it
 attends), goals (ring and cross), bodies with a heading line whose length grows
 with speed, and a HUD with step, time, collisions and every cooperative
-agent's attention radius. Cooperative agents get one colour each;
-non-cooperative agents are red. Agents no longer alive are a faint ring at
-their last position.
+living agent's attention radius. Cooperative agents get one colour each;
+non-cooperative agents are red (:data:`PALETTE`, the project's one palette,
+which the benchmark figures use too). Agents no longer alive are a faint ring
+at their last position. The first view comes from the scenario's
+``view_extent``, so nothing here depends on which scenario runs.
 """
 
 from __future__ import annotations
@@ -31,7 +33,9 @@ from typing import Any
 
 import numpy as np
 
+from darrms_env.checks import choice, fail
 from darrms_env.config import DarrmsConfig
+from darrms_env.scenarios import get_scenario
 
 RENDER_MODES = ("human", "rgb_array")
 
@@ -41,7 +45,6 @@ BACKGROUND = (247, 247, 244)
 SENSOR_GREY = (175, 175, 175)
 DEAD_GREY = (200, 200, 200)
 HUD_TEXT = (40, 40, 40)
-NONCOOP_RED = (214, 39, 40)
 ATTENTION_FILL_ALPHA = 28
 ATTENTION_FILL_MAX_AGENTS = 32  # above this many cooperative agents only outlines are drawn (speed)
 EDGE_ALPHA = 150
@@ -50,20 +53,65 @@ SENSOR_MAX_AGENTS = 8  # above this many cooperative agents the sensor circles a
 SENSOR_DASHES = 48  # dashes per dotted sensor circle (half of them drawn)
 HUD_MAX_LINES = 4
 
-# Matplotlib's tab10 without its red, which is kept for non-cooperative agents.
-COOP_PALETTE = (
-    (31, 119, 180),
-    (255, 127, 14),
-    (44, 160, 44),
-    (148, 103, 189),
-    (140, 86, 75),
-    (227, 119, 194),
-    (127, 127, 127),
-    (188, 189, 34),
-    (23, 190, 207),
-)
-
 Colour = tuple[int, int, int]
+
+
+def _hex(c: Colour) -> str:
+    return "#{:02x}{:02x}{:02x}".format(*c)
+
+
+@dataclass(frozen=True)
+class Palette:
+    """The project's agent colours: the env's frames, the videos and the benchmark figures all use these.
+
+    Cooperative agents (and, in figures, policies) take matplotlib's tab10
+    without its red, in order; red marks the non-cooperative agents.
+    """
+
+    coop: tuple[Colour, ...] = (
+        (31, 119, 180),
+        (255, 127, 14),
+        (44, 160, 44),
+        (148, 103, 189),
+        (140, 86, 75),
+        (227, 119, 194),
+        (127, 127, 127),
+        (188, 189, 34),
+        (23, 190, 207),
+    )
+    noncoop: Colour = (214, 39, 40)
+
+    @property
+    def coop_hex(self) -> tuple[str, ...]:
+        """``coop`` as matplotlib colour strings."""
+        return tuple(_hex(c) for c in self.coop)
+
+    @property
+    def noncoop_hex(self) -> str:
+        return _hex(self.noncoop)
+
+    def coop_colour(self, k: int) -> Colour:
+        """Colour of the k-th cooperative agent: ``coop``, then golden-angle hues that avoid red."""
+        if k < len(self.coop):
+            return self.coop[k]
+        hue = (0.08 + 0.618034 * k) % 1.0
+        hue = 0.08 + hue * 0.8  # keep to [0.08, 0.88], away from red
+        r, g, b = colorsys.hsv_to_rgb(hue, 0.75, 0.8)
+        return (int(r * 255), int(g * 255), int(b * 255))
+
+    def agent_colours(self, noncoop: np.ndarray) -> list[Colour]:
+        """One colour per agent: a distinct one per cooperative agent, red for non-cooperative ones."""
+        colours, k = [], 0
+        for is_noncoop in np.asarray(noncoop, dtype=bool):
+            if is_noncoop:
+                colours.append(self.noncoop)
+            else:
+                colours.append(self.coop_colour(k))
+                k += 1
+        return colours
+
+
+PALETTE = Palette()
 
 
 @dataclass
@@ -106,28 +154,6 @@ def _use_dummy_driver_if_headless() -> None:
         os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
 
-def coop_colour(k: int) -> Colour:
-    """Colour of the k-th cooperative agent: tab10 without red, then golden-angle hues that avoid red."""
-    if k < len(COOP_PALETTE):
-        return COOP_PALETTE[k]
-    hue = (0.08 + 0.618034 * k) % 1.0
-    hue = 0.08 + hue * 0.8  # keep to [0.08, 0.88], away from red
-    r, g, b = colorsys.hsv_to_rgb(hue, 0.75, 0.8)
-    return (int(r * 255), int(g * 255), int(b * 255))
-
-
-def agent_colours(noncoop: np.ndarray) -> list[Colour]:
-    """One colour per agent: a distinct colour per cooperative agent, red for non-cooperative ones."""
-    colours, k = [], 0
-    for is_noncoop in np.asarray(noncoop, dtype=bool):
-        if is_noncoop:
-            colours.append(NONCOOP_RED)
-        else:
-            colours.append(coop_colour(k))
-            k += 1
-    return colours
-
-
 def _check_frame(frame: RenderFrame) -> int:
     n = len(frame.positions)
     shapes = {
@@ -141,12 +167,12 @@ def _check_frame(frame: RenderFrame) -> int:
     }
     for name, (got, want) in shapes.items():
         if got != want:
-            raise ValueError(f"RenderFrame.{name} has shape {got}; expected {want} for {n} agents")
+            fail(f"RenderFrame.{name} shape", got, f"{want} for {n} agents")
     if frame.trails and len(frame.trails) != n:
-        raise ValueError(f"RenderFrame.trails has {len(frame.trails)} entries; expected {n} (or none)")
+        fail("RenderFrame.trails length", len(frame.trails), f"{n} (one trail per agent) or 0")
     for i, j in frame.edges:
         if not (0 <= i < n and 0 <= j < n):
-            raise ValueError(f"RenderFrame.edges holds ({i}, {j}); agent indices must be in [0, {n})")
+            fail("RenderFrame.edges", (i, j), f"pairs of agent indices in [0, {n})")
     return n
 
 
@@ -164,13 +190,12 @@ class Renderer:
     """
 
     def __init__(self, cfg: DarrmsConfig, render_mode: str) -> None:
-        if render_mode not in RENDER_MODES:
-            raise ValueError(f"render_mode {render_mode!r} is not supported; allowed: {list(RENDER_MODES)}")
+        choice("render_mode", render_mode, RENDER_MODES)
         self.cfg = cfg
         self.render_mode = render_mode
         self.size = int(cfg.render_size)
         self.fps = int(cfg.render_fps)
-        self.base_extent = cfg.arena_half_size if cfg.scenario == "random" else cfg.scenario_radius
+        self.base_extent = get_scenario(cfg.scenario).view_extent(cfg)
         self.half_extent: float | None = None  # world metres from centre to the view's edge
         self._last_step: int | None = None
         self._drop_pygame_objects()
@@ -258,7 +283,7 @@ class Renderer:
         n = _check_frame(frame)
         pygame = self._ensure_surfaces()
         self._update_view(frame)
-        colours = agent_colours(frame.noncoop)
+        colours = PALETTE.agent_colours(frame.noncoop)
         self._draw_scene(pygame, frame, n, colours)
         if self.render_mode == "human":
             self._window.blit(self._canvas, (0, 0))
@@ -297,7 +322,7 @@ class Renderer:
                     pygame, canvas, frame.positions[i], float(frame.headings[i]), float(frame.speeds[i]),
                     colours[i], bool(alive[i]),
                 )  # fmt: skip
-        self._draw_hud(pygame, canvas, frame, coop, colours)
+        self._draw_hud(pygame, canvas, frame, coop & alive, colours)
 
     def _draw_ranges(
         self, pygame: Any, canvas: Any, pos: np.ndarray, r_att: float, c: Colour, fill: bool, sensor: bool
@@ -372,13 +397,15 @@ class Renderer:
             label = self._font.render(f"{metres:g} m", True, HUD_TEXT)
             canvas.blit(label, (x0 + px + 6, y0 - label.get_height() // 2))
 
-    def _draw_hud(self, pygame: Any, canvas: Any, frame: RenderFrame, coop: np.ndarray, colours: list[Colour]) -> None:
+    def _draw_hud(
+        self, pygame: Any, canvas: Any, frame: RenderFrame, living_coop: np.ndarray, colours: list[Colour]
+    ) -> None:
         font = self._font
         if font is None:
             return
         head = f"step {frame.step}   t = {frame.time_s:.1f} s   collisions {frame.collisions}"
         pieces = [(head, HUD_TEXT, True)]
-        for i in np.flatnonzero(coop):
+        for i in np.flatnonzero(living_coop):
             name = frame.names[i] if i < len(frame.names) else f"coop_{i}"
             pieces.append((f"{name} {float(frame.radii[i]):.0f} m", colours[i], False))
         lines = _layout(font, pieces, self.size - 16, HUD_MAX_LINES)

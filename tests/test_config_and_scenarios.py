@@ -1,4 +1,4 @@
-"""Config validation and the seeded scenario generators."""
+"""Config validation, the seeded scenarios, and the registries behind the config's choices."""
 
 from __future__ import annotations
 
@@ -10,7 +10,10 @@ import pytest
 
 import darrms_env
 from darrms_env import DarrmsConfig, parameter_table
-from darrms_env.scenarios import generate
+
+
+def generate(cfg: DarrmsConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    return darrms_env.get_scenario(cfg.scenario).layout(cfg, rng)
 
 
 @pytest.mark.parametrize(
@@ -88,10 +91,10 @@ def test_symmetric_is_the_papers_square_with_noncoop_top_left():
 @pytest.mark.parametrize(
     ("kwargs", "fragment"),
     [
-        ({"scenario": "circle_crossing", "n_coop": 60, "n_noncoop": 0}, "raise scenario_radius"),
-        ({"scenario": "random", "n_coop": 250, "n_noncoop": 0, "arena_half_size": 50.0}, "at most"),
-        ({"scenario": "random", "min_start_goal_distance": 1000.0}, "diagonal"),
-        ({"scenario": "symmetric", "n_coop": 40, "scenario_radius": 10.0}, "raise scenario_radius"),
+        ({"scenario": "circle_crossing", "n_coop": 60, "n_noncoop": 0}, "'scenario_radius' = 150.0.*at least"),
+        ({"scenario": "random", "n_coop": 250, "n_noncoop": 0, "arena_half_size": 50.0}, "= 250 .*at most"),
+        ({"scenario": "random", "min_start_goal_distance": 1000.0}, "'min_start_goal_distance'.*diagonal"),
+        ({"scenario": "symmetric", "n_coop": 40, "scenario_radius": 10.0}, "'scenario_radius' = 10.0.*raise"),
     ],
 )
 def test_impossible_layouts_fail_fast_with_a_clear_message(kwargs, fragment):
@@ -124,14 +127,114 @@ def test_user_layout_through_reset_options():
 @pytest.mark.parametrize(
     ("options", "fragment"),
     [
-        ({"starts": np.zeros((2, 2)), "goals": np.zeros((3, 2))}, r"options\['starts'\] has shape"),
+        ({"starts": np.zeros((2, 2)), "goals": np.zeros((3, 2))}, r"options\['starts'\] shape\" = \(2, 2\)"),
+        ({"starts": np.zeros((3, 2)), "goals": np.zeros((2, 2))}, r"options\['goals'\] shape\" = \(2, 2\)"),
         ({"starts": np.zeros((3, 2))}, "both 'starts' and 'goals'"),
         ({"starts": [[0, 0], [1, 0], [50, 50]], "goals": np.zeros((3, 2))}, "would collide"),
         ({"starts": [[0, 0], [10, 0], [np.nan, 50]], "goals": np.zeros((3, 2))}, "finite"),
-        ({"starts": [[0, 0], [10, 0, 1, 0], [0, 50]], "goals": np.zeros((3, 2))}, "numeric arrays of rows"),
+        ({"starts": [[0, 0], [10, 0, 1, 0], [0, 50]], "goals": np.zeros((3, 2))}, "a numeric array"),
+        ({"starts": [[0, 0, 13, 0], [10, 0, 1, 0], [0, 50, 1, 0]], "goals": np.zeros((3, 2))}, "v_max = 12.0"),
     ],
 )
 def test_bad_user_layouts_are_rejected(options, fragment):
     env = darrms_env.parallel_env(n_coop=2, n_noncoop=1)
     with pytest.raises(ValueError, match=fragment):
         env.reset(seed=0, options=options)
+
+
+class Line:
+    """A user scenario: every agent on the x axis, driving up to y = 200."""
+
+    def layout(self, cfg, rng):
+        x = 30.0 * np.arange(cfg.n_agents) + rng.uniform(0, 1)
+        starts = np.column_stack([x, np.zeros_like(x), np.zeros_like(x), np.full_like(x, np.pi / 2)])
+        return starts, np.column_stack([x, np.full_like(x, 200.0)])
+
+    def view_extent(self, cfg):
+        return 250.0
+
+
+class Parked:
+    """A user behaviour: scripted, brakes to a stop and stays there."""
+
+    scripted = True
+
+    def __init__(self, cfg, rng):
+        self.brake = cfg.a_min
+
+    def controls(self, which, states, goals, step):
+        return np.column_stack([np.full(len(which), self.brake), np.zeros(len(which))])
+
+
+class Remote:
+    """A user behaviour whose agents take actions (not scripted)."""
+
+    scripted = False
+
+    def controls(self, which, states, goals, step):
+        raise AssertionError("never called")
+
+
+@pytest.fixture
+def user_extensions():
+    darrms_env.register_scenario("line", Line())
+    darrms_env.register_noncoop_behavior("parked", Parked)
+    darrms_env.register_noncoop_behavior("remote", Remote)
+    try:
+        yield
+    finally:  # leave the registries as found: the README's tables read them
+        darrms_env.unregister_scenario("line")
+        darrms_env.unregister_noncoop_behavior("parked")
+        darrms_env.unregister_noncoop_behavior("remote")
+
+
+def test_built_in_names_come_from_the_registries():
+    assert darrms_env.scenario_names() == ("circle_crossing", "random", "symmetric") == darrms_env.SCENARIOS
+    assert darrms_env.noncoop_behavior_names() == ("straight", "erratic", "external") == darrms_env.NONCOOP_BEHAVIORS
+    assert darrms_env.noncoop_behavior_names(scripted_only=True) == ("straight", "erratic")
+    allowed = {r["name"]: r["allowed"] for r in parameter_table()}
+    assert allowed["scenario"] == "circle_crossing, random, symmetric"
+    assert allowed["noncoop_behavior"] == "straight, erratic, external"
+
+
+def test_a_user_scenario_and_behaviour_become_valid_choices_and_run(user_extensions):
+    assert "line" in darrms_env.scenario_names() and "line" in darrms_env.SCENARIOS
+    assert darrms_env.noncoop_behavior_names(scripted_only=True) == ("straight", "erratic", "parked")
+    assert "line" in {r["name"]: r["allowed"] for r in parameter_table()}["scenario"]
+    env = darrms_env.parallel_env(scenario="line", noncoop_behavior="parked", start_speed=0.0, render_mode="rgb_array")
+    _, infos = env.reset(seed=1)
+    assert infos["coop_1"]["y"] == 0.0 and infos["coop_1"]["goal_y"] == 200.0
+    for _ in range(100):
+        env.step({a: np.array([1.0, 0.0, 0.0]) for a in env.agents})
+    world = env.world_state["states"]
+    assert (world[:3, darrms_env.Y] > 50).all()  # the cooperative agents drove
+    assert world[3, darrms_env.Y] == 0.0 and world[3, darrms_env.V] == 0.0  # the parked one did not
+    assert env.render().shape == (env.config.render_size,) * 2 + (3,)
+    env.close()
+
+
+def test_a_user_behaviour_that_is_not_scripted_acts(user_extensions):
+    env = darrms_env.parallel_env(noncoop_behavior="remote")
+    assert "remote" not in darrms_env.noncoop_behavior_names(scripted_only=True)
+    assert env.possible_agents[-1] == "noncoop_0"
+    env.reset(seed=0)
+    _, _, _, _, infos = env.step({a: np.zeros(3) for a in env.agents})
+    assert infos["noncoop_0"]["is_noncoop"] == 1
+
+
+def test_registries_refuse_bad_entries_and_unknown_names():
+    with pytest.raises(ValueError, match=r"'scenario' = 'grid' is not allowed; allowed: one of \['circle_crossing'"):
+        darrms_env.get_scenario("grid")
+    with pytest.raises(ValueError, match="'noncoop_behavior' = 'evil'"):
+        darrms_env.get_noncoop_behavior("evil")
+    with pytest.raises(ValueError, match="'scenario name' = 'random'.*not yet registered"):
+        darrms_env.register_scenario("random", Line())
+    with pytest.raises(ValueError, match="'scenario name' = 'my layout'.*identifier"):
+        darrms_env.register_scenario("my layout", Line())
+    with pytest.raises(TypeError, match=r"missing \['view_extent'\]"):
+        darrms_env.register_scenario("half", type("Half", (), {"layout": Line.layout})())
+    with pytest.raises(TypeError, match=r"missing \['scripted'\]"):
+        darrms_env.register_noncoop_behavior("unmarked", type("Unmarked", (), {"controls": Parked.controls}))
+    with pytest.raises(ValueError, match="'noncoop_behavior name' = 'nope'"):
+        darrms_env.unregister_noncoop_behavior("nope")
+    assert darrms_env.scenario_names() == ("circle_crossing", "random", "symmetric")

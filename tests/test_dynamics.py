@@ -8,8 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from darrms_env import ControlBounds, DarrmsConfig, casadi_step_function, step, wrap_angle
-from darrms_env.dynamics import THETA, V
+from darrms_env import THETA, ControlBounds, DarrmsConfig, V, casadi_step_function, step, wrap_angle
 
 CFG = DarrmsConfig()
 BOUNDS = ControlBounds.from_config(CFG)

@@ -72,12 +72,13 @@ def test_infos_have_fixed_numeric_keys_at_reset_and_step():
 @pytest.mark.parametrize(
     ("actions", "fragment"),
     [
-        ({"coop_0": [np.nan, 0, 0]}, "NaN or inf"),
-        ({"coop_0": [np.inf, 0, 0]}, "NaN or inf"),
-        ({"coop_0": [0, 0]}, r"shape \(2,\)"),
-        ({"coop_0": np.zeros((1, 3))}, r"shape \(1, 3\)"),
-        ({"coop_0": "fast"}, "not real-valued"),
-        ({"coop_9": ZERO}, "'coop_9' is unknown"),
+        ({"coop_0": [np.nan, 0, 0]}, r"actions\['coop_0'\]\" = \[nan, 0, 0\].*NaN or inf"),
+        ({"coop_0": [np.inf, 0, 0]}, r"actions\['coop_0'\]\" = \[inf, 0, 0\].*NaN or inf"),
+        ({"coop_0": [0, 0]}, r"actions\['coop_0'\] shape\" = \(2,\) is not allowed; allowed: \(3,\)"),
+        ({"coop_0": np.zeros((1, 3))}, r"actions\['coop_0'\] shape\" = \(1, 3\)"),
+        ({"coop_0": "fast"}, r"actions\['coop_0'\]\" = 'fast'.*numbers, not text"),
+        ({"coop_0": np.array([1j, 0, 0])}, r"actions\['coop_0'\]\".*a real numeric array"),
+        ({"coop_9": ZERO}, "'actions agent' = 'coop_9' is not allowed.*'coop_9' is unknown"),
         ({"noncoop_0": ZERO}, "'noncoop_0' is unknown"),
     ],
 )
@@ -93,9 +94,9 @@ def test_bad_actions_raise_naming_the_agent(actions, fragment):
 def test_missing_action_and_non_dict_raise():
     env = darrms_env.parallel_env()
     env.reset(seed=0)
-    with pytest.raises(ValueError, match=r"no action for living agent\(s\) \['coop_2'\]"):
+    with pytest.raises(ValueError, match=r"an action for every agent in env.agents; missing \['coop_2'\]"):
         env.step({"coop_0": ZERO, "coop_1": ZERO})
-    with pytest.raises(ValueError, match="must be a dict"):
+    with pytest.raises(ValueError, match="'actions' = .* allowed: a dict of agent name -> action"):
         env.step([ZERO, ZERO, ZERO])
 
 
@@ -202,7 +203,7 @@ def test_truncation_at_max_steps():
     _, _, _, trunc, _ = env.step({a: ZERO for a in env.agents})
     assert all(trunc.values()) and env.agents == []
     assert env.step({}) == ({}, {}, {}, {}, {})  # what SuperSuit's black_death does at the end
-    with pytest.raises(ValueError, match="'coop_0' is done"):
+    with pytest.raises(ValueError, match="'actions agent' = 'coop_0'.*'coop_0' is done"):
         env.step({"coop_0": ZERO})
 
 
@@ -244,11 +245,11 @@ def test_observation_table_is_generated_from_the_space():
 
 def test_unknown_agent_space_lookup_and_bad_render_mode():
     env = darrms_env.parallel_env()
-    with pytest.raises(ValueError, match="unknown agent 'noncoop_0'"):
+    with pytest.raises(ValueError, match=r"'observation_space\(agent\)' = 'noncoop_0'.*one of \['coop_0'"):
         env.observation_space("noncoop_0")
-    with pytest.raises(ValueError, match="render_mode='video'"):
+    with pytest.raises(ValueError, match=r"'render_mode' = 'video' is not allowed; allowed: None or one of"):
         darrms_env.parallel_env(render_mode="video")
-    with pytest.raises(ValueError, match="no agent takes actions"):
+    with pytest.raises(ValueError, match=r"'n_coop' = 0 .*no agent would take actions.*\['external'\]"):
         darrms_env.parallel_env(n_coop=0, n_noncoop=2)
 
 

@@ -15,8 +15,9 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from gymnasium.error import DependencyNotInstalled  # noqa: E402
 
-from darrms_env.config import DarrmsConfig  # noqa: E402
-from darrms_env.rendering import Renderer, RenderFrame, agent_colours  # noqa: E402
+import darrms_env  # noqa: E402
+from darrms_env import PALETTE, DarrmsConfig  # noqa: E402
+from darrms_env.rendering import Renderer, RenderFrame  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CFG = DarrmsConfig(n_coop=3, n_noncoop=1, render_size=200)
@@ -127,10 +128,40 @@ def test_many_agents_render():
 
 
 def test_colours_distinct_for_coop_and_red_for_noncoop():
-    colours = agent_colours(np.array([False] * 20 + [True, True]))
+    colours = PALETTE.agent_colours(np.array([False] * 20 + [True, True]))
     assert len(set(colours[:20])) == 20
-    assert colours[20] == colours[21] == (214, 39, 40)
+    assert colours[20] == colours[21] == (214, 39, 40) == PALETTE.noncoop
     assert (214, 39, 40) not in colours[:20]
+
+
+def test_one_palette_for_frames_and_figures():
+    """The benchmark figures use the same colours, as matplotlib strings."""
+    assert PALETTE.noncoop_hex == "#d62728"
+    assert PALETTE.coop_hex[:3] == ("#1f77b4", "#ff7f0e", "#2ca02c")
+    assert len(PALETTE.coop_hex) == len(PALETTE.coop) and PALETTE.noncoop_hex not in PALETTE.coop_hex
+
+
+def test_view_extent_comes_from_the_scenario():
+    """The renderer asks the scenario for its size instead of branching on its name."""
+    for scenario, extent in (("random", 80.0), ("circle_crossing", 120.0), ("symmetric", 120.0)):
+        cfg = CFG.replace(scenario=scenario, arena_half_size=80.0, scenario_radius=120.0)
+        assert Renderer(cfg, "rgb_array").base_extent == extent
+
+
+def test_edges_only_from_agents_that_act():
+    """A scripted agent perceives within its 10 m but attends to no one: no edge is drawn from it."""
+    env = darrms_env.parallel_env(n_coop=1, n_noncoop=1, render_mode="rgb_array")
+    env.reset(seed=0, options={"starts": [[0, 0], [5, 0]], "goals": [[0, 300], [5, 300]]})
+    edges = env.render_frame().edges
+    assert (0, 1) in edges and (1, 0) not in edges
+    env.close()
+
+
+def test_hud_leaves_out_radii_of_agents_that_left():
+    frame = crossing_frame()
+    frame.alive = np.array([True, False, True, True])
+    other = dataclasses.replace(frame, radii=np.array([100.0, 10.0, 130.0, 0.0]))
+    np.testing.assert_array_equal(Renderer(CFG, "rgb_array").render(frame), Renderer(CFG, "rgb_array").render(other))
 
 
 def test_pickle_before_and_after_rendering():

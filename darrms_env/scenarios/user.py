@@ -1,0 +1,65 @@
+"""User layouts, ``reset(options={"starts": ..., "goals": ...})``, and the choice between them and a scenario."""
+
+from __future__ import annotations
+
+import warnings
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from darrms_env.checks import fail, finite_array
+from darrms_env.dynamics import THETA, XY, V, wrap_angle
+from darrms_env.scenarios.base import Scenario, facing, min_pairwise
+
+if TYPE_CHECKING:
+    from darrms_env.config import DarrmsConfig
+
+LAYOUT_OPTIONS = ("starts", "goals")
+
+
+def reset_layout(
+    scenario: Scenario, cfg: DarrmsConfig, rng: np.random.Generator, options: dict[str, Any] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Starts and goals: the user's from ``options`` if it names any, else ``scenario``'s.
+
+    Other option keys are left to wrappers (PettingZoo's own tests pass some),
+    but a warning names them so a misspelt ``start`` does not go unnoticed.
+    """
+    options = options or {}
+    unknown = sorted(set(options) - set(LAYOUT_OPTIONS))
+    if unknown:
+        warnings.warn(
+            f"reset options {unknown} are not used by darrms_env; it reads {list(LAYOUT_OPTIONS)}", stacklevel=3
+        )
+    if any(k in options for k in LAYOUT_OPTIONS):
+        return from_options(cfg, options)
+    return scenario.layout(cfg, rng)
+
+
+def from_options(cfg: DarrmsConfig, options: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """User-given layout from ``reset(options={"starts": ..., "goals": ...})``.
+
+    ``starts`` is ``(n, 2)`` positions (agents then face their goals) or
+    ``(n, 4)`` full states; ``goals`` is ``(n, 2)``; ``n`` counts every agent.
+    """
+    if "starts" not in options or "goals" not in options:
+        fail("reset options", sorted(options), "both 'starts' and 'goals', or neither")
+    n = cfg.n_agents
+    starts = finite_array("options['starts']", options["starts"]).copy()  # copied: the heading is wrapped in place
+    if starts.ndim != 2 or starts.shape[0] != n or starts.shape[1] not in (2, 4):
+        fail("options['starts'] shape", starts.shape, f"({n}, 2) or ({n}, 4)")
+    goals = finite_array("options['goals']", options["goals"], (n, 2))
+    gap = min_pairwise(starts[:, XY])
+    if gap < cfg.collision_distance:
+        fail(
+            "options['starts']",
+            starts[:, XY].tolist(),
+            f"agents at least collision_distance = {cfg.collision_distance} m apart (twice body_radius); "
+            f"two are {gap:.2f} m apart and would collide at once",
+        )
+    if starts.shape[1] == 2:
+        return facing(starts, goals, cfg.start_speed), goals
+    if ((starts[:, V] < 0) | (starts[:, V] > cfg.v_max)).any():
+        fail("options['starts'] speeds", starts[:, V].tolist(), f"speeds in [0, v_max = {cfg.v_max}] m/s")
+    starts[:, THETA] = wrap_angle(starts[:, THETA])
+    return starts, goals
