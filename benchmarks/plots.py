@@ -21,9 +21,10 @@ matplotlib.use("Agg")  # must precede pyplot; benchmarks run headless
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from darrms_env import PALETTE  # noqa: E402
+
 PLOT_FILES = ("radius_over_time.png", "time_to_goal.png", "compute_vs_safety.png")
-# tab10 without red, which marks the non-cooperative agent in every figure of the project.
-POLICY_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22")
+POLICY_COLOURS = PALETTE.coop_hex  # the project's one palette: red stays for non-cooperative agents
 
 
 def _by_policy(records: Sequence[Mapping[str, Any]], policies: Sequence[str] | None) -> dict[str, list]:

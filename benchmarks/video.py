@@ -26,10 +26,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from benchmarks.runner import EpisodeTask, run_episode  # noqa: E402
+from darrms_env import PALETTE  # noqa: E402
 
 VIDEO_SUFFIXES = (".gif", ".mp4")
-NONCOOP_COLOUR = "#d62728"
-COOP_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
+NONCOOP_COLOUR, COOP_COLOURS = PALETTE.noncoop_hex, PALETTE.coop_hex
 
 
 def _has_module(name: str) -> bool:

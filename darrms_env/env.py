@@ -129,6 +129,7 @@ class DarrmsParallelEnv(ParallelEnv):
                 f"actions; or a behaviour whose agents act, one of {_acting_behaviors()}",
             )
         self._world_index = {name: i for i, name in enumerate(self.world_agents)}
+        self._n_agents = cfg.n_agents  # read every step: a plain int, not the config's property
         self._noncoop_mask = np.arange(cfg.n_agents) >= cfg.n_coop
         self._scripted = np.flatnonzero(self._noncoop_mask) if scripted else np.empty(0, dtype=np.int64)
         self._acting = np.ones(cfg.n_agents, dtype=bool)
@@ -252,7 +253,7 @@ class DarrmsParallelEnv(ParallelEnv):
         cfg = self.config
         idx = self._agent_idx
         self._radii[idx] = phys[:, act.RADIUS]
-        controls = np.zeros((cfg.n_agents, CONTROL_DIM))
+        controls = np.zeros((self._n_agents, CONTROL_DIM))
         controls[idx] = phys[:, :CONTROL_DIM]
         scripted = self._scripted[self._alive[self._scripted]]
         if len(scripted):
@@ -265,7 +266,7 @@ class DarrmsParallelEnv(ParallelEnv):
         """Advance the living agents one step; their states before and after."""
         cfg = self.config
         alive = self._alive_idx
-        everyone = len(alive) == cfg.n_agents  # the common case: skip gathers and scatters
+        everyone = len(alive) == self._n_agents  # the common case: skip gathers and scatters
         before = self._states if everyone else self._states[alive]
         after = dynamics_step(before, controls if everyone else controls[alive], self._bounds, cfg.dt)
         if everyone:
@@ -290,11 +291,10 @@ class DarrmsParallelEnv(ParallelEnv):
 
     def _arrive(self, after: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Which living agents reached their goal, and each one's progress toward it (m)."""
-        cfg = self.config
         alive = self._alive_idx
-        goals = self._goals if len(alive) == cfg.n_agents else self._goals[alive]
+        goals = self._goals if len(alive) == self._n_agents else self._goals[alive]
         goal_dist = np.hypot(goals[:, X] - after[:, X], goals[:, Y] - after[:, Y])
-        reached = goal_dist <= cfg.goal_tolerance
+        reached = goal_dist <= self.config.goal_tolerance
         progress_m = self._goal_dist[alive] - goal_dist
         self._goal_dist[alive] = goal_dist
         return reached, progress_m
@@ -304,18 +304,19 @@ class DarrmsParallelEnv(ParallelEnv):
         truncate = self._step_count >= self.config.max_steps
         terms = dict(zip(stepping, done[rows].tolist(), strict=True))
         truncs = dict.fromkeys(stepping, truncate)
+        ended = done.any()
         if truncate:
             self._alive[:] = False
-        elif done.any():
+        elif ended:
             self._alive[self._alive_idx[done]] = False
-        if truncate or done.any():
+        if truncate or ended:
             self._update_alive()
             self._set_agents([a for a in stepping if self._alive[self._world_index[a]]])
         return terms, truncs
 
     def _update_alive(self) -> None:
         self._alive_idx = np.flatnonzero(self._alive)
-        self._row = np.full(self.config.n_agents, -1, dtype=np.int64)
+        self._row = np.full(self._n_agents, -1, dtype=np.int64)
         self._row[self._alive_idx] = np.arange(len(self._alive_idx))
 
     def _set_agents(self, agents: list[str]) -> None:
@@ -348,10 +349,9 @@ class DarrmsParallelEnv(ParallelEnv):
             self._noise_rng,
         )
         self._perception, self._perceived_ids = p, alive
-        obs = {a: p.obs[r] for a, r in zip(agents, rows.tolist(), strict=True)}
-        return obs, self._infos(agents, rows, p, min_sep, collided, reached, clipped)
+        return self._package(agents, rows, p, min_sep, collided, reached, clipped)
 
-    def _infos(
+    def _package(
         self,
         agents: list[str],
         rows: np.ndarray,
@@ -360,8 +360,8 @@ class DarrmsParallelEnv(ParallelEnv):
         collided: np.ndarray,
         reached: np.ndarray,
         clipped: np.ndarray,
-    ) -> dict[str, dict[str, Any]]:
-        """The infos of :data:`INFO_KEYS`, one dict per agent, as plain Python numbers where scalar."""
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        """Each agent's observation row and its info (:data:`INFO_KEYS`, plain Python numbers where scalar)."""
         world = self._alive_idx[rows]
         # One bulk conversion to Python scalars: per-element float() dominates at small N.
         pose = self._states[world].tolist()
@@ -380,9 +380,10 @@ class DarrmsParallelEnv(ParallelEnv):
         ids = p.neighbor_ids[rows]
         kin = p.neighbor_kin[rows]
         world = world.tolist()
-        infos = {}
+        obs, infos = {}, {}
         for n, a in enumerate(agents):
             (x, y, v, th), (gx, gy), f = pose[n], goal[n], flags[n]
+            obs[a] = p.obs[rows[n]]
             infos[a] = {
                 "agent_id": world[n],
                 "is_noncoop": f[0],
@@ -404,7 +405,7 @@ class DarrmsParallelEnv(ParallelEnv):
                 "neighbor_pos": kin[n, :, :2],
                 "neighbor_vel": kin[n, :, 2:],
             }
-        return infos
+        return obs, infos
 
     # --- global views -----------------------------------------------------------
     def state(self) -> np.ndarray:
