@@ -20,7 +20,7 @@ from pettingzoo import ParallelEnv
 from darrms_env import actions as act
 from darrms_env import observation as ob
 from darrms_env import proximity
-from darrms_env.checks import fail, finite_array
+from darrms_env.checks import fail, finite_array, integer
 from darrms_env.config import DarrmsConfig, make_config
 from darrms_env.dynamics import CONTROL_DIM, THETA, XY, ControlBounds, V, X, Y
 from darrms_env.dynamics import step as dynamics_step
@@ -164,6 +164,7 @@ class DarrmsParallelEnv(ParallelEnv):
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
         cfg = self.config
         if seed is not None or self._rngs is None:
+            seed = None if seed is None else integer("seed", seed, 0)
             # Independent streams, so that e.g. sensor noise never shifts the scenario.
             self._rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3)]
         scenario_rng, self._noise_rng, noncoop_rng = self._rngs

@@ -243,6 +243,11 @@ def test_observation_table_is_generated_from_the_space():
     assert f"| 5 | attention_radius | {cfg.r_min:g} | {cfg.r_max:g} |" in table
 
 
+def test_decode_refuses_a_wrong_length():
+    with pytest.raises(ValueError, match=r"'observation last dimension' = 9 is not allowed; allowed: 7 \+ 7 \* K"):
+        decode(np.zeros(9))
+
+
 def test_unknown_agent_space_lookup_and_bad_render_mode():
     env = darrms_env.parallel_env()
     with pytest.raises(ValueError, match=r"'observation_space\(agent\)' = 'noncoop_0'.*one of \['coop_0'"):
@@ -293,6 +298,19 @@ def test_count_mode_counts_a_lasting_contact_once():
         _, _, _, _, infos = env.step({a: np.array([-1.0, 0, 0]) for a in env.agents})
     assert infos["coop_0"]["collided"] == 1  # still in contact
     assert env.collisions == 1
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "fragment"),
+    [
+        ({"seed": -1}, "'seed' = -1 is not allowed; allowed: an integer >= 0"),
+        ({"seed": 1.5}, "'seed' = 1.5"),
+        ({"seed": 0, "options": [1, 2]}, r"'options' = \[1, 2\] is not allowed; allowed: a dict"),
+    ],
+)
+def test_bad_reset_arguments_raise(kwargs, fragment):
+    with pytest.raises(ValueError, match=fragment):
+        darrms_env.parallel_env().reset(**kwargs)
 
 
 def test_step_before_reset_says_so():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -25,6 +26,8 @@ def reset_layout(
     Other option keys are left to wrappers (PettingZoo's own tests pass some),
     but a warning names them so a misspelt ``start`` does not go unnoticed.
     """
+    if options is not None and not isinstance(options, Mapping):
+        fail("options", options, "a dict such as {'starts': ..., 'goals': ...}, or None")
     options = options or {}
     unknown = sorted(set(options) - set(LAYOUT_OPTIONS))
     if unknown:
