@@ -27,9 +27,9 @@ import numpy as np  # noqa: E402
 from benchmarks import metrics  # noqa: E402
 from benchmarks.metrics import Metric  # noqa: E402
 from benchmarks.records import by_policy  # noqa: E402
+from darrms_env import PALETTE  # noqa: E402
 
-# tab10 without red, which marks the non-cooperative agent in every figure of the project.
-POLICY_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22")
+POLICY_COLOURS = PALETTE.coop_hex  # the project's one palette: red stays for non-cooperative agents
 
 
 def _colour(k: int) -> str:
@@ -96,7 +96,7 @@ def plot_against_separation(
             x, y = np.array(pts).T
             ax.scatter(x, y, s=18, alpha=0.7, color=_colour(k), edgecolor="none", label=name)
     if collision_distance_m is not None:
-        ax.axvline(collision_distance_m, color="#d62728", ls=":", lw=1.5, label="collision distance")
+        ax.axvline(collision_distance_m, color=PALETTE.noncoop_hex, ls=":", lw=1.5, label="collision distance")
 
 
 PLOTTERS: dict[str, Callable[[Any, Mapping[str, list], Metric, float | None], None]] = {

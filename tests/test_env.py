@@ -72,12 +72,13 @@ def test_infos_have_fixed_numeric_keys_at_reset_and_step():
 @pytest.mark.parametrize(
     ("actions", "fragment"),
     [
-        ({"coop_0": [np.nan, 0, 0]}, "NaN or inf"),
-        ({"coop_0": [np.inf, 0, 0]}, "NaN or inf"),
-        ({"coop_0": [0, 0]}, r"shape \(2,\)"),
-        ({"coop_0": np.zeros((1, 3))}, r"shape \(1, 3\)"),
-        ({"coop_0": "fast"}, "not real-valued"),
-        ({"coop_9": ZERO}, "'coop_9' is unknown"),
+        ({"coop_0": [np.nan, 0, 0]}, r"actions\['coop_0'\]\" = \[nan, 0, 0\].*NaN or inf"),
+        ({"coop_0": [np.inf, 0, 0]}, r"actions\['coop_0'\]\" = \[inf, 0, 0\].*NaN or inf"),
+        ({"coop_0": [0, 0]}, r"actions\['coop_0'\] shape\" = \(2,\) is not allowed; allowed: \(3,\)"),
+        ({"coop_0": np.zeros((1, 3))}, r"actions\['coop_0'\] shape\" = \(1, 3\)"),
+        ({"coop_0": "fast"}, r"actions\['coop_0'\]\" = 'fast'.*numbers, not text"),
+        ({"coop_0": np.array([1j, 0, 0])}, r"actions\['coop_0'\]\".*a real numeric array"),
+        ({"coop_9": ZERO}, "'actions agent' = 'coop_9' is not allowed.*'coop_9' is unknown"),
         ({"noncoop_0": ZERO}, "'noncoop_0' is unknown"),
     ],
 )
@@ -93,9 +94,9 @@ def test_bad_actions_raise_naming_the_agent(actions, fragment):
 def test_missing_action_and_non_dict_raise():
     env = darrms_env.parallel_env()
     env.reset(seed=0)
-    with pytest.raises(ValueError, match=r"no action for living agent\(s\) \['coop_2'\]"):
+    with pytest.raises(ValueError, match=r"an action for every agent in env.agents; missing \['coop_2'\]"):
         env.step({"coop_0": ZERO, "coop_1": ZERO})
-    with pytest.raises(ValueError, match="must be a dict"):
+    with pytest.raises(ValueError, match="'actions' = .* allowed: a dict of agent name -> action"):
         env.step([ZERO, ZERO, ZERO])
 
 
@@ -202,7 +203,7 @@ def test_truncation_at_max_steps():
     _, _, _, trunc, _ = env.step({a: ZERO for a in env.agents})
     assert all(trunc.values()) and env.agents == []
     assert env.step({}) == ({}, {}, {}, {}, {})  # what SuperSuit's black_death does at the end
-    with pytest.raises(ValueError, match="'coop_0' is done"):
+    with pytest.raises(ValueError, match="'actions agent' = 'coop_0'.*'coop_0' is done"):
         env.step({"coop_0": ZERO})
 
 
@@ -242,13 +243,18 @@ def test_observation_table_is_generated_from_the_space():
     assert f"| 5 | attention_radius | {cfg.r_min:g} | {cfg.r_max:g} |" in table
 
 
+def test_decode_refuses_a_wrong_length():
+    with pytest.raises(ValueError, match=r"'observation last dimension' = 9 is not allowed; allowed: 7 \+ 7 \* K"):
+        decode(np.zeros(9))
+
+
 def test_unknown_agent_space_lookup_and_bad_render_mode():
     env = darrms_env.parallel_env()
-    with pytest.raises(ValueError, match="unknown agent 'noncoop_0'"):
+    with pytest.raises(ValueError, match=r"'observation_space\(agent\)' = 'noncoop_0'.*one of \['coop_0'"):
         env.observation_space("noncoop_0")
-    with pytest.raises(ValueError, match="render_mode='video'"):
+    with pytest.raises(ValueError, match=r"'render_mode' = 'video' is not allowed; allowed: None or one of"):
         darrms_env.parallel_env(render_mode="video")
-    with pytest.raises(ValueError, match="no agent takes actions"):
+    with pytest.raises(ValueError, match=r"'n_coop' = 0 .*no agent would take actions.*\['external'\]"):
         darrms_env.parallel_env(n_coop=0, n_noncoop=2)
 
 
@@ -292,6 +298,19 @@ def test_count_mode_counts_a_lasting_contact_once():
         _, _, _, _, infos = env.step({a: np.array([-1.0, 0, 0]) for a in env.agents})
     assert infos["coop_0"]["collided"] == 1  # still in contact
     assert env.collisions == 1
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "fragment"),
+    [
+        ({"seed": -1}, "'seed' = -1 is not allowed; allowed: an integer >= 0"),
+        ({"seed": 1.5}, "'seed' = 1.5"),
+        ({"seed": 0, "options": [1, 2]}, r"'options' = \[1, 2\] is not allowed; allowed: a dict"),
+    ],
+)
+def test_bad_reset_arguments_raise(kwargs, fragment):
+    with pytest.raises(ValueError, match=fragment):
+        darrms_env.parallel_env().reset(**kwargs)
 
 
 def test_step_before_reset_says_so():
