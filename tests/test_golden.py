@@ -16,7 +16,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent / "golden"))
 import digest  # noqa: E402
 
-from benchmarks.runner import make_tasks, run_episode  # noqa: E402
+from benchmarks.episode import run_episode  # noqa: E402
+from benchmarks.tasks import make_tasks  # noqa: E402
 
 POLICIES = ("fixed", "darrms", "full_attention", "goal_seeking")
 REPLAYED = (0, 7, 13)
