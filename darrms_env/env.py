@@ -177,7 +177,8 @@ class DarrmsParallelEnv(ParallelEnv):
         self._goal_dist = np.linalg.norm(self._goals - self._states[:, XY], axis=1)
         self._driver = self._behavior(cfg, noncoop_rng) if self._behavior.scripted else None
         self._step_count = 0
-        self.collisions = 0
+        self.collisions = 0  # contacts of pairs with at least one cooperative agent
+        self.noncoop_collisions = 0  # contacts between two non-cooperative agents, reported apart
         self._contacts: set[tuple[int, int]] = set()
         # Ring buffer of positions for rendering trails; not kept when nothing renders.
         self._trails = None
@@ -286,7 +287,12 @@ class DarrmsParallelEnv(ParallelEnv):
         # Count each contact once, when it starts (in 'count' mode a contact can last steps).
         alive = self._alive_idx
         contacts = {(int(alive[i]), int(alive[j])) for i, j in prox.pairs}
-        self.collisions += len(contacts - self._contacts)
+        for i, j in contacts - self._contacts:
+            # Attributed (DESIGN §6): a pair with a cooperative agent counts against the team.
+            if self._noncoop_mask[i] and self._noncoop_mask[j]:
+                self.noncoop_collisions += 1
+            else:
+                self.collisions += 1
         self._contacts = contacts
         return prox
 

@@ -194,6 +194,15 @@ def test_collisions_terminate_both_or_are_only_counted(mode):
         assert not any(term.values()) and len(env.agents) == 2
 
 
+def test_collisions_are_attributed_two_noncoop_agents_apart_from_the_team():
+    env = darrms_env.parallel_env(n_coop=1, n_noncoop=2, noncoop_speed=12.0)
+    starts = [[0, 300, 0, 0], [0, 0, 12, 0], [5, 0, 12, np.pi]]  # the two scripted agents meet head-on
+    env.reset(seed=0, options={"starts": starts, "goals": [[0, 900], [500, 0], [-500, 0]]})
+    env.step({a: ZERO for a in env.agents})
+    assert env.noncoop_collisions == 1 and env.collisions == 0  # no cooperative agent was involved
+    assert env.agents == ["coop_0"]
+
+
 def test_truncation_at_max_steps():
     env = darrms_env.parallel_env(max_steps=3)
     env.reset(seed=0)
