@@ -259,8 +259,13 @@ class DarrmsParallelEnv(ParallelEnv):
         controls[idx] = phys[:, :CONTROL_DIM]
         scripted = self._scripted[self._alive[self._scripted]]
         if len(scripted):
+            coop = self._alive_idx[self._alive_idx < cfg.n_coop]
             controls[scripted] = self._driver.controls(
-                scripted - cfg.n_coop, self._states[scripted], self._goals[scripted], self._step_count
+                scripted - cfg.n_coop,
+                self._states[scripted],
+                self._goals[scripted],
+                self._step_count,
+                self._states[coop],
             )
         return controls
 

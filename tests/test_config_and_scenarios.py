@@ -162,7 +162,7 @@ class Parked:
     def __init__(self, cfg, rng):
         self.brake = cfg.a_min
 
-    def controls(self, which, states, goals, step):
+    def controls(self, which, states, goals, step, coop_states):
         return np.column_stack([np.full(len(which), self.brake), np.zeros(len(which))])
 
 
@@ -171,7 +171,7 @@ class Remote:
 
     scripted = False
 
-    def controls(self, which, states, goals, step):
+    def controls(self, which, states, goals, step, coop_states):
         raise AssertionError("never called")
 
 

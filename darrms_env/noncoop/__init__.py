@@ -7,7 +7,7 @@ The config's ``noncoop_behavior`` choices, the CLI and the messages read
     class Parked:
         scripted = True
         def __init__(self, cfg, rng): pass
-        def controls(self, which, states, goals, step): return np.zeros((len(which), 2))
+        def controls(self, which, states, goals, step, coop_states): return np.zeros((len(which), 2))
 
     darrms_env.register_noncoop_behavior("parked", Parked)
     env = darrms_env.parallel_env(noncoop_behavior="parked")

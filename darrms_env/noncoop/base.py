@@ -25,8 +25,11 @@ class NoncoopBehavior(Protocol):
 
     def __init__(self, cfg: DarrmsConfig, rng: np.random.Generator) -> None: ...
 
-    def controls(self, which: np.ndarray, states: np.ndarray, goals: np.ndarray, step: int) -> np.ndarray:
+    def controls(
+        self, which: np.ndarray, states: np.ndarray, goals: np.ndarray, step: int, coop_states: np.ndarray
+    ) -> np.ndarray:
         """Controls ``(len(which), 2)`` ``(a, omega)`` for the living agents ``which`` (0-based among
         the non-cooperative ones), whose states ``(m, 4)`` and goals ``(m, 2)`` are given; ``step``
-        counts steps since reset."""
+        counts steps since reset. ``coop_states`` ``(k, 4)`` are the living cooperative agents' states,
+        for behaviours that react to the team (a pursuer); the world is theirs to see."""
         ...

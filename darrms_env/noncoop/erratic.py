@@ -26,7 +26,9 @@ class Erratic:
         self._speed_offset = np.zeros(cfg.n_noncoop)
         self._turn_offset = np.zeros(cfg.n_noncoop)
 
-    def controls(self, which: np.ndarray, states: np.ndarray, goals: np.ndarray, step: int) -> np.ndarray:
+    def controls(
+        self, which: np.ndarray, states: np.ndarray, goals: np.ndarray, step: int, coop_states: np.ndarray
+    ) -> np.ndarray:
         cfg = self._cfg
         if step % cfg.erratic_period == 0:
             # Drawn for every agent, alive or not, so the stream does not depend on who is left.

@@ -10,5 +10,7 @@ class External:
 
     scripted = False
 
-    def controls(self, which: np.ndarray, states: np.ndarray, goals: np.ndarray, step: int) -> np.ndarray:
+    def controls(
+        self, which: np.ndarray, states: np.ndarray, goals: np.ndarray, step: int, coop_states: np.ndarray
+    ) -> np.ndarray:
         raise RuntimeError("'external' non-cooperative agents take actions; they have no scripted controls")

@@ -23,5 +23,7 @@ class Straight:
         self._speed = cfg.noncoop_speed
         self._bounds = ControlBounds.from_config(cfg)
 
-    def controls(self, which: np.ndarray, states: np.ndarray, goals: np.ndarray, step: int) -> np.ndarray:
+    def controls(
+        self, which: np.ndarray, states: np.ndarray, goals: np.ndarray, step: int, coop_states: np.ndarray
+    ) -> np.ndarray:
         return goal_seeking_controls(states, goals, np.full(len(states), self._speed), self._bounds)
