@@ -7,6 +7,7 @@ README's parameter table and the benchmark records, so they cannot drift apart.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -63,9 +64,25 @@ class DarrmsConfig(ParamSet):
     # --- scenarios -----------------------------------------------------------
     scenario: str = _param("circle_crossing", "-", "start/goal generator", choices=scenario_names)
     scenario_radius: float = _param(
-        150.0, "m", "circle radius (circle_crossing) / half side (symmetric)", 1.0, 10_000.0
+        150.0,
+        "m",
+        "circle radius (circle_crossing) / half side (symmetric), for density_reference_agents agents",
+        1.0,
+        10_000.0,
     )
-    arena_half_size: float = _param(150.0, "m", "half side of the square used by 'random'", 1.0, 10_000.0)
+    arena_half_size: float = _param(
+        150.0, "m", "half side of the square used by 'random', for density_reference_agents agents", 1.0, 10_000.0
+    )
+    density_reference_agents: int | None = _param(
+        4,
+        "agents",
+        "team size the layout sizes (scenario_radius, arena_half_size) are for; n_agents above it grows them by "
+        "sqrt(n_agents / this), keeping the paper's area density of starts; None: sizes fixed",
+        1,
+        256,
+        optional=True,
+        kind="int",
+    )
     min_start_separation: float = _param(
         20.0, "m", "minimum distance between starts (and between goals)", 0.0, 10_000.0
     )
@@ -131,6 +148,30 @@ class DarrmsConfig(ParamSet):
         if self.k_neighbors is not None:
             return int(self.k_neighbors)
         return min(self.n_agents - 1, 16)
+
+    @property
+    def layout_scale(self) -> float:
+        """Factor on the layout sizes: sqrt(n_agents / density_reference_agents), never below 1.
+
+        Area density of starts is what stays the paper's: the area a layout
+        fills grows as its size squared, so the size grows as sqrt(N). Teams
+        at or below the reference keep the given sizes (and so, for the
+        default 3 + 1, every layout bit for bit).
+        """
+        ref = self.density_reference_agents
+        if ref is None or self.n_agents <= ref:
+            return 1.0
+        return math.sqrt(self.n_agents / ref)
+
+    @property
+    def scaled_scenario_radius(self) -> float:
+        """``scenario_radius`` grown for the team size (m): the circle of 'circle_crossing', the square of 'symmetric'."""
+        return self.scenario_radius * self.layout_scale
+
+    @property
+    def scaled_arena_half_size(self) -> float:
+        """``arena_half_size`` grown for the team size (m): the square of 'random'."""
+        return self.arena_half_size * self.layout_scale
 
     @property
     def collision_distance(self) -> float:

@@ -18,6 +18,7 @@ from __future__ import annotations
 from darrms_env.noncoop.base import NoncoopBehavior
 from darrms_env.noncoop.erratic import Erratic
 from darrms_env.noncoop.external import External
+from darrms_env.noncoop.pursuit import Pursuit
 from darrms_env.noncoop.straight import Straight
 from darrms_env.registry import Registry
 
@@ -50,6 +51,7 @@ def noncoop_behavior_names(scripted_only: bool = False) -> tuple[str, ...]:
 
 register_noncoop_behavior("straight", Straight)
 register_noncoop_behavior("erratic", Erratic)
+register_noncoop_behavior("pursuit", Pursuit)
 register_noncoop_behavior("external", External)  # type: ignore[arg-type]  # never built: not scripted
 
 __all__ = [

@@ -15,18 +15,24 @@ if TYPE_CHECKING:
 
 
 class CircleCrossing:
-    """Starts on a circle of ``scenario_radius`` (random rotation and order), goals jittered antipodes."""
+    """Starts on a circle of ``scaled_scenario_radius`` (random rotation and order), goals jittered antipodes.
+
+    The circle grows with the team (``density_reference_agents``), so its
+    neighbour spacing ``2 R sin(pi / n)`` shrinks only as ``1 / sqrt(n)``.
+    """
 
     def layout(self, cfg: DarrmsConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        n, radius = cfg.n_agents, cfg.scenario_radius
+        n, radius = cfg.n_agents, cfg.scaled_scenario_radius
         chord = 2 * radius * math.sin(math.pi / n) if n > 1 else math.inf
-        if chord < cfg.min_start_separation:
+        spacing = max(cfg.min_start_separation, cfg.collision_distance)
+        if chord < spacing:
+            needed = spacing / (2 * math.sin(math.pi / n)) / cfg.layout_scale
             fail(
                 "scenario_radius",
-                radius,
-                f"at least {cfg.min_start_separation / (2 * math.sin(math.pi / n)):.1f} m to place {n} agents "
-                f"min_start_separation = {cfg.min_start_separation} m apart on the circle (neighbour spacing "
-                f"now {chord:.2f} m): raise scenario_radius or lower min_start_separation",
+                cfg.scenario_radius,
+                f"at least {needed:.1f} m to place {n} agents {spacing} m apart on the circle (min_start_separation "
+                f"and collision distance; the circle is {radius:.1f} m with layout_scale {cfg.layout_scale:.3f}, "
+                f"neighbour spacing now {chord:.2f} m): raise scenario_radius or lower min_start_separation",
             )
         angles = rng.uniform(0, 2 * np.pi) + 2 * np.pi * np.arange(n) / n
         angles = angles[rng.permutation(n)]
@@ -35,7 +41,7 @@ class CircleCrossing:
         return facing(starts_xy, goals, cfg.start_speed), goals
 
     def view_extent(self, cfg: DarrmsConfig) -> float:
-        return cfg.scenario_radius
+        return cfg.scaled_scenario_radius
 
 
 def _jittered_goals(anchors: np.ndarray, cfg: DarrmsConfig, rng: np.random.Generator) -> np.ndarray:

@@ -1,4 +1,13 @@
-"""``symmetric``: the paper's Fig. 3, agents on a regular polygon crossing to the opposite corner."""
+"""``symmetric``: the paper's Fig. 3, agents on a regular polygon crossing to the opposite corner.
+
+With 4 agents the polygon is the paper's square (corners at half side
+``scenario_radius``). Other counts stay on that square's circumscribed circle,
+grown with the team (``density_reference_agents``): every agent starts as far
+from the centre as every other and heads through it to its antipode, so all
+of them meet there at once, the property that makes the paper's layout a
+stress test. (Spacing agents along the square's sides instead would put side
+midpoints nearer the centre, and the meeting would break up.)
+"""
 
 from __future__ import annotations
 
@@ -23,7 +32,7 @@ class Symmetric:
         # Place the first non-cooperative agent (index n_coop) at 135 degrees: top-left.
         first = cfg.n_coop if cfg.n_noncoop > 0 else 0
         angles = 0.75 * np.pi + 2 * np.pi * (np.arange(n) - first) / n
-        corner = cfg.scenario_radius * math.sqrt(2)  # square of half side scenario_radius
+        corner = cfg.scaled_scenario_radius * math.sqrt(2)  # square of half side scenario_radius
         starts_xy = corner * np.column_stack([np.cos(angles), np.sin(angles)])
         spacing = max(cfg.min_start_separation, cfg.collision_distance)
         if min_pairwise(starts_xy) < spacing:
@@ -37,4 +46,4 @@ class Symmetric:
         return facing(starts_xy, goals, cfg.start_speed), goals
 
     def view_extent(self, cfg: DarrmsConfig) -> float:
-        return cfg.scenario_radius
+        return cfg.scaled_scenario_radius
