@@ -78,11 +78,20 @@ class Episode:
     config: DarrmsConfig
     steps: int
     collisions: int
+    noncoop_collisions: int
     stats: EpisodeStats
     accounting: ComputeAccounting
-    cpu_s: float
+    decision_cpu_s: list[float]  # CPU of each act() call: one team decision per step
     coop_agent_steps: int
     wall_time_s: float
+
+    @property
+    def cpu_s(self) -> float:
+        return float(sum(self.decision_cpu_s))
+
+    def decision_cpu_ms(self, q: float) -> float | None:
+        """The ``q``-th percentile (100: the worst) of one team decision's CPU time, in ms."""
+        return float(np.percentile(self.decision_cpu_s, q)) * 1000.0 if self.decision_cpu_s else None
 
     @property
     def agent_seconds(self) -> float:
@@ -136,13 +145,13 @@ def run_episode(
     trace = Trace(env) if task.record_trace else None
     if on_step is not None:
         on_step(env)
-    cpu_s = 0.0
+    decision_cpu_s: list[float] = []
     coop_agent_steps = 0
     while env.agents:
         living = list(env.agents)
         t0 = time.process_time()
         actions = policy.act({a: obs[a] for a in living}, {a: infos[a] for a in living})
-        cpu_s += time.process_time() - t0
+        decision_cpu_s.append(time.process_time() - t0)
         coop_agent_steps += stats.count_coop(living)
         obs, _rewards, _terms, _truncs, infos = env.step(actions)
         stats.observe(infos, after_step=True)
@@ -153,7 +162,18 @@ def run_episode(
     wall_s = time.perf_counter() - wall0
     acc = policy.accounting
     record = build_record(
-        Episode(task, env.config, env.step_count, int(env.collisions), stats, acc, cpu_s, coop_agent_steps, wall_s)
+        Episode(
+            task,
+            env.config,
+            env.step_count,
+            int(env.collisions),
+            int(env.noncoop_collisions),
+            stats,
+            acc,
+            decision_cpu_s,
+            coop_agent_steps,
+            wall_s,
+        )
     )
     if trace is not None:
         record["trace"] = trace.as_dict(stats, env.config, env.step_count)

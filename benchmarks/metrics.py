@@ -18,9 +18,11 @@ Adding a metric is adding a row, e.g. the planner's iterations per solve::
     ),
 
 A source reads an :class:`benchmarks.episode.Episode`: the task, the world's
-config, ``steps``, ``collisions``, the per-step ``stats`` of the cooperative
-agents, the policy's ``accounting`` (``policies.base.ComputeAccounting``), and
-the CPU and wall time spent.
+config, ``steps``, ``collisions`` (pairs with a cooperative agent) and
+``noncoop_collisions`` (pairs of two non-cooperative agents), the per-step
+``stats`` of the cooperative agents, the policy's ``accounting``
+(``policies.base.ComputeAccounting``), and the CPU and wall time spent (in
+all, and per ``act()`` call: ``decision_cpu_ms(q)``).
 """
 
 from __future__ import annotations
@@ -66,6 +68,11 @@ def median(values: Sequence[Any]) -> float | None:
 def minimum(values: Sequence[Any]) -> float | None:
     xs = _present(values)
     return min(xs) if xs else None
+
+
+def maximum(values: Sequence[Any]) -> float | None:
+    xs = _present(values)
+    return max(xs) if xs else None
 
 
 def total(values: Sequence[Any]) -> int:
@@ -192,8 +199,16 @@ METRICS: tuple[Metric, ...] = (
     ),
     Metric(None, summary="collision_episodes", reads="collisions", reducer=count_positive),
     Metric(
+        "noncoop_collisions",
+        lambda ep: ep.noncoop_collisions,
+        reducer=total,
+        label="Collisions between two non-cooperative agents (not the team's)",
+    ),
+    Metric(
         "success",
-        lambda ep: ep.all_arrived and ep.collisions == 0,
+        # DESIGN §6: every cooperative agent home and none of them in a collision; a contact between
+        # two non-cooperative agents never lowers it.
+        lambda ep: ep.all_arrived and not any(ep.stats.collided.values()),
         summary="success_rate",
         reducer=fraction,
         label="Success rate",
@@ -255,6 +270,22 @@ METRICS: tuple[Metric, ...] = (
         label="Planner CPU (ms per agent-second, median)",
         fmt=".3f",
         paired="planner CPU (ms/s, means: noisy)",
+        timing=True,
+    ),
+    Metric(
+        "decision_cpu_p99_ms",
+        lambda ep: ep.decision_cpu_ms(99),
+        reducer=median,
+        label="Team-decision CPU p99 (ms per act() call, median over episodes)",
+        fmt=".2f",
+        timing=True,
+    ),
+    Metric(
+        "decision_cpu_max_ms",
+        lambda ep: ep.decision_cpu_ms(100),
+        reducer=maximum,
+        label="Team-decision CPU, worst call (ms)",
+        fmt=".2f",
         timing=True,
     ),
     Metric("wall_time_s", lambda ep: ep.wall_time_s, timing=True),
@@ -323,6 +354,7 @@ __all__ = [
     "count_positive",
     "fraction",
     "mean",
+    "maximum",
     "mean_of_items",
     "median",
     "minimum",

@@ -4,9 +4,11 @@ Every summarised quantity is a row of :data:`benchmarks.metrics.METRICS` (its
 ``reducer``, ``label``, ``fmt`` and ``paired``); this module only applies
 them. Per policy (``summary["policies"][name]``), with today's table:
 
-- ``episodes``; ``collisions`` (sum of colliding pairs, the non-cooperative
-  agent included) and ``collision_episodes``; ``success_rate`` (all
-  cooperative agents arrived, no collision);
+- ``episodes``; ``collisions`` (sum of the team's colliding pairs: those with
+  a cooperative agent, DESIGN §6) and ``collision_episodes``;
+  ``noncoop_collisions`` (pairs of two non-cooperative agents, reported
+  apart); ``success_rate`` (every cooperative agent home and none of them in
+  a collision; never lowered by a non-cooperative pair);
 - ``time_to_goal_s``: mean over every cooperative agent that arrived;
 - ``makespan_s``: mean over episodes where every cooperative agent arrived;
 - ``attention_radius_m``, ``interaction_fraction``, ``data_kBps``: means of
@@ -14,6 +16,9 @@ them. Per policy (``summary["policies"][name]``), with today's table:
 - ``solves``: mean per episode; ``fallbacks``, ``safety_overrides``: totals
   (like collisions, they are events that should not happen);
 - ``planner_cpu_ms_per_s``: the **median** of the per-episode values (noisy);
+  ``decision_cpu_p99_ms``: the median over episodes of each episode's 99th
+  percentile of one ``act()`` call's CPU; ``decision_cpu_max_ms``: the worst
+  call of any episode;
 - ``min_separation_m``: the smallest separation seen in any episode.
 
 Paired (``summary["paired"][name]``, every policy against the first, the

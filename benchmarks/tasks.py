@@ -31,7 +31,8 @@ from darrms_env.checks import fail, integer
 from policies.base import TeamPolicy
 from policies.registry import POLICIES, darrms_params, make_policy
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""2: ``noncoop_collisions`` and the team-decision CPU fields; ``collisions`` counts the team's only."""
 
 PolicyOverrides = Mapping[str, Mapping[str, Any]]
 """Policy parameter overrides by section, e.g. ``{"planner": {"kappa": 2.0}}`` (see ``policies.registry``)."""

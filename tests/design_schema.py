@@ -4,6 +4,7 @@ SUMMARY_KEYS = {"n_scenarios", "config", "policies", "paired"}
 POLICY_KEYS = {
     "episodes",
     "collisions",
+    "noncoop_collisions",
     "success_rate",
     "time_to_goal_s",
     "makespan_s",
@@ -38,6 +39,7 @@ RECORD_FIELDS = (
     "makespan_s",
     "arrived",
     "collisions",
+    "noncoop_collisions",
     "success",
     "attention_radius_mean_m",
     "radius_p5_m",
@@ -54,9 +56,11 @@ RECORD_FIELDS = (
     "fallbacks",
     "safety_overrides",
     "planner_cpu_ms_per_s",
+    "decision_cpu_p99_ms",
+    "decision_cpu_max_ms",
     "wall_time_s",
     "min_separation_m",
     "radius_trace_dt_s",
     "radius_trace",
 )
-"""A record's fields, in order (records.jsonl's schema version 1)."""
+"""A record's fields, in order (records.jsonl's schema version 2)."""

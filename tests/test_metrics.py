@@ -14,7 +14,7 @@ from benchmarks.summary import PAIRED_METRICS, POLICY_KEYS, table_rows
 
 def test_the_table_gives_the_record_schema_and_the_summary_keys():
     assert RECORD_FIELDS == design_schema.RECORD_FIELDS
-    assert TIMING_FIELDS == ("planner_cpu_ms_per_s", "wall_time_s")
+    assert TIMING_FIELDS == ("planner_cpu_ms_per_s", "decision_cpu_p99_ms", "decision_cpu_max_ms", "wall_time_s")
     assert set(POLICY_KEYS) >= design_schema.POLICY_KEYS
     assert set(PAIRED_METRICS) == design_schema.PAIRED_METRICS
     assert PAIRED_METRICS["time_to_goal_s"] == "mean_time_to_goal_s"  # paired per episode, over arrived agents

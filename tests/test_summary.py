@@ -23,7 +23,9 @@ from benchmarks.summary import (
 )
 
 
-def _record(policy, i, ttg, data, cpu, collisions=0, radius=50.0, solves=10, fallbacks=0, overrides=0):
+def _record(
+    policy, i, ttg, data, cpu, collisions=0, radius=50.0, solves=10, fallbacks=0, overrides=0, noncoop_collisions=0
+):
     arrived = [t for t in ttg if t is not None]
     return {
         "policy": policy,
@@ -33,6 +35,7 @@ def _record(policy, i, ttg, data, cpu, collisions=0, radius=50.0, solves=10, fal
         "mean_time_to_goal_s": float(np.mean(arrived)) if arrived else None,
         "makespan_s": max(arrived) if len(arrived) == len(ttg) else None,
         "collisions": collisions,
+        "noncoop_collisions": noncoop_collisions,
         "success": len(arrived) == len(ttg) and collisions == 0,
         "attention_radius_mean_m": radius,
         "interaction_fraction": 0.25,
@@ -41,6 +44,8 @@ def _record(policy, i, ttg, data, cpu, collisions=0, radius=50.0, solves=10, fal
         "fallbacks": fallbacks,
         "safety_overrides": overrides,
         "planner_cpu_ms_per_s": cpu,
+        "decision_cpu_p99_ms": 10 * cpu,
+        "decision_cpu_max_ms": 20 * cpu + i,
         "min_separation_m": 6.0 + i,
         "radius_trace": [radius] * (5 + i),
     }
@@ -52,7 +57,11 @@ def synthetic():
     base, other = [], []
     for i in range(8):
         t = 30 + rng.normal(size=3)
-        base.append(_record("fixed", i, t.tolist(), 470 + rng.normal(), 5 + rng.random(), radius=100.0))
+        base.append(
+            _record(
+                "fixed", i, t.tolist(), 470 + rng.normal(), 5 + rng.random(), radius=100.0, noncoop_collisions=i % 2
+            )
+        )
         t2 = (t + 2 + rng.normal(size=3)).tolist()
         if i == 5:
             t2 = [None, None, None]  # nobody arrived: left out of the time pairing
@@ -96,6 +105,11 @@ def test_policy_aggregates(synthetic):
     assert d["solves"] == pytest.approx(10.0)
     assert s["policies"]["fixed"]["attention_radius_m"] == pytest.approx(100.0)
     assert d["makespan_s"] == pytest.approx(np.mean([r["makespan_s"] for r in other if r["makespan_s"] is not None]))
+    fixed = s["policies"]["fixed"]
+    # Non-cooperative pairs are totalled apart and leave the team's collisions and success alone.
+    assert fixed["noncoop_collisions"] == 4 and fixed["collisions"] == 0 and fixed["success_rate"] == 1.0
+    assert d["decision_cpu_p99_ms"] == pytest.approx(np.median([r["decision_cpu_p99_ms"] for r in other]))
+    assert d["decision_cpu_max_ms"] == pytest.approx(max(r["decision_cpu_max_ms"] for r in other))
 
 
 def test_degenerate_pairs_give_null_or_point_intervals():
