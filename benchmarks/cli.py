@@ -42,6 +42,7 @@ _positive_float = _number(float, 0.0, strict=True, allowed="a positive finite nu
 _positive_int = _number(int, 1, strict=False, allowed="a positive integer")
 _seed = _number(int, 0, strict=False, allowed="an integer >= 0")
 _non_negative_int = _number(int, 0, strict=False, allowed="a non-negative integer")
+DEFAULT_SCENARIOS = 20
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -114,8 +115,13 @@ def _add_run_parser(sub: argparse._SubParsersAction) -> None:
         description="Run every policy on the same seeded scenarios, append one JSON record per episode to "
         "OUT/records.jsonl, then write OUT/summary.{md,csv,json} and plots. The first policy is the baseline.",
     )
+    run.add_argument("--scenarios", type=_positive_int, help="scenarios per policy (default 20; the paper ran 500)")
     run.add_argument(
-        "--scenarios", type=_positive_int, default=20, help="scenarios per policy (default 20; the paper ran 500)"
+        "--layouts",
+        metavar="FILE",
+        help="play your own starts and goals, one scenario per entry (instead of --scenarios): JSON, a list of "
+        '{"starts": [[x, y] or [x, y, v, theta], ...], "goals": [[x, y], ...]}, or NPZ with arrays starts '
+        "(S, n, 2|4) and goals (S, n, 2); n = n_coop + n_noncoop, cooperative agents first",
     )
     run.add_argument(
         "--policies",
@@ -194,9 +200,15 @@ def _run(args: argparse.Namespace) -> int:
         return _fail("run", "--address is for --backend ray")
     if args.resume and not args.out:
         return _fail("run", "--resume needs --out DIR, the directory of the run to finish")
+    if args.layouts and args.scenarios is not None:
+        return _fail("run", "--layouts plays one scenario per entry of its file; drop --scenarios")
     env_overrides, policy_overrides = _overrides(args)
     try:
-        tasks = make_tasks(args.policies, args.scenarios, args.seed, env_overrides, policy_overrides=policy_overrides)
+        layouts = _load_layouts(args.layouts, env_overrides)
+        n_scenarios = len(layouts) if layouts is not None else args.scenarios or DEFAULT_SCENARIOS
+        tasks = make_tasks(
+            args.policies, n_scenarios, args.seed, env_overrides, policy_overrides=policy_overrides, layouts=layouts
+        )
     except ValueError as e:
         return _fail("run", str(e))
     out = Path(args.out or f"runs/{datetime.now(timezone.utc).strftime('%Y%m%d-%H%M%S')}")
@@ -206,7 +218,9 @@ def _run(args: argparse.Namespace) -> int:
     run_info = {
         "argv": list(sys.argv[1:]) if args.argv is None else list(args.argv),
         "policies": args.policies,
-        "scenarios": args.scenarios,
+        "scenarios": n_scenarios,
+        "layouts": args.layouts,
+        "layouts_sha256": tasks[0].layouts_sha256,
         "seed": args.seed,
         "env_overrides": env_overrides,
         "policy_overrides": policy_overrides,
@@ -215,6 +229,13 @@ def _run(args: argparse.Namespace) -> int:
     }
     code, records = _execute(args, tasks, out, run_info)
     return code if code is not None else _report(records, args.policies, tasks[0], out, plots=not args.no_plots)
+
+
+def _load_layouts(path: str | None, env_overrides: dict[str, Any]) -> list | None:
+    from benchmarks.layouts import load_layouts
+    from darrms_env import make_config
+
+    return load_layouts(path, make_config(**env_overrides)) if path else None
 
 
 def _execute(args: argparse.Namespace, tasks: list, out: Path, run_info: dict) -> tuple[int | None, list[dict]]:

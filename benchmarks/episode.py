@@ -139,7 +139,7 @@ def run_episode(
     env = darrms_env.parallel_env(**task.env_overrides, render_mode=render_mode)
     policy = load_policy(task.policy, task.policy_overrides)
     policy.reset(env.config, task.seed)
-    obs, infos = env.reset(seed=task.seed)
+    obs, infos = env.reset(seed=task.seed, options=task.reset_options)
     stats = EpisodeStats([a for a in env.possible_agents if not infos[a]["is_noncoop"]], env.config.dt)
     stats.observe(infos, after_step=False)
     trace = Trace(env) if task.record_trace else None

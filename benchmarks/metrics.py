@@ -152,7 +152,7 @@ METRICS: tuple[Metric, ...] = (
     Metric("seed", lambda ep: ep.task.seed),
     Metric("scenario_index", lambda ep: ep.task.scenario_index),
     Metric("policy", lambda ep: ep.task.policy),
-    Metric("scenario", lambda ep: ep.config.scenario),
+    Metric("scenario", lambda ep: "layouts" if ep.task.layout is not None else ep.config.scenario),
     Metric("noncoop_behavior", lambda ep: ep.config.noncoop_behavior),
     Metric("n_coop", lambda ep: ep.config.n_coop),
     Metric("n_noncoop", lambda ep: ep.config.n_noncoop),

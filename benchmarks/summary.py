@@ -173,7 +173,7 @@ def format_markdown(summary: Mapping[str, Any]) -> str:
     lines = [
         "# darrms-bench summary",
         "",
-        f"{summary['n_scenarios']} scenarios, `{cfg.get('scenario', '?')}`, "
+        f"{summary['n_scenarios']} scenarios, `{_played(cfg)}`, "
         f"{cfg.get('n_coop', '?')} cooperative + {cfg.get('n_noncoop', '?')} non-cooperative "
         f"(`{cfg.get('noncoop_behavior', '?')}`); baseline: `{names[0] if names else '-'}`.",
         "",
@@ -185,6 +185,12 @@ def format_markdown(summary: Mapping[str, Any]) -> str:
         header = ["Comparison", "Metric", "Pairs", "Baseline mean", "Policy mean", "Ratio", "Mean diff", "95% CI"]
         lines += _md_table(header, _paired_rows(summary["paired"]), "---")
     return "\n".join(lines) + "\n"
+
+
+def _played(cfg: Mapping[str, Any]) -> str:
+    """The scenario family, or the user's layouts (by hash) when they replaced it."""
+    sha = cfg.get("layouts_sha256")
+    return f"layouts {sha[:12]}" if sha else str(cfg.get("scenario", "?"))
 
 
 def _paired_rows(paired: Mapping[str, Any]) -> list[list[str]]:

@@ -26,6 +26,7 @@ import numpy as np
 import darrms_env
 import policies
 from benchmarks import records as rec_io
+from benchmarks.layouts import check_layouts, layouts_sha256
 from darrms_env import DarrmsConfig, make_config
 from darrms_env.checks import fail, integer
 from policies.base import TeamPolicy
@@ -93,6 +94,10 @@ class EpisodeTask:
     env_overrides: dict[str, Any] = field(default_factory=dict, hash=False)
     policy_overrides: dict[str, dict[str, Any]] = field(default_factory=dict, hash=False)
     record_trace: bool = False
+    layout: Mapping[str, np.ndarray] | None = field(default=None, hash=False, compare=False, repr=False)
+    """A user layout (``--layouts``): the env is reset with ``options=layout`` instead of the scenario's."""
+    layouts_sha256: str | None = None
+    """The hash of the whole layouts file the layout came from: part of the run's identity."""
 
     @property
     def config(self) -> DarrmsConfig:
@@ -105,7 +110,13 @@ class EpisodeTask:
         settings = self.config.to_dict()
         if self.policy_overrides:
             settings["policy_overrides"] = self.policy_overrides
+        if self.layouts_sha256 is not None:
+            settings["layouts_sha256"] = self.layouts_sha256
         return settings
+
+    @property
+    def reset_options(self) -> dict[str, Any] | None:
+        return dict(self.layout) if self.layout is not None else None
 
     @property
     def config_hash(self) -> str:
@@ -126,18 +137,29 @@ def make_tasks(
     env_overrides: Mapping[str, Any] | None = None,
     record_trace: bool = False,
     policy_overrides: PolicyOverrides | None = None,
+    layouts: Sequence[Mapping[str, Any]] | None = None,
 ) -> list[EpisodeTask]:
     """Every policy on every scenario, interleaved by scenario so a partial run is already paired.
 
-    Everything is checked here (policies, world and policy parameters), so a
-    bad option fails before any episode runs.
+    ``layouts`` (see :mod:`benchmarks.layouts`) replace the scenario
+    generator: scenario ``i`` plays entry ``i``, so ``n_scenarios`` must be
+    their number. Everything is checked here (policies, world and policy
+    parameters, layouts), so a bad option fails before any episode runs.
     """
     overrides = dict(env_overrides or {})
     sections = {s: dict(v) for s, v in (policy_overrides or {}).items() if v}
-    _check_run(make_config(**overrides), policy_names, n_scenarios)
+    cfg = make_config(**overrides)
+    _check_run(cfg, policy_names, n_scenarios)
     darrms_params(sections)  # unknown sections, names or values raise here
+    entries: list[Any] = [None] * n_scenarios
+    digest = None
+    if layouts is not None:
+        entries = check_layouts(layouts, cfg)
+        if len(entries) != n_scenarios:
+            fail("n_scenarios", n_scenarios, f"the number of layouts given ({len(entries)}), one scenario per entry")
+        digest = layouts_sha256(entries)
     return [
-        EpisodeTask(i, derive_seed(base_seed, i), p, overrides, sections, record_trace)
+        EpisodeTask(i, derive_seed(base_seed, i), p, overrides, sections, record_trace, entries[i], digest)
         for i in range(n_scenarios)
         for p in policy_names
     ]

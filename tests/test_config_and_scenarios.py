@@ -88,11 +88,15 @@ def test_symmetric_is_the_papers_square_with_noncoop_top_left():
     np.testing.assert_allclose(goals, -starts[:, :2], atol=1e-9)
 
 
+FIXED = {"density_reference_agents": None}
+"""Layout sizes as given, not grown with the team: how a crowded layout is built on purpose."""
+
+
 @pytest.mark.parametrize(
     ("kwargs", "fragment"),
     [
-        ({"scenario": "circle_crossing", "n_coop": 60, "n_noncoop": 0}, "'scenario_radius' = 150.0.*at least"),
-        ({"scenario": "random", "n_coop": 250, "n_noncoop": 0, "arena_half_size": 50.0}, "= 250 .*at most"),
+        ({"scenario": "circle_crossing", "n_coop": 60, "n_noncoop": 0, **FIXED}, "'scenario_radius' = 150.0.*at least"),
+        ({"scenario": "random", "n_coop": 250, "n_noncoop": 0, "arena_half_size": 50.0, **FIXED}, "= 250 .*at most"),
         ({"scenario": "random", "min_start_goal_distance": 1000.0}, "'min_start_goal_distance'.*diagonal"),
         ({"scenario": "symmetric", "n_coop": 40, "scenario_radius": 10.0}, "'scenario_radius' = 10.0.*raise"),
     ],
@@ -107,7 +111,7 @@ def test_impossible_layouts_fail_fast_with_a_clear_message(kwargs, fragment):
 
 def test_crowded_random_layout_gives_up_after_bounded_draws():
     # Below the packing bound but too crowded for rejection sampling.
-    env = darrms_env.parallel_env(scenario="random", n_coop=120, n_noncoop=0, arena_half_size=110.0)
+    env = darrms_env.parallel_env(scenario="random", n_coop=120, n_noncoop=0, arena_half_size=110.0, **FIXED)
     with pytest.raises(ValueError, match="too crowded|at most"):
         env.reset(seed=0)
 
@@ -190,16 +194,20 @@ def user_extensions():
 
 def test_built_in_names_come_from_the_registries():
     assert darrms_env.scenario_names() == ("circle_crossing", "random", "symmetric") == darrms_env.SCENARIOS
-    assert darrms_env.noncoop_behavior_names() == ("straight", "erratic", "external") == darrms_env.NONCOOP_BEHAVIORS
-    assert darrms_env.noncoop_behavior_names(scripted_only=True) == ("straight", "erratic")
+    assert (
+        darrms_env.noncoop_behavior_names()
+        == ("straight", "erratic", "pursuit", "external")
+        == darrms_env.NONCOOP_BEHAVIORS
+    )
+    assert darrms_env.noncoop_behavior_names(scripted_only=True) == ("straight", "erratic", "pursuit")
     allowed = {r["name"]: r["allowed"] for r in parameter_table()}
     assert allowed["scenario"] == "circle_crossing, random, symmetric"
-    assert allowed["noncoop_behavior"] == "straight, erratic, external"
+    assert allowed["noncoop_behavior"] == "straight, erratic, pursuit, external"
 
 
 def test_a_user_scenario_and_behaviour_become_valid_choices_and_run(user_extensions):
     assert "line" in darrms_env.scenario_names() and "line" in darrms_env.SCENARIOS
-    assert darrms_env.noncoop_behavior_names(scripted_only=True) == ("straight", "erratic", "parked")
+    assert darrms_env.noncoop_behavior_names(scripted_only=True) == ("straight", "erratic", "pursuit", "parked")
     assert "line" in {r["name"]: r["allowed"] for r in parameter_table()}["scenario"]
     env = darrms_env.parallel_env(scenario="line", noncoop_behavior="parked", start_speed=0.0, render_mode="rgb_array")
     _, infos = env.reset(seed=1)

@@ -39,23 +39,29 @@ def reset_layout(
     return scenario.layout(cfg, rng)
 
 
-def from_options(cfg: DarrmsConfig, options: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+def from_options(cfg: DarrmsConfig, options: dict[str, Any], where: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     """User-given layout from ``reset(options={"starts": ..., "goals": ...})``.
 
     ``starts`` is ``(n, 2)`` positions (agents then face their goals) or
     ``(n, 4)`` full states; ``goals`` is ``(n, 2)``; ``n`` counts every agent.
+    Messages name ``options['starts']``, or ``<where> 'starts'`` when the
+    layout comes from elsewhere (an entry of a layouts file).
     """
     if "starts" not in options or "goals" not in options:
         fail("reset options", sorted(options), "both 'starts' and 'goals', or neither")
+
+    def name(key: str) -> str:
+        return f"options[{key!r}]" if where is None else f"{where} {key!r}"
+
     n = cfg.n_agents
-    starts = finite_array("options['starts']", options["starts"]).copy()  # copied: the heading is wrapped in place
+    starts = finite_array(name("starts"), options["starts"]).copy()  # copied: the heading is wrapped in place
     if starts.ndim != 2 or starts.shape[0] != n or starts.shape[1] not in (2, 4):
-        fail("options['starts'] shape", starts.shape, f"({n}, 2) or ({n}, 4)")
-    goals = finite_array("options['goals']", options["goals"], (n, 2))
+        fail(f"{name('starts')} shape", starts.shape, f"({n}, 2) or ({n}, 4)")
+    goals = finite_array(name("goals"), options["goals"], (n, 2))
     gap = min_pairwise(starts[:, XY])
     if gap < cfg.collision_distance:
         fail(
-            "options['starts']",
+            name("starts"),
             starts[:, XY].tolist(),
             f"agents at least collision_distance = {cfg.collision_distance} m apart (twice body_radius); "
             f"two are {gap:.2f} m apart and would collide at once",
@@ -63,6 +69,6 @@ def from_options(cfg: DarrmsConfig, options: dict[str, Any]) -> tuple[np.ndarray
     if starts.shape[1] == 2:
         return facing(starts, goals, cfg.start_speed), goals
     if ((starts[:, V] < 0) | (starts[:, V] > cfg.v_max)).any():
-        fail("options['starts'] speeds", starts[:, V].tolist(), f"speeds in [0, v_max = {cfg.v_max}] m/s")
+        fail(f"{name('starts')} speeds", starts[:, V].tolist(), f"speeds in [0, v_max = {cfg.v_max}] m/s")
     starts[:, THETA] = wrap_angle(starts[:, THETA])
     return starts, goals
