@@ -57,6 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     docs = sub.add_parser("docs", help="print the generated README tables, or rewrite them in a file")
     docs.add_argument("--write", metavar="FILE", help="rewrite the generated blocks of FILE (e.g. README.md)")
     _add_run_parser(sub)
+    _add_scale_parser(sub)
     _add_render_parser(sub)
     return parser
 
@@ -74,7 +75,23 @@ def _policy_names(text: str) -> list[str]:
     return [p.strip() for p in text.split(",") if p.strip()]
 
 
-def _add_world_options(p: argparse.ArgumentParser, default_family: str | None) -> None:
+def _int_list(name: str, low: int) -> Callable[[str], tuple[int, ...]]:
+    """An argparse type: comma-separated integers >= ``low``."""
+
+    def parse(text: str) -> tuple[int, ...]:
+        try:
+            values = tuple(int(t) for t in text.split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r}: expected comma-separated integers") from None
+        if any(v < low for v in values):
+            raise argparse.ArgumentTypeError(f"{name} {text!r}: each value must be >= {low}")
+        return values
+
+    parse.__name__ = "list"
+    return parse
+
+
+def _add_world_options(p: argparse.ArgumentParser, default_family: str | None, counts: bool = True) -> None:
     from darrms_env import DarrmsConfig, noncoop_behavior_names, scenario_names
 
     world = DarrmsConfig()
@@ -92,8 +109,11 @@ def _add_world_options(p: argparse.ArgumentParser, default_family: str | None) -
         help=f"scripted non-cooperative behaviour (default {world.noncoop_behavior}); {learned} needs a learner, "
         "not a team policy",
     )
-    p.add_argument("--n-coop", type=_positive_int, help=f"cooperative agents (default {world.n_coop})")
-    p.add_argument("--n-noncoop", type=_non_negative_int, help=f"non-cooperative agents (default {world.n_noncoop})")
+    if counts:
+        p.add_argument("--n-coop", type=_positive_int, help=f"cooperative agents (default {world.n_coop})")
+        p.add_argument(
+            "--n-noncoop", type=_non_negative_int, help=f"non-cooperative agents (default {world.n_noncoop})"
+        )
     p.add_argument(
         "--set",
         dest="settings",
@@ -107,8 +127,6 @@ def _add_world_options(p: argparse.ArgumentParser, default_family: str | None) -
 
 
 def _add_run_parser(sub: argparse._SubParsersAction) -> None:
-    from benchmarks.executors import BACKENDS
-
     run = sub.add_parser(
         "run",
         help="the paired benchmark: every policy on the same seeded scenarios",
@@ -130,14 +148,49 @@ def _add_run_parser(sub: argparse._SubParsersAction) -> None:
         help="comma-separated policies, baseline first (default fixed,darrms)",
     )
     _add_world_options(run, None)
-    run.add_argument("--seed", type=_seed, default=0, help="base seed; scenario i gets derive_seed(seed, i)")
-    run.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, help="parallel episodes")
-    run.add_argument("--backend", choices=BACKENDS, default="local", help="process pool or Ray")
-    run.add_argument("--address", help="Ray cluster address, passed to ray.init (only with --backend ray)")
-    run.add_argument("--out", help="output directory (default runs/<UTC timestamp>)")
-    run.add_argument("--resume", action="store_true", help="finish the run in --out, skipping recorded episodes")
-    run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_execution_options(run)
+
+
+def _add_execution_options(p: argparse.ArgumentParser) -> None:
+    from benchmarks.executors import BACKENDS
+
+    p.add_argument("--seed", type=_seed, default=0, help="base seed; scenario i gets derive_seed(seed, i)")
+    p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, help="parallel episodes")
+    p.add_argument("--backend", choices=BACKENDS, default="local", help="process pool or Ray")
+    p.add_argument("--address", help="Ray cluster address, passed to ray.init (only with --backend ray)")
+    p.add_argument("--out", help="output directory (default runs/<UTC timestamp>)")
+    p.add_argument("--resume", action="store_true", help="finish the run in --out, skipping recorded episodes")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _add_scale_parser(sub: argparse._SubParsersAction) -> None:
+    scale = sub.add_parser(
+        "scale",
+        help="the paired benchmark swept over the team size: one table and one plot against N",
+        description="Run the paired benchmark at each team size N (one run directory OUT/n<N> each, resumable), "
+        "the layouts grown with N so the density of starts stays the paper's; then write OUT/scale.{md,csv,json} "
+        "and OUT/scale.png. The issue-8 bar: --agents 4,8,16,32 --noncoop 1,2,2,2 --scenarios 50,50,50,20.",
+    )
+    scale.add_argument(
+        "--agents", type=_parse_counts, default=(4, 8, 16, 32), help="cooperative team sizes N (default 4,8,16,32)"
+    )
+    scale.add_argument(
+        "--noncoop",
+        type=_int_list("--noncoop", 0),
+        help="non-cooperative agents: one count, or one per N (default 1 below N = 8, else 2)",
+    )
+    scale.add_argument(
+        "--scenarios",
+        type=_int_list("--scenarios", 1),
+        default=(10,),
+        help="scenarios per policy: one count, or one per N (default 10)",
+    )
+    scale.add_argument(
+        "--policies", type=_policy_names, default="fixed,darrms", help="baseline first (default fixed,darrms)"
+    )
+    _add_world_options(scale, None, counts=False)
+    _add_execution_options(scale)
 
 
 def _add_render_parser(sub: argparse._SubParsersAction) -> None:
@@ -173,8 +226,8 @@ def _overrides(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, dict
     named = {
         "scenario": args.scenario_family,
         "noncoop_behavior": args.noncoop_behavior,
-        "n_coop": args.n_coop,
-        "n_noncoop": args.n_noncoop,
+        "n_coop": getattr(args, "n_coop", None),
+        "n_noncoop": getattr(args, "n_noncoop", None),
     }
     world.update({k: v for k, v in named.items() if v is not None})
     return world, policy
@@ -191,15 +244,30 @@ def _writable_dir_problem(path: Path) -> str | None:
     return None
 
 
-def _run(args: argparse.Namespace) -> int:
+def _execution_problem(args: argparse.Namespace) -> str | None:
+    if args.address and args.backend != "ray":
+        return "--address is for --backend ray"
+    if args.resume and not args.out:
+        return "--resume needs --out DIR, the directory of the run to finish"
+    return None
+
+
+def _out_dir(args: argparse.Namespace) -> Path:
     from datetime import datetime, timezone
 
+    return Path(args.out or f"runs/{datetime.now(timezone.utc).strftime('%Y%m%d-%H%M%S')}")
+
+
+def _argv(args: argparse.Namespace) -> list[str]:
+    return list(sys.argv[1:]) if args.argv is None else list(args.argv)
+
+
+def _run(args: argparse.Namespace) -> int:
     from benchmarks.tasks import make_tasks
 
-    if args.address and args.backend != "ray":
-        return _fail("run", "--address is for --backend ray")
-    if args.resume and not args.out:
-        return _fail("run", "--resume needs --out DIR, the directory of the run to finish")
+    problem = _execution_problem(args)
+    if problem:
+        return _fail("run", problem)
     if args.layouts and args.scenarios is not None:
         return _fail("run", "--layouts plays one scenario per entry of its file; drop --scenarios")
     env_overrides, policy_overrides = _overrides(args)
@@ -211,12 +279,12 @@ def _run(args: argparse.Namespace) -> int:
         )
     except ValueError as e:
         return _fail("run", str(e))
-    out = Path(args.out or f"runs/{datetime.now(timezone.utc).strftime('%Y%m%d-%H%M%S')}")
+    out = _out_dir(args)
     problem = _writable_dir_problem(out)
     if problem:
         return _fail("run", problem)
     run_info = {
-        "argv": list(sys.argv[1:]) if args.argv is None else list(args.argv),
+        "argv": _argv(args),
         "policies": args.policies,
         "scenarios": n_scenarios,
         "layouts": args.layouts,
@@ -240,11 +308,10 @@ def _load_layouts(path: str | None, env_overrides: dict[str, Any]) -> list | Non
 
 def _execute(args: argparse.Namespace, tasks: list, out: Path, run_info: dict) -> tuple[int | None, list[dict]]:
     """The run's records, or the exit code it stopped with."""
-    from benchmarks.executors import BackendUnavailable, EpisodeError, run_benchmark
-    from benchmarks.records import RunDirError
+    from benchmarks.executors import run_benchmark
 
-    try:
-        records = run_benchmark(
+    def go() -> list[dict]:
+        return run_benchmark(
             tasks,
             out,
             workers=args.workers,
@@ -254,23 +321,78 @@ def _execute(args: argparse.Namespace, tasks: list, out: Path, run_info: dict) -
             progress=not args.no_progress,
             run_info=run_info,
         )
+
+    return _guarded("run", out, go)
+
+
+def _guarded(command: str, out: Path, go: Callable[[], Any]) -> tuple[int | None, Any]:
+    """``go()``'s result, or the exit code a run directory, backend, episode or Ctrl-C problem stops it with."""
+    from benchmarks.executors import BackendUnavailable, EpisodeError
+    from benchmarks.records import RunDirError
+
+    try:
+        return None, go()
     except (RunDirError, BackendUnavailable) as e:
-        return _fail("run", str(e)), []
+        return _fail(command, str(e)), None
     except EpisodeError as e:
-        print(f"darrms-bench run: {e}", file=sys.stderr)
+        print(f"darrms-bench {command}: {e}", file=sys.stderr)
         print(
-            f"darrms-bench run: finished episodes are kept in {out}; fix the policy, then rerun with "
+            f"darrms-bench {command}: finished episodes are kept in {out}; fix the policy, then rerun with "
             f"--resume --out {out}",
             file=sys.stderr,
         )
-        return 1, []
+        return 1, None
     except KeyboardInterrupt:
         print(
-            f"darrms-bench run: interrupted; finished episodes are kept in {out}; continue with --resume --out {out}",
+            f"darrms-bench {command}: interrupted; finished episodes are kept in {out}; continue with "
+            f"--resume --out {out}",
             file=sys.stderr,
         )
-        return 130, []
-    return None, records
+        return 130, None
+
+
+def _scale(args: argparse.Namespace) -> int:
+    from benchmarks.scale import format_markdown, point_tasks, run_scale, scale_points
+
+    problem = _execution_problem(args)
+    if problem:
+        return _fail("scale", problem)
+    env_overrides, policy_overrides = _overrides(args)
+    try:
+        points = scale_points(args.agents, args.noncoop, args.scenarios)
+        for point in points:  # every point checked before any episode runs
+            point_tasks(point, args.policies, args.seed, env_overrides, policy_overrides)
+    except ValueError as e:
+        return _fail("scale", str(e))
+    out = _out_dir(args)
+    problem = _writable_dir_problem(out)
+    if problem:
+        return _fail("scale", problem)
+    run_info = {"argv": _argv(args), "workers": args.workers, "backend": args.backend}
+
+    def go() -> dict:
+        return run_scale(
+            points,
+            args.policies,
+            out,
+            seed=args.seed,
+            env_overrides=env_overrides,
+            policy_overrides=policy_overrides,
+            workers=args.workers,
+            backend=args.backend,
+            address=args.address,
+            resume=args.resume,
+            progress=not args.no_progress,
+            plots=not args.no_plots,
+            run_info=run_info,
+        )
+
+    code, result = _guarded("scale", out, go)
+    if code is not None:
+        return code
+    print(format_markdown(result))
+    print(json.dumps({"files": result["files"], "points": result["points"]}))
+    return 0
 
 
 def _report(records: list[dict], names: list[str], task: Any, out: Path, plots: bool) -> int:
@@ -372,7 +494,7 @@ def _throughput(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     args.argv = None if argv is None else list(argv)
-    handlers = {"throughput": _throughput, "docs": _docs, "run": _run, "render": _render}
+    handlers = {"throughput": _throughput, "docs": _docs, "run": _run, "scale": _scale, "render": _render}
     return handlers[args.command](args)
 
 

@@ -149,3 +149,43 @@ def write_plots(
     return [
         plot_metric(records, m, out / m.plot.file, policies, collision_distance_m) for m in metrics.plotted() if m.plot
     ]
+
+
+def plot_scale(
+    rows: Sequence[Mapping[str, Any]],
+    policies: Sequence[str],
+    panels: Sequence[Any],
+    path: Path,
+    lines: Mapping[str, float] | None = None,
+) -> Path:
+    """``darrms-bench scale``'s figure: one panel per :class:`benchmarks.scale.Panel`, each against N."""
+    cols = 4
+    nrows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(nrows, cols, figsize=(4 * cols, 3.2 * nrows), dpi=100, squeeze=False)
+    ns = sorted({r["n_coop"] for r in rows})
+    for ax, panel in zip(axes.flat, panels, strict=False):
+        for k, name in enumerate(policies):
+            mine = sorted((r for r in rows if r["policy"] == name), key=lambda r: r["n_coop"])
+            for style, key in zip(("-", "--", ":"), panel.keys, strict=False):
+                pts = [(r["n_coop"], r[key]) for r in mine if r[key] is not None]
+                if pts:
+                    x, y = zip(*pts, strict=True)
+                    ax.plot(x, y, style, marker="o", ms=4, color=_colour(k), label=f"{name} {key}")
+        if panel.line is not None and lines and panel.line in lines:
+            ax.axhline(lines[panel.line], color="grey", ls=":", lw=1)
+        ax.set_xscale("log", base=2)
+        ax.set_xticks(ns, [str(n) for n in ns])
+        ax.minorticks_off()
+        ax.set_title(panel.title, fontsize=9)
+        ax.set_xlabel("cooperative agents N", fontsize=8)
+        ax.grid(alpha=0.3)
+    legend_ax = axes.flat[len(panels)] if len(panels) < axes.size else None
+    for ax in list(axes.flat)[len(panels) :]:
+        ax.axis("off")
+    if legend_ax is not None:
+        handles = [plt.Line2D([], [], color=_colour(k), marker="o", label=p) for k, p in enumerate(policies)]
+        legend_ax.legend(handles=handles, loc="center", title="policy")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
