@@ -11,6 +11,7 @@ velocities carry seeded Gaussian sensor noise.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import NamedTuple
@@ -80,37 +81,41 @@ def observation_space(cfg: DarrmsConfig) -> spaces.Box:
 
 
 class Perception(NamedTuple):
-    """What the observers perceived this step."""
+    """What the observers of ``G`` worlds, ``m`` living agents each, perceived this step."""
 
-    obs: np.ndarray  # (m, D) float32
-    neighbor_ids: np.ndarray  # (m, K) world ids, -1 for empty slots
-    num_attended: np.ndarray  # (m,) filled slots
-    neighbor_kin: np.ndarray  # (m, K, 4) perceived world-frame x, y, vx, vy (noisy); 0 for empty slots
+    obs: np.ndarray  # (G, m, D) float32
+    neighbor_ids: np.ndarray  # (G, m, K) world ids, -1 for empty slots
+    num_attended: np.ndarray  # (G, m) filled slots
+    neighbor_kin: np.ndarray  # (G, m, K, 4) perceived world-frame x, y, vx, vy (noisy); 0 for empty slots
 
 
 def _nearest_within(positions: np.ndarray, limits: np.ndarray, k: int, r_obs: float) -> tuple[np.ndarray, np.ndarray]:
-    """Indices ``(m, k)`` and distances of each point's ``k`` nearest others within its limit.
+    """Indices ``(G, m, k)`` and distances of each point's ``k`` nearest others within its limit.
 
     Missing neighbours have distance ``inf``. Dense matrix for small ``m``, a
-    KD-tree for large, so the per-agent cost stays close to flat.
+    KD-tree per world for large, so the per-agent cost stays close to flat.
     """
-    m = len(positions)
+    g, m = positions.shape[:2]
     if m < KDTREE_MIN_AGENTS:
-        diff = positions[None, :, :] - positions[:, None, :]
+        diff = positions[:, None, :, :] - positions[:, :, None, :]
         d = np.hypot(diff[..., 0], diff[..., 1])
-        d[np.arange(m), np.arange(m)] = np.inf
-        d[d > limits[:, None]] = np.inf
-        idx = np.argsort(d, axis=1, kind="stable")[:, : min(k, m - 1)]
-        return idx, d[np.arange(m)[:, None], idx]
+        diag = np.arange(m)
+        d[:, diag, diag] = np.inf
+        d[d > limits[..., None]] = np.inf
+        idx = np.argsort(d, axis=2, kind="stable")[..., : min(k, m - 1)]
+        return idx, np.take_along_axis(d, idx, axis=2)
     kq = min(k + 1, m)
-    dist, idx = cKDTree(positions).query(positions, k=kq, distance_upper_bound=r_obs)
-    # Drop each point's own entry (the query returns it, at distance 0).
-    own = idx == np.arange(m)[:, None]
-    keep = ~own
-    keep[own.sum(axis=1) == 0, -1] = False  # no self hit (coincident points): drop the farthest
-    idx = idx[keep].reshape(m, kq - 1)
-    dist = dist[keep].reshape(m, kq - 1)
-    dist[dist > limits[:, None]] = np.inf
+    idx = np.empty((g, m, kq - 1), dtype=np.int64)
+    dist = np.empty((g, m, kq - 1))
+    for w in range(g):
+        dw, iw = cKDTree(positions[w]).query(positions[w], k=kq, distance_upper_bound=r_obs)
+        # Drop each point's own entry (the query returns it, at distance 0).
+        own = iw == np.arange(m)[:, None]
+        keep = ~own
+        keep[own.sum(axis=1) == 0, -1] = False  # no self hit (coincident points): drop the farthest
+        idx[w] = iw[keep].reshape(m, kq - 1)
+        dist[w] = dw[keep].reshape(m, kq - 1)
+    dist[dist > limits[..., None]] = np.inf
     idx[~np.isfinite(dist)] = 0
     return idx, dist
 
@@ -122,54 +127,59 @@ def perceive(
     radii: np.ndarray,
     noncoop: np.ndarray,
     world_ids: np.ndarray,
-    rng: np.random.Generator,
+    rngs: Sequence[np.random.Generator],
 ) -> Perception:
-    """Observations of the ``m`` living agents given their states ``(m, 4)``.
+    """Observations of ``G`` worlds' ``m`` living agents given their states ``(G, m, 4)``.
 
-    Written with few, batched numpy calls: at 4 agents the per-call overhead,
-    not arithmetic, is the cost of a step.
+    Written with few numpy calls over the whole stack: at 4 agents the
+    per-call overhead, not arithmetic, is the cost of a step. Each world
+    draws its sensor noise from its own stream ``rngs[g]``, with the shape it
+    would draw alone, so a world's numbers never depend on its batch.
     """
-    m, k = len(states), cfg.k_slots
+    g, m, k = states.shape[0], states.shape[1], cfg.k_slots
     low, high = _bounds(cfg)
-    obs = np.zeros((m, obs_dim(cfg)), dtype=np.float32)
-    c, s = np.cos(states[:, THETA]), np.sin(states[:, THETA])
+    obs = np.zeros((g, m, obs_dim(cfg)), dtype=np.float32)
+    c, s = np.cos(states[..., THETA]), np.sin(states[..., THETA])
     # Row-vector rotation into each agent's frame: [dx, dy] @ rot = [c dx + s dy, -s dx + c dy].
-    rot = np.empty((m, 2, 2))
-    rot[:, 0, 0] = rot[:, 1, 1] = c
-    rot[:, 0, 1], rot[:, 1, 0] = -s, s
-    obs[:, 0] = states[:, V]
-    obs[:, 1], obs[:, 2] = c, s
-    obs[:, 3:5] = ((goals - states[:, XY])[:, None, :] @ rot)[:, 0]
-    obs[:, 5] = radii
-    obs[:, 6] = cfg.r_obs
-    neighbor_ids = np.full((m, k), -1, dtype=np.int64)
-    neighbor_kin = np.zeros((m, k, 4))
+    rot = np.empty((g, m, 2, 2))
+    rot[..., 0, 0] = rot[..., 1, 1] = c
+    rot[..., 0, 1], rot[..., 1, 0] = -s, s
+    obs[..., 0] = states[..., V]
+    obs[..., 1], obs[..., 2] = c, s
+    obs[..., 3:5] = ((goals - states[..., XY])[..., None, :] @ rot)[..., 0, :]
+    obs[..., 5] = radii
+    obs[..., 6] = cfg.r_obs
+    neighbor_ids = np.full((g, m, k), -1, dtype=np.int64)
+    neighbor_kin = np.zeros((g, m, k, 4))
     if k == 0 or m < 2:
         _clip_into(obs, low, high)
-        return Perception(obs, neighbor_ids, np.zeros(m, dtype=np.int64), neighbor_kin)
+        return Perception(obs, neighbor_ids, np.zeros((g, m), dtype=np.int64), neighbor_kin)
 
-    idx, dist = _nearest_within(states[:, XY], np.minimum(radii, cfg.r_obs), k, cfg.r_obs)
+    idx, dist = _nearest_within(states[..., XY], np.minimum(radii, cfg.r_obs), k, cfg.r_obs)
     present = np.isfinite(dist)
-    kk = idx.shape[1]
-    kin = np.empty((m, 4))
-    kin[:, :2] = states[:, XY]
-    kin[:, 2] = states[:, V] * c
-    kin[:, 3] = states[:, V] * s
-    rel = kin[idx] - kin[:, None, :]  # (m, kk, 4) world frame
+    kk = idx.shape[2]
+    kin = np.empty((g, m, 4))
+    kin[..., :2] = states[..., XY]
+    kin[..., 2] = states[..., V] * c
+    kin[..., 3] = states[..., V] * s
+    rows = np.arange(g)[:, None, None]
+    rel = kin[rows, idx] - kin[:, :, None, :]  # (G, m, kk, 4) world frame
     if cfg.pos_noise_std > 0 or cfg.vel_noise_std > 0:
-        rel += rng.normal(size=rel.shape) * _noise_scale(cfg)
-    slots = np.empty((m, kk, SLOT_DIM))
+        shape = (m, kk, 4)
+        noise = rngs[0].normal(size=shape)[None] if g == 1 else np.stack([r.normal(size=shape) for r in rngs])
+        rel += noise * _noise_scale(cfg)
+    slots = np.empty((g, m, kk, SLOT_DIM))
     slots[..., 0] = 1.0
-    slots[..., 1:5] = (rel.reshape(m, 2 * kk, 2) @ rot).reshape(m, kk, 4)
+    slots[..., 1:5] = (rel.reshape(g, m, 2 * kk, 2) @ rot).reshape(g, m, kk, 4)
     slots[..., 5] = np.hypot(slots[..., 1], slots[..., 2])
-    slots[..., 6] = noncoop[idx]
+    slots[..., 6] = noncoop[rows, idx]
     slots *= present[..., None]
-    obs[:, EGO_DIM : EGO_DIM + kk * SLOT_DIM] = slots.reshape(m, kk * SLOT_DIM)
+    obs[..., EGO_DIM : EGO_DIM + kk * SLOT_DIM] = slots.reshape(g, m, kk * SLOT_DIM)
     _clip_into(obs, low, high)
-    neighbor_ids[:, :kk] = np.where(present, world_ids[idx], -1)
+    neighbor_ids[..., :kk] = np.where(present, world_ids[rows, idx], -1)
     # The same noisy reading in the world frame, for policies that plan there: no rotation back.
-    neighbor_kin[:, :kk] = (kin[:, None, :] + rel) * present[..., None]
-    return Perception(obs, neighbor_ids, present.sum(axis=1), neighbor_kin)
+    neighbor_kin[..., :kk, :] = (kin[:, :, None, :] + rel) * present[..., None]
+    return Perception(obs, neighbor_ids, present.sum(axis=2), neighbor_kin)
 
 
 def _clip_into(x: np.ndarray, low: np.ndarray, high: np.ndarray) -> None:

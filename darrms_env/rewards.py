@@ -23,16 +23,14 @@ def rewards(
     progress_m: np.ndarray,
     reached: np.ndarray,
     collided: np.ndarray,
-    rows: np.ndarray,
     radius_m: np.ndarray,
 ) -> np.ndarray:
-    """Rewards of the acting agents.
+    """Rewards of agents given their progress, arrival, collision and attention radius, elementwise.
 
-    ``progress_m``, ``reached`` and ``collided`` are indexed by the living
-    agents' rows; ``rows`` picks the acting agents among them, whose chosen
-    attention radii are ``radius_m``.
+    Any shape (the core passes ``(G, m)``: worlds by living agents); rows of
+    scripted agents are computed alike and dropped by the caller.
     """
     shared = (
         cfg.w_progress * progress_m + cfg.goal_bonus * reached - cfg.collision_penalty * collided - cfg.time_penalty
     )
-    return shared[rows] - cfg.attention_cost * (radius_m / cfg.r_max) ** 2
+    return shared - cfg.attention_cost * (radius_m / cfg.r_max) ** 2
