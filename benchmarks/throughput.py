@@ -1,8 +1,11 @@
-"""Env-steps per second of darrms_env, side by side with mpe2's ``simple_spread_v3``.
+"""Env-steps per second of darrms_env, side by side with mpe2's ``simple_spread`` and VMAS.
 
-This machine is noisy, so the two envs are measured in interleaved rounds in
-one process and compared by the ratio of medians, never against a fixed
-number.
+This machine is noisy, so the envs are measured in interleaved rounds in one
+process and compared by the ratio of medians, never against a fixed number.
+``batch`` sizes add the batched core (``B`` worlds of 4 acting agents) beside
+VMAS ``navigation`` (4 agents, CPU) when vmas is installed.
+
+    python -m benchmarks.throughput --batch 1,64,1024
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ AGENT_COUNTS = (4, 16, 64, 256)
 MPE2_AGENTS = 4
 
 
-def darrms_factory(n_agents: int) -> Callable[[], Any]:
+def darrms_kwargs(n_agents: int) -> dict[str, Any]:
     """A world of ``n_agents - 1`` cooperative agents and one non-cooperative one.
 
     The arena grows with N to keep density constant. Collisions are only
@@ -30,7 +33,7 @@ def darrms_factory(n_agents: int) -> Callable[[], Any]:
     agents stay alive for a whole round and the cost measured is N agents'.
     """
     half = 150.0 * math.sqrt(n_agents / 4)
-    kwargs = {
+    return {
         "n_coop": n_agents - 1,
         "n_noncoop": 1,
         "scenario": "random",
@@ -39,6 +42,10 @@ def darrms_factory(n_agents: int) -> Callable[[], Any]:
         "collision_mode": "count",
         "max_steps": 10**7,
     }
+
+
+def darrms_factory(n_agents: int) -> Callable[[], Any]:
+    kwargs = darrms_kwargs(n_agents)
     return lambda: darrms_env.parallel_env(**kwargs)
 
 
@@ -58,12 +65,133 @@ def _reset(env: Any, seed: int) -> None:
     env.reset(seed=seed, options={"starts": starts, "goals": starts[:, :2] + FAR_M * heading})
 
 
+MPE2_VERSIONS = ("simple_spread_v4", "simple_spread_v3")
+"""mpe2 1.2 renamed ``simple_spread_v3`` to ``v4``: the first one that imports is measured."""
+
+
+def mpe2_module() -> Any | None:
+    import importlib
+
+    for name in MPE2_VERSIONS:
+        try:
+            return importlib.import_module(f"mpe2.{name}")
+        except ImportError:
+            continue
+    return None
+
+
 def mpe2_factory() -> Callable[[], Any] | None:
-    try:
-        from mpe2 import simple_spread_v3
-    except ImportError:
+    module = mpe2_module()
+    if module is None:
         return None
-    return lambda: simple_spread_v3.parallel_env(N=MPE2_AGENTS, continuous_actions=True, max_cycles=10**7)
+    return lambda: module.parallel_env(N=MPE2_AGENTS, continuous_actions=True, max_cycles=10**7)
+
+
+BATCH_SIZES = (1, 64, 1024)
+BATCH_AGENTS = 4
+
+
+class _BatchedDarrms:
+    """``B`` worlds of the core with 4 acting agents (3 cooperative, 1 external): VMAS navigation's shape.
+
+    A step is what a batched learner gets: :meth:`BatchedCore.step` and the
+    dense observation, reward and done arrays (no infos).
+    """
+
+    def __init__(self, batch: int) -> None:
+        from darrms_env.core import BatchedCore
+
+        cfg = darrms_env.make_config(**{**darrms_kwargs(BATCH_AGENTS), "noncoop_behavior": "external"})
+        self.core = BatchedCore(cfg, batch)
+        self.batch = batch
+
+    def round(self, min_seconds: float, rng: np.random.Generator) -> float:
+        core = self.core
+        worlds = np.arange(self.batch)
+        core.reset(worlds, [int(s) for s in rng.integers(2**31, size=self.batch)])
+        # Unreachable goals, as for the single env: every agent stays for the whole round.
+        heading = np.stack([np.cos(core.states[..., 3]), np.sin(core.states[..., 3])], axis=-1)
+        core.goals[:] = core.states[..., :2] + FAR_M * heading
+        pool = rng.uniform(-1, 1, (8, self.batch, core.n_acting, 3))
+        steps, elapsed = 0, 0.0
+        while elapsed < min_seconds:
+            t0 = time.perf_counter()
+            for k in range(10):
+                core.dense(core.step(pool[k % 8]), infos=False)
+            elapsed += time.perf_counter() - t0
+            steps += 10
+        return steps * self.batch / elapsed
+
+
+class _Vmas:
+    """VMAS ``navigation``, ``B`` worlds of 4 agents on the CPU, continuous actions."""
+
+    def __init__(self, batch: int) -> None:
+        import torch
+        import vmas
+
+        torch.set_num_threads(1)
+        self.torch = torch
+        self.env = vmas.make_env(
+            "navigation", num_envs=batch, device="cpu", continuous_actions=True, n_agents=4, seed=0
+        )
+        self.batch = batch
+
+    def round(self, min_seconds: float, rng: np.random.Generator) -> float:
+        torch, env = self.torch, self.env
+        env.reset()
+        shape = (8, len(env.agents), self.batch, env.get_agent_action_size(env.agents[0]))
+        pool = torch.as_tensor(rng.uniform(-1, 1, shape), dtype=torch.float32)
+        steps, elapsed = 0, 0.0
+        while elapsed < min_seconds:
+            t0 = time.perf_counter()
+            for k in range(10):
+                env.step(list(pool[k % 8]))
+            elapsed += time.perf_counter() - t0
+            steps += 10
+        return steps * self.batch / elapsed
+
+
+def _vmas_available() -> bool:
+    try:
+        import vmas  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def run_batched(
+    batch_sizes: tuple[int, ...] = BATCH_SIZES, rounds: int = 5, seconds_per_round: float = 0.5, seed: int = 0
+) -> dict[str, Any]:
+    """Median env-steps/s of the batched core and of VMAS navigation per batch size, interleaved."""
+    rng = np.random.default_rng(seed)
+    contenders: dict[str, Any] = {}
+    warmup: dict[str, float] = {}
+    vmas = _vmas_available()
+    for b in batch_sizes:
+        contenders[f"darrms_B{b}"] = _BatchedDarrms(b)
+        if vmas:
+            contenders[f"vmas_B{b}"] = _Vmas(b)
+    for name, c in contenders.items():  # warm-up outside the measured rounds (allocators, torch)
+        t0 = time.perf_counter()
+        c.round(0.05, rng)
+        warmup[name] = time.perf_counter() - t0
+    samples: dict[str, list[float]] = {name: [] for name in contenders}
+    for _ in range(rounds):
+        for name, c in contenders.items():
+            samples[name].append(c.round(seconds_per_round, rng))
+    rows = []
+    for b in batch_sizes:
+        row: dict[str, Any] = {
+            "batch": b,
+            "agents": BATCH_AGENTS,
+            "darrms_env_steps_per_s": statistics.median(samples[f"darrms_B{b}"]),
+        }
+        if vmas:
+            row["vmas_env_steps_per_s"] = statistics.median(samples[f"vmas_B{b}"])
+            row["ratio_vs_vmas"] = row["darrms_env_steps_per_s"] / row["vmas_env_steps_per_s"]
+        rows.append(row)
+    return {"rows": rows, "vmas_installed": vmas, "warmup_s": warmup, "jit": "none (pure numpy)"}
 
 
 def _steps_per_second(env: Any, min_seconds: float, rng: np.random.Generator) -> float:
@@ -92,9 +220,13 @@ def _actions(space: Any, rng: np.random.Generator, count: int = 16) -> np.ndarra
 
 
 def run_throughput(
-    agent_counts: tuple[int, ...] = AGENT_COUNTS, rounds: int = 5, seconds_per_round: float = 0.5, seed: int = 0
+    agent_counts: tuple[int, ...] = AGENT_COUNTS,
+    rounds: int = 5,
+    seconds_per_round: float = 0.5,
+    seed: int = 0,
+    batch_sizes: tuple[int, ...] = (),
 ) -> dict[str, Any]:
-    """Median env-steps/s per agent count, and mpe2's, measured in interleaved rounds."""
+    """Median env-steps/s per agent count, and mpe2's, measured in interleaved rounds; then ``batch_sizes``."""
     rng = np.random.default_rng(seed)
     contenders: dict[str, Callable[[], Any]] = {f"darrms_{n}": darrms_factory(n) for n in agent_counts}
     mpe = mpe2_factory()
@@ -123,6 +255,9 @@ def run_throughput(
         four = next((r["steps_per_s"] for r in rows if r["agents"] == 4), None)
         if four is not None:
             result["ratio_vs_mpe2_at_4"] = four / mpe_sps
+        result["mpe2_env"] = mpe2_module().__name__
+    if batch_sizes:
+        result["batched"] = run_batched(batch_sizes, rounds, seconds_per_round, seed)
     return result
 
 
@@ -131,10 +266,42 @@ def format_table(result: dict[str, Any]) -> str:
     for r in result["darrms"]:
         lines.append(f"| {r['agents']} | {r['steps_per_s']:,.0f} | {r['us_per_agent_step']:.1f} |")
     if "mpe2_simple_spread_4_steps_per_s" in result:
-        lines.append(f"| mpe2 simple_spread_v3 (4, continuous) | {result['mpe2_simple_spread_4_steps_per_s']:,.0f} | |")
+        name = result["mpe2_env"].rsplit(".", 1)[-1]
+        lines.append(f"| mpe2 {name} (4, continuous) | {result['mpe2_simple_spread_4_steps_per_s']:,.0f} | |")
     if "ratio_vs_mpe2_at_4" in result:
         lines.append(f"\nratio darrms/mpe2 at 4 agents: {result['ratio_vs_mpe2_at_4']:.2f}x")
     else:
         lines.append("\nmpe2 not installed: no ratio (pip install mpe2)")
     lines.append(f"per-agent cost spread 4..256 agents (max/min): {result['per_agent_cost_spread']:.2f}x")
+    if "batched" in result:
+        lines.append("\n| worlds B (4 agents) | darrms env-steps/s | VMAS navigation env-steps/s | ratio |")
+        lines.append("|---:|---:|---:|---:|")
+        for r in result["batched"]["rows"]:
+            vm = r.get("vmas_env_steps_per_s")
+            vms = f"{vm:,.0f}" if vm else "vmas not installed"
+            ratio = f"{r['ratio_vs_vmas']:.2f}x" if vm else ""
+            lines.append(f"| {r['batch']} | {r['darrms_env_steps_per_s']:,.0f} | {vms} | {ratio} |")
     return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m benchmarks.throughput [--batch 1,64,1024]``: the table, then one JSON line."""
+    import argparse
+    import json
+
+    parser = argparse.ArgumentParser(prog="benchmarks.throughput", description=__doc__)
+    counts = lambda text: tuple(int(x) for x in text.split(","))  # noqa: E731
+    parser.add_argument("--agents", type=counts, default=AGENT_COUNTS)
+    parser.add_argument("--batch", type=counts, nargs="?", const=BATCH_SIZES, default=())
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--seconds", type=float, default=0.5)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    result = run_throughput(args.agents, args.rounds, args.seconds, args.seed, args.batch)
+    print(format_table(result))
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

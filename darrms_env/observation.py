@@ -165,8 +165,10 @@ def perceive(
     rows = np.arange(g)[:, None, None]
     rel = kin[rows, idx] - kin[:, :, None, :]  # (G, m, kk, 4) world frame
     if cfg.pos_noise_std > 0 or cfg.vel_noise_std > 0:
-        shape = (m, kk, 4)
-        noise = rngs[0].normal(size=shape)[None] if g == 1 else np.stack([r.normal(size=shape) for r in rngs])
+        # standard_normal draws the very numbers normal(size=...) would, straight into the stack.
+        noise = np.empty((g, m, kk, 4))
+        for w, r in enumerate(rngs):
+            r.standard_normal(out=noise[w])
         rel += noise * _noise_scale(cfg)
     slots = np.empty((g, m, kk, SLOT_DIM))
     slots[..., 0] = 1.0
