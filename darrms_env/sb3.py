@@ -1,0 +1,99 @@
+"""A Stable-Baselines3 ``VecEnv`` for parameter sharing: ``B`` worlds x ``n`` acting agents as ``B * n`` sub-envs.
+
+Install with ``pip install darrms-env[sb3]``. Sub-env ``b * n + i`` is agent
+``i`` of world ``b``; all share one policy, as SuperSuit's
+``pettingzoo_env_to_vec_env_v1`` stack gives, without the stack. An agent
+that has left its world is a sub-env whose observation is zeros, reward 0
+and ``done`` False until its world ends; when the world ends every one of its
+sub-envs is ``done`` at once, with ``terminal_observation`` and
+``TimeLimit.truncated`` in its info, and the world resets (autoreset).
+Seeding: world ``b`` of ``seed(s)`` is a single env reset with seed ``s + b``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+from darrms_env import actions as act
+from darrms_env import observation as ob
+from darrms_env.config import DarrmsConfig, make_config
+from darrms_env.core import BatchedCore, check_finite, clip_actions
+
+
+class DarrmsVecEnv(VecEnv):
+    """``num_worlds`` worlds stepped together by the batched core, flattened agent by agent."""
+
+    def __init__(self, config: DarrmsConfig | None = None, num_worlds: int = 1, **overrides: Any) -> None:
+        cfg = self.config = make_config(config, **overrides)
+        self.core = BatchedCore(cfg, num_worlds)
+        self.n = self.core.n_acting
+        super().__init__(num_worlds * self.n, ob.observation_space(cfg), act.action_space())
+        self._seeds: list[int | None] = [None] * num_worlds
+        self._actions: np.ndarray | None = None
+        self._obs = np.zeros((num_worlds, self.n, ob.obs_dim(cfg)), dtype=np.float32)
+        self._returns = np.zeros((num_worlds, self.n))
+
+    # --- VecEnv -------------------------------------------------------------------
+    def reset(self) -> np.ndarray:
+        worlds = np.arange(self.core.batch_size)
+        self._fresh(worlds, self._seeds)
+        self._seeds = [None] * len(worlds)
+        return self._obs.reshape(self.num_envs, -1).copy()
+
+    def seed(self, seed: int | None = None) -> list[int | None]:
+        self._seeds = [None if seed is None else seed + b for b in range(self.core.batch_size)]
+        return [None if seed is None else seed + b for b in range(self.core.batch_size) for _ in range(self.n)]
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+        b, n = self.core.batch_size, self.n
+        u = check_finite(np.asarray(self._actions).reshape(b, n, act.ACTION_DIM), (b, n, act.ACTION_DIM))
+        u, clipped = clip_actions(u)
+        out = self.core.dense(self.core.step(u), clipped, infos=False)
+        active = out["active"]
+        self._obs[active] = out["obs"][active]
+        self._obs[~active] = 0.0
+        rewards = out["reward"].astype(np.float32)
+        ended = ~self.core.running()
+        dones = np.repeat(ended, n)
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        if ended.any():
+            worlds = np.flatnonzero(ended)
+            truncated = out["truncated"].any(axis=1)
+            for w in worlds.tolist():
+                for i in range(n):
+                    infos[w * n + i] = {
+                        "terminal_observation": self._obs[w, i].copy(),
+                        "TimeLimit.truncated": bool(truncated[w]),
+                    }
+            self._fresh(worlds, None)
+        return self._obs.reshape(self.num_envs, -1).copy(), rewards.reshape(-1), dones, infos
+
+    def _fresh(self, worlds: np.ndarray, seeds: list[int | None] | None) -> None:
+        group = self.core.reset(worlds, None if seeds is None else [seeds[w] for w in worlds.tolist()])
+        self._obs[worlds] = self.core.dense([group], infos=False)["obs"][worlds]
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        return [getattr(self, attr_name)] * len(self._indices(indices))
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *args: Any, indices: Any = None, **kwargs: Any) -> list[Any]:
+        return [getattr(self, method_name)(*args, **kwargs)] * len(self._indices(indices))
+
+    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
+        return [False] * len(self._indices(indices))
+
+    def _indices(self, indices: Any) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        return [indices] if isinstance(indices, int) else list(indices)

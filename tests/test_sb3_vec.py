@@ -1,0 +1,38 @@
+"""The SB3 vector-env adapter: B worlds x n agents as B*n sub-envs, equal to single envs, and PPO learns on it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+import darrms_env  # noqa: E402
+from darrms_env.sb3 import DarrmsVecEnv  # noqa: E402
+
+
+def test_sub_envs_are_agents_of_worlds_seeded_like_single_envs():
+    venv = DarrmsVecEnv(num_worlds=2, n_coop=3, n_noncoop=1, max_steps=40)
+    venv.seed(3)
+    obs = venv.reset()
+    assert obs.shape == (6, venv.observation_space.shape[0])
+    single = darrms_env.parallel_env(n_coop=3, n_noncoop=1, max_steps=40)
+    want, _ = single.reset(seed=4)  # world 1 is seed 3 + 1
+    assert np.array_equal(obs[3:], np.stack([want[a] for a in single.possible_agents]))
+    zero = np.zeros((6, 3), dtype=np.float32)
+    for t in range(40):
+        obs, rew, dones, infos = venv.step(zero)
+        o, r, *_ = single.step({a: zero[0] for a in single.agents})
+        if t < 39:
+            assert np.array_equal(obs[3:], np.stack([o[a] for a in single.possible_agents]))
+            assert np.allclose(rew[3:], [r[a] for a in single.possible_agents])
+    assert dones.all() and infos[3]["TimeLimit.truncated"] and "terminal_observation" in infos[3]
+
+
+def test_sb3_ppo_learns_a_few_steps():
+    from stable_baselines3 import PPO
+
+    venv = DarrmsVecEnv(num_worlds=2, n_coop=2, n_noncoop=1, max_steps=20)
+    model = PPO("MlpPolicy", venv, n_steps=16, batch_size=32, n_epochs=1, seed=0, device="cpu")
+    model.learn(total_timesteps=128)
+    assert model.num_timesteps >= 128
