@@ -121,3 +121,14 @@ def test_collector_and_ppo_loss_run():
         total.backward()
         assert torch.isfinite(total)
     collector.shutdown()
+
+
+def test_benchmarl_task_builds_the_native_env():
+    from darrms_env.benchmarl_task import DarrmsTask
+
+    task = DarrmsTask(config={"n_coop": 2, "n_noncoop": 1, "max_steps": 50})
+    env = task.get_env_fun(num_envs=3, continuous_actions=True, seed=0, device="cpu")()
+    assert env.batch_size == (3,) and task.group_map(env) == {"coop": ["coop_0", "coop_1"]}
+    assert task.max_steps(env) == 50 and ("coop", "observation") in task.observation_spec(env).keys(True)
+    with pytest.raises(ValueError, match="continuous_actions"):
+        task.get_env_fun(1, False, 0, "cpu")
