@@ -126,6 +126,8 @@ class BatchedCore:
         self._touching = np.zeros(b, dtype=bool)  # worlds with a lasting contact to follow
         self._rngs: list[list[np.random.Generator] | None] = [None] * b
         self._drivers: list[Any] = [None] * b
+        self._worlds = np.arange(b)
+        self._all_ids = np.broadcast_to(np.arange(n), (b, n))  # every agent of every world alive
 
     # --- reset --------------------------------------------------------------------
     def seeded(self, world: int) -> bool:
@@ -193,11 +195,12 @@ class BatchedCore:
         self.radii[:, :n_act] = np.where(acting_alive, phys[..., act.RADIUS], self.radii[:, :n_act])
         controls = np.zeros((self.batch_size, self.n_agents, CONTROL_DIM))
         controls[:, :n_act] = phys[..., :CONTROL_DIM]
+        if self.alive.all():  # the common case: one full group
+            self._script(controls, None)
+            return [self._step_group(self._worlds, None, controls)]
         running = acting_alive.any(axis=1)
         self._script(controls, running)
         counts = self.alive.sum(axis=1)
-        if running.all() and (counts == self.n_agents).all():  # the common case: one full group
-            return [self._step_group(np.arange(self.batch_size), None, controls)]
         groups = []
         for m in np.unique(counts[running]).tolist():
             worlds = np.flatnonzero(running & (counts == m))
@@ -205,12 +208,17 @@ class BatchedCore:
             groups.append(self._step_group(worlds, ids, controls))
         return groups
 
-    def _script(self, controls: np.ndarray, running: np.ndarray) -> None:
-        """The scripted agents' controls, from each running world's own behaviour instance."""
+    def _script(self, controls: np.ndarray, running: np.ndarray | None) -> None:
+        """The scripted agents' controls, from each running world's own behaviour instance (``None``: all)."""
         if not len(self.scripted_ids):
             return
         n_coop, sid = self.n_coop, self.scripted_ids
-        for w in np.flatnonzero(running & self.alive[:, sid].any(axis=1)).tolist():
+        worlds = (
+            range(self.batch_size)
+            if running is None
+            else np.flatnonzero(running & self.alive[:, sid].any(axis=1)).tolist()
+        )
+        for w in worlds:
             alive = self.alive[w]
             scripted = sid[alive[sid]]
             controls[w, scripted] = self._drivers[w].controls(
@@ -229,7 +237,7 @@ class BatchedCore:
         cfg = self.config
         full = ids is None
         if full:
-            ids = np.broadcast_to(np.arange(self.n_agents), (len(worlds), self.n_agents))
+            ids = self._all_ids
             before, goals, radii = self.states, self.goals, self.radii
             after = dynamics_step(before, controls, self.bounds, cfg.dt)
             self.states = after

@@ -103,7 +103,7 @@ def _nearest_within(positions: np.ndarray, limits: np.ndarray, k: int, r_obs: fl
         d[:, diag, diag] = np.inf
         d[d > limits[..., None]] = np.inf
         idx = np.argsort(d, axis=2, kind="stable")[..., : min(k, m - 1)]
-        return idx, np.take_along_axis(d, idx, axis=2)
+        return idx, d[np.arange(g)[:, None, None], diag[None, :, None], idx]
     kq = min(k + 1, m)
     idx = np.empty((g, m, kq - 1), dtype=np.int64)
     dist = np.empty((g, m, kq - 1))
