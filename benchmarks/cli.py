@@ -54,6 +54,17 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--seconds", type=_positive_float, default=0.5, help="seconds per env per round")
     tp.add_argument("--seed", type=_seed, default=0)
     tp.add_argument("--planner", action="store_true", help="also measure planner latency (solves, order of play)")
+    tp.add_argument(
+        "--batch",
+        type=_parse_counts,
+        nargs="?",
+        const=(1, 64, 1024),
+        default=(),
+        help="also measure B batched worlds of 4 agents beside VMAS navigation (default 1,64,1024)",
+    )
+    tp.add_argument(
+        "--collector", action="store_true", help="also measure a TorchRL collector: native env vs PettingZooWrapper"
+    )
     docs = sub.add_parser("docs", help="print the generated README tables, or rewrite them in a file")
     docs.add_argument("--write", metavar="FILE", help="rewrite the generated blocks of FILE (e.g. README.md)")
     _add_run_parser(sub)
@@ -478,8 +489,15 @@ def _docs(args: argparse.Namespace) -> int:
 def _throughput(args: argparse.Namespace) -> int:
     from benchmarks.throughput import format_table, run_throughput
 
-    result = run_throughput(args.agents, rounds=args.rounds, seconds_per_round=args.seconds, seed=args.seed)
+    result = run_throughput(
+        args.agents, rounds=args.rounds, seconds_per_round=args.seconds, seed=args.seed, batch_sizes=args.batch
+    )
     print(format_table(result))
+    if args.collector:
+        from benchmarks.throughput import collector_rates
+
+        result["collector"] = collector_rates()
+        print(f"\nTorchRL collector: {result['collector']}")
     if args.planner:
         from benchmarks.planner_latency import format_table as planner_table
         from benchmarks.planner_latency import run_planner_latency

@@ -38,6 +38,7 @@ def darrms_kwargs(n_agents: int) -> dict[str, Any]:
         "n_noncoop": 1,
         "scenario": "random",
         "arena_half_size": half,
+        "density_reference_agents": None,  # the arena above already grows with N
         "min_start_goal_distance": half,
         "collision_mode": "count",
         "max_steps": 10**7,
@@ -284,24 +285,39 @@ def format_table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``python -m benchmarks.throughput [--batch 1,64,1024]``: the table, then one JSON line."""
-    import argparse
-    import json
+def collector_rates(n_worlds: int = 256, frames_per_world: int = 20, batches: int = 4) -> dict[str, float]:
+    """env-steps/s of a TorchRL ``Collector`` on the native batched env against the ``PettingZooWrapper`` path.
 
-    parser = argparse.ArgumentParser(prog="benchmarks.throughput", description=__doc__)
-    counts = lambda text: tuple(int(x) for x in text.split(","))  # noqa: E731
-    parser.add_argument("--agents", type=counts, default=AGENT_COUNTS)
-    parser.add_argument("--batch", type=counts, nargs="?", const=BATCH_SIZES, default=())
-    parser.add_argument("--rounds", type=int, default=5)
-    parser.add_argument("--seconds", type=float, default=0.5)
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args(argv)
-    result = run_throughput(args.agents, args.rounds, args.seconds, args.seed, args.batch)
-    print(format_table(result))
-    print(json.dumps(result))
-    return 0
+    Same world (3 + 1 agents, 200-step episodes), no policy (random actions
+    from the spec), one torch thread; the first batch warms up and is not
+    counted. Needs the ``torchrl`` extra.
+    """
+    import torch
+    from torchrl.collectors import Collector
+    from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 
+    from darrms_env.torchrl_env import DarrmsTorchEnv
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+    torch.set_num_threads(1)
+    kwargs = {"n_coop": 3, "n_noncoop": 1, "max_steps": 200}
+
+    def rate(env: Any, frames: int) -> float:
+        collector = Collector(env, None, frames_per_batch=frames, total_frames=frames * batches)
+        it = iter(collector)
+        next(it)
+        t0, n = time.perf_counter(), 0
+        for batch in it:
+            n += batch.numel()
+        elapsed = time.perf_counter() - t0
+        collector.shutdown()
+        return n / elapsed
+
+    coop = [f"coop_{i}" for i in range(kwargs["n_coop"])]
+    wrapped = PettingZooWrapper(darrms_env.parallel_env(**kwargs), use_mask=True, group_map={"coop": coop})
+    pz = rate(wrapped, 200)
+    native = rate(DarrmsTorchEnv(num_envs=n_worlds, **kwargs), n_worlds * frames_per_world)
+    return {
+        "pettingzoo_wrapper_env_steps_per_s": pz,
+        f"native_b{n_worlds}_env_steps_per_s": native,
+        "ratio": native / pz,
+    }

@@ -271,7 +271,11 @@ def test_unknown_agent_space_lookup_and_bad_render_mode():
 def test_large_worlds_step_with_the_same_rules(n):
     """The KD-tree path (64+ agents) must agree with the dense path's semantics."""
     env = darrms_env.parallel_env(
-        n_coop=n - 1, scenario="random", arena_half_size=150 * np.sqrt(n / 4), collision_mode="count"
+        n_coop=n - 1,
+        scenario="random",
+        arena_half_size=150 * np.sqrt(n / 4),
+        density_reference_agents=None,
+        collision_mode="count",
     )
     obs, infos = env.reset(seed=3)
     for _ in range(5):
