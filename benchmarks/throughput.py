@@ -5,7 +5,7 @@ process and compared by the ratio of medians, never against a fixed number.
 ``batch`` sizes add the batched core (``B`` worlds of 4 acting agents) beside
 VMAS ``navigation`` (4 agents, CPU) when vmas is installed.
 
-    python -m benchmarks.throughput --batch 1,64,1024
+    darrms-bench throughput --batch 1,64,1024 --collector
 """
 
 from __future__ import annotations
