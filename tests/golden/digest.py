@@ -22,7 +22,10 @@ from typing import Any
 
 GOLDEN = Path(__file__).with_name("records20.jsonl")
 IDENTITY_FIELDS = ("schema_version", "planner_version", "env_version", "config_hash")
-TIMING_FIELDS = ("planner_cpu_ms_per_s", "wall_time_s")
+try:  # the benchmark's own list, so a new timing field is left out here too
+    from benchmarks.metrics import TIMING_FIELDS
+except ImportError:  # run outside the package
+    TIMING_FIELDS = ("planner_cpu_ms_per_s", "decision_cpu_p99_ms", "decision_cpu_max_ms", "wall_time_s")
 
 
 def behaviour(record: dict[str, Any]) -> dict[str, Any]:
