@@ -22,15 +22,15 @@ def _parse_counts(text: str) -> tuple[int, ...]:
     return counts
 
 
-def _number(kind: type, low: float, strict: bool, allowed: str) -> Callable[[str], Any]:
-    """An argparse type: a finite ``kind`` that is > ``low`` (``strict``) or >= ``low``."""
+def _number(kind: type, low: float, strict: bool, allowed: str, high: float | None = None) -> Callable[[str], Any]:
+    """An argparse type: a finite ``kind`` that is > ``low`` (``strict``) or >= ``low``, and <= ``high``."""
 
     def parse(text: str) -> Any:
         try:
             value = kind(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{text!r}: expected {allowed}") from None
-        if not math.isfinite(value) or value < low or (strict and value == low):
+        if not math.isfinite(value) or value < low or (strict and value == low) or (high is not None and value > high):
             raise argparse.ArgumentTypeError(f"{text!r}: expected {allowed}")
         return value
 
@@ -42,6 +42,22 @@ _positive_float = _number(float, 0.0, strict=True, allowed="a positive finite nu
 _positive_int = _number(int, 1, strict=False, allowed="a positive integer")
 _seed = _number(int, 0, strict=False, allowed="an integer >= 0")
 _non_negative_int = _number(int, 0, strict=False, allowed="a non-negative integer")
+# Throughput measures for rounds x seconds per env and agent count: bounded so a typo cannot run for ever.
+_rounds = _number(int, 1, strict=False, allowed="an integer in [1, 1000]", high=1000)
+_round_seconds = _number(float, 0.0, strict=True, allowed="a number of seconds in (0, 600]", high=600.0)
+_timeout = _number(float, 0.0, strict=False, allowed="a number of seconds >= 0 (0: no timeout)")
+
+
+def _non_empty(option: str, wanted: str) -> Callable[[str], str]:
+    """An argparse type refusing an empty string, which would otherwise silently mean the default."""
+
+    def parse(text: str) -> str:
+        if not text.strip():
+            raise argparse.ArgumentTypeError(f"{option} is empty; give {wanted}")
+        return text
+
+    parse.__name__ = "str"
+    return parse
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,8 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     tp = sub.add_parser("throughput", help="env-steps/s for several agent counts, against mpe2 when installed")
     tp.add_argument("--agents", type=_parse_counts, default=(4, 16, 64, 256), help="agent counts (default 4,16,64,256)")
-    tp.add_argument("--rounds", type=_positive_int, default=5, help="interleaved measurement rounds (median taken)")
-    tp.add_argument("--seconds", type=_positive_float, default=0.5, help="seconds per env per round")
+    tp.add_argument(
+        "--rounds", type=_rounds, default=5, help="interleaved measurement rounds, at most 1000 (median taken)"
+    )
+    tp.add_argument("--seconds", type=_round_seconds, default=0.5, help="seconds per env per round, at most 600")
     tp.add_argument("--seed", type=_seed, default=0)
     tp.add_argument("--planner", action="store_true", help="also measure planner latency (solves, order of play)")
     docs = sub.add_parser("docs", help="print the generated README tables, or rewrite them in a file")
@@ -115,7 +133,10 @@ def _add_run_parser(sub: argparse._SubParsersAction) -> None:
         "OUT/records.jsonl, then write OUT/summary.{md,csv,json} and plots. The first policy is the baseline.",
     )
     run.add_argument(
-        "--scenarios", type=_positive_int, default=20, help="scenarios per policy (default 20; the paper ran 500)"
+        "--scenarios",
+        type=_positive_int,
+        default=20,
+        help="scenarios per policy (default 20; the paper ran 500; at most 100000)",
     )
     run.add_argument(
         "--policies",
@@ -127,9 +148,22 @@ def _add_run_parser(sub: argparse._SubParsersAction) -> None:
     run.add_argument("--seed", type=_seed, default=0, help="base seed; scenario i gets derive_seed(seed, i)")
     run.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, help="parallel episodes")
     run.add_argument("--backend", choices=BACKENDS, default="local", help="process pool or Ray")
-    run.add_argument("--address", help="Ray cluster address, passed to ray.init (only with --backend ray)")
-    run.add_argument("--out", help="output directory (default runs/<UTC timestamp>)")
+    run.add_argument(
+        "--address",
+        type=_non_empty("--address", "a Ray address such as auto or HOST:PORT"),
+        help="Ray cluster address, passed to ray.init (only with --backend ray)",
+    )
+    run.add_argument(
+        "--out", type=_non_empty("--out", "a directory"), help="output directory (default runs/<UTC timestamp>)"
+    )
     run.add_argument("--resume", action="store_true", help="finish the run in --out, skipping recorded episodes")
+    run.add_argument(
+        "--episode-timeout",
+        type=_timeout,
+        metavar="SECONDS",
+        help="wall time after which an episode is stopped and recorded as timed out (default: 10 x max_steps x dt, "
+        "at least 60 s; 0: none)",
+    )
     run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -148,7 +182,12 @@ def _add_render_parser(sub: argparse._SubParsersAction) -> None:
         help="treat --seed as a run's base seed and render its scenario I (the seed a benchmark used)",
     )
     _add_world_options(render, "symmetric")
-    render.add_argument("--out", required=True, help="FILE.gif or FILE.mp4")
+    render.add_argument(
+        "--out",
+        required=True,
+        type=_non_empty("--out", "a file name ending in .gif or .mp4"),
+        help="FILE.gif or FILE.mp4",
+    )
     render.add_argument("--figure", help="trajectory PNG (default: --out with .png)")
     render.add_argument("--fps", type=_positive_float, default=10.0, help="frames per second of the video")
     render.add_argument("--every", type=_positive_int, default=2, help="one frame every N steps (default 2)")
@@ -213,8 +252,16 @@ def _run(args: argparse.Namespace) -> int:
         "workers": args.workers,
         "backend": args.backend,
     }
-    code, records = _execute(args, tasks, out, run_info)
-    return code if code is not None else _report(records, args.policies, tasks[0], out, plots=not args.no_plots)
+    try:
+        code, records = _execute(args, tasks, out, run_info)
+        return code if code is not None else _report(records, args.policies, tasks[0], out, plots=not args.no_plots)
+    except OSError as e:  # a full disk, a file-size limit, a directory removed under the run
+        return _fail("run", _os_error_text(e))
+
+
+def _os_error_text(e: OSError) -> str:
+    where = f" {e.filename}" if e.filename else ""
+    return f"cannot write{where}: {e.strerror or e}; finished episodes are kept, continue with --resume once fixed"
 
 
 def _execute(args: argparse.Namespace, tasks: list, out: Path, run_info: dict) -> tuple[int | None, list[dict]]:
@@ -232,6 +279,7 @@ def _execute(args: argparse.Namespace, tasks: list, out: Path, run_info: dict) -
             resume=args.resume,
             progress=not args.no_progress,
             run_info=run_info,
+            episode_timeout_s=args.episode_timeout,
         )
     except (RunDirError, BackendUnavailable) as e:
         return _fail("run", str(e)), []
@@ -253,16 +301,27 @@ def _execute(args: argparse.Namespace, tasks: list, out: Path, run_info: dict) -
 
 
 def _report(records: list[dict], names: list[str], task: Any, out: Path, plots: bool) -> int:
-    from benchmarks.summary import format_markdown, key_ratios, summarize, write_summary
+    from benchmarks.summary import format_markdown, key_ratios, summarize, timed_out, timed_out_counts, write_summary
 
-    summary = summarize(records, names, config=task.settings)
+    try:
+        summary = summarize(records, names, config=task.settings)
+    except (KeyError, TypeError, ValueError) as e:  # a resumed records file with a field of the wrong kind
+        return _fail(
+            "run",
+            f"{out / 'records.jsonl'}: cannot summarise the records ({type(e).__name__}: {e}); "
+            "the records file is damaged",
+        )
     paths = write_summary(summary, out)
     plot_paths: list[str] = []
     if plots:
         from benchmarks.plots import write_plots
 
-        plot_paths = [str(p) for p in write_plots(records, out, names, task.config.collision_distance)]
+        finished = [r for r in records if not timed_out(r)]
+        plot_paths = [str(p) for p in write_plots(finished, out, names, task.config.collision_distance)]
     print(format_markdown(summary))
+    failed = timed_out_counts(summary)
+    if failed:
+        print(f"darrms-bench run: episodes timed out (left out of the summary): {failed}", file=sys.stderr)
     final = {
         "summary": str(paths["json"]),
         "summary_md": str(paths["md"]),
@@ -273,6 +332,7 @@ def _report(records: list[dict], names: list[str], task: Any, out: Path, plots: 
         "baseline": names[0],
         "ratios": key_ratios(summary),
         "collisions": {p: s["collisions"] for p, s in summary["policies"].items()},
+        **({"timed_out": failed} if failed else {}),
     }
     print(json.dumps(final))
     return 0
@@ -280,9 +340,9 @@ def _report(records: list[dict], names: list[str], task: Any, out: Path, plots: 
 
 def _render(args: argparse.Namespace) -> int:
     from benchmarks.tasks import derive_seed, make_tasks
-    from benchmarks.video import render_scenario, video_problem
+    from benchmarks.video import figure_problem, render_scenario, video_problem
 
-    problem = video_problem(args.out)
+    problem = video_problem(args.out) or (figure_problem(args.figure) if args.figure else None)
     if problem:
         return _fail("render", problem)
     env_overrides, policy_overrides = _overrides(args)
@@ -324,7 +384,13 @@ def _docs(args: argparse.Namespace) -> int:
     from benchmarks import docs
 
     if args.write:
-        changed = docs.write(Path(args.write))
+        try:
+            changed = docs.write(Path(args.write))
+        except (OSError, UnicodeDecodeError) as e:
+            reason = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
+            return _fail("docs", f"--write {args.write!r}: cannot rewrite it ({reason}); give an existing text file")
+        except ValueError as e:  # an unknown generated block
+            return _fail("docs", f"--write {args.write!r}: {e}")
         print(f"{args.write}: {'updated' if changed else 'already current'}")
     else:
         for name, text in docs.blocks().items():

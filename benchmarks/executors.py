@@ -9,14 +9,34 @@ not hidden as an error record but stops the benchmark with an
 :class:`EpisodeError` that names the task and carries the worker's traceback.
 Every record finished before it is already on disk, and ``--resume`` goes on
 from there once the bug is fixed.
+
+A hang is different: an episode that runs past ``episode_timeout_s`` of wall
+time is stopped where it runs (a ``SIGALRM`` timer in the process that plays
+it, so no other episode is touched) and recorded as a failure, a record with
+``timed_out: true`` that the summary counts. The default is ten times the
+episode's simulated length (``max_steps * dt``), at least a minute: far beyond
+any working policy, so a default run's records never depend on the clock. The
+timer interrupts Python code (a loop, a ``sleep``); a hang inside one call to a
+C extension is only stopped when that call returns.
+
+Pool workers are started by the ``forkserver`` (``spawn`` where it is missing),
+never forked from this multi-threaded process, and they die with the main
+process (a watchdog thread, or Linux's parent-death signal for a direct
+child), so a killed run leaves no orphan holding its pipes or files.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import multiprocessing
+import os
 import signal
+import sys
+import threading
+import time
 import traceback
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from datetime import datetime, timezone
 from pathlib import Path
@@ -24,8 +44,9 @@ from typing import Any
 
 from benchmarks import records as rec_io
 from benchmarks.episode import run_episode
-from benchmarks.tasks import EpisodeTask, run_identity
-from darrms_env.checks import choice, integer
+from benchmarks.metrics import table
+from benchmarks.tasks import SCHEMA_VERSION, EpisodeTask, env_version, planner_version, run_identity
+from darrms_env.checks import choice, integer, real
 
 BACKENDS = ("local", "ray")
 RAY_MISSING = "--backend ray needs Ray, which is not installed; install it with: pip install 'darrms-env[ray]'"
@@ -40,15 +61,74 @@ class BackendUnavailable(RuntimeError):
     """The requested execution backend cannot be used here (e.g. Ray not installed)."""
 
 
-def execute_task(task: EpisodeTask) -> dict[str, Any]:
-    """:func:`run_episode`, with any exception turned into an :class:`EpisodeError` naming the task."""
+class EpisodeTimeout(BaseException):
+    """Raised inside an episode when its wall-time budget is spent.
+
+    A ``BaseException``, so a policy's ``except Exception`` fallback cannot swallow it.
+    """
+
+
+def default_episode_timeout(task: EpisodeTask) -> float:
+    """Ten times the episode's simulated length, at least 60 s (see the module doc)."""
+    cfg = task.config
+    return max(60.0, 10.0 * cfg.max_steps * cfg.dt)
+
+
+def execute_task(task: EpisodeTask, timeout_s: float | None = None) -> dict[str, Any]:
+    """:func:`run_episode` under a wall-time budget (``None``: the default, ``0``: none).
+
+    A timed-out episode gives :func:`timed_out_record`; any exception becomes an
+    :class:`EpisodeError` naming the task.
+    """
+    budget = default_episode_timeout(task) if timeout_s is None else timeout_s
     try:
-        return run_episode(task)
+        with _deadline(budget):
+            return run_episode(task)
+    except EpisodeTimeout:
+        return timed_out_record(task, budget)
     except Exception as e:
         raise EpisodeError(
             f"episode failed ({task.describe()}): {type(e).__name__}: {e}\n"
             f"--- traceback from the worker ---\n{traceback.format_exc()}"
         ) from None
+
+
+def timed_out_record(task: EpisodeTask, timeout_s: float) -> dict[str, Any]:
+    """The record of an episode stopped by its timeout: its identity, the flag and the budget."""
+    return {
+        "policy": task.policy,
+        "scenario_index": task.scenario_index,
+        "seed": task.seed,
+        "config_hash": task.config_hash,
+        "schema_version": SCHEMA_VERSION,
+        "planner_version": planner_version(),
+        "env_version": env_version(),
+        rec_io.TIMED_OUT: True,
+        "timeout_s": timeout_s,
+    }
+
+
+@contextlib.contextmanager
+def _deadline(seconds: float) -> Iterator[None]:
+    """Raise :class:`EpisodeTimeout` in this thread after ``seconds`` (0: never).
+
+    Needs ``SIGALRM`` and the main thread (pool and Ray workers, and the inline run, are); elsewhere
+    the episode runs unbounded.
+    """
+    if not seconds or not hasattr(signal, "setitimer") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def expire(signum: int, frame: Any) -> None:
+        raise EpisodeTimeout
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
 
 
 def run_benchmark(
@@ -60,19 +140,39 @@ def run_benchmark(
     resume: bool = False,
     progress: bool = True,
     run_info: dict[str, Any] | None = None,
+    episode_timeout_s: float | None = None,
 ) -> list[dict[str, Any]]:
     """Run every task not yet recorded in ``out_dir``; return all records, sorted by scenario then policy.
 
     ``workers=1`` with the local backend runs inline (no pool), for
-    debugging. Raises :class:`records.RunDirError` when ``out_dir`` already
-    holds records and ``resume`` is off, or holds a different run;
+    debugging. ``episode_timeout_s`` bounds each episode's wall time (``None``:
+    :func:`default_episode_timeout`, ``0``: unbounded). Raises
+    :class:`records.RunDirError` when ``out_dir`` already holds records and
+    ``resume`` is off, holds a different run, or another run is writing to it;
     :class:`BackendUnavailable` when Ray is asked for but missing;
     :class:`EpisodeError` when an episode raises.
     """
     tasks = list(tasks)
     _check_arguments(tasks, workers, backend)
+    if episode_timeout_s is not None:
+        real("episode_timeout_s", episode_timeout_s, 0.0, unit="s")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    with rec_io.RunLock(out):
+        return _run_locked(tasks, out, workers, backend, address, resume, progress, run_info, episode_timeout_s)
+
+
+def _run_locked(
+    tasks: list[EpisodeTask],
+    out: Path,
+    workers: int,
+    backend: str,
+    address: str | None,
+    resume: bool,
+    progress: bool,
+    run_info: dict[str, Any] | None,
+    timeout_s: float | None,
+) -> list[dict[str, Any]]:
     identity = run_identity(tasks)
     existing = prepare_out_dir(out, identity, tasks, resume, run_info)
     done = {rec_io.record_key(r) for r in existing}
@@ -90,7 +190,7 @@ def run_benchmark(
             bar.update(1)
 
         try:
-            _dispatch(pending, workers, backend, address, sink)
+            _dispatch(pending, workers, backend, address, sink, timeout_s)
         finally:
             bar.close()
     order = {p: i for i, p in enumerate(identity["policies"])}
@@ -109,16 +209,18 @@ def _check_arguments(tasks: Sequence[EpisodeTask], workers: int, backend: str) -
             raise BackendUnavailable(RAY_MISSING) from None
 
 
-def _dispatch(pending: list[EpisodeTask], workers: int, backend: str, address: str | None, sink: Sink) -> None:
+def _dispatch(
+    pending: list[EpisodeTask], workers: int, backend: str, address: str | None, sink: Sink, timeout_s: float | None
+) -> None:
     if not pending:
         return
     if backend == "ray":
-        _run_ray(pending, workers, address, sink)
+        _run_ray(pending, workers, address, sink, timeout_s)
     elif workers == 1 or len(pending) == 1:
         for task in pending:
-            sink(execute_task(task))
+            sink(execute_task(task, timeout_s))
     else:
-        _run_local(pending, workers, sink)
+        _run_local(pending, workers, sink, timeout_s)
 
 
 # --- resume -------------------------------------------------------------------------------------
@@ -153,13 +255,14 @@ def prepare_out_dir(
 
 
 def _check_records(path: Path, existing: list[dict[str, Any]], wanted: set[tuple[str, int, int, str]]) -> None:
-    """Every kept record is a task of this run, and none is there twice."""
+    """Every kept record is whole, a task of this run, and none is there twice."""
     seen: set[tuple[str, int, int, str]] = set()
+    fields = [m.record for m in table() if m.record]
     for n, r in enumerate(existing):
-        try:
-            key = rec_io.record_key(r)
-        except (KeyError, TypeError, ValueError):
-            raise rec_io.RunDirError(f"{path}: line {n + 1} lacks policy/scenario_index/seed/config_hash") from None
+        key = _valid_key(path, n, r)
+        missing = [] if r.get(rec_io.TIMED_OUT) is True else [f for f in fields if f not in r]
+        if missing:
+            raise rec_io.RunDirError(f"{path}: line {n + 1} lacks {missing}; the records file is damaged")
         if key not in wanted:
             raise rec_io.RunDirError(f"{path}: line {n + 1} ({key}) is not a task of this run")
         if key in seen:
@@ -167,16 +270,87 @@ def _check_records(path: Path, existing: list[dict[str, Any]], wanted: set[tuple
         seen.add(key)
 
 
+def _valid_key(path: Path, n: int, record: dict[str, Any]) -> tuple[str, int, int, str]:
+    """The record's key, its parts checked for type (a scenario_index of 1.4 is refused, not truncated)."""
+    try:
+        policy, config = record["policy"], record["config_hash"]
+        if not isinstance(policy, str) or not isinstance(config, str):
+            raise TypeError("policy and config_hash must be strings")
+        integer("scenario_index", record["scenario_index"], 0)
+        integer("seed", record["seed"], 0)
+    except (KeyError, TypeError, ValueError) as e:
+        raise rec_io.RunDirError(
+            f"{path}: line {n + 1} has no valid policy/scenario_index/seed/config_hash ({e}); the records file "
+            "is damaged"
+        ) from None
+    return rec_io.record_key(record)
+
+
 # --- backends -----------------------------------------------------------------------------------
-def _ignore_sigint() -> None:
+def pool_context() -> multiprocessing.context.BaseContext:
+    """``forkserver`` where it exists, else ``spawn``: never ``fork`` from a process that runs threads."""
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["benchmarks.executors"])  # workers start with the heavy imports done
+        return ctx
+    return multiprocessing.get_context("spawn")
+
+
+def _init_worker(sys_path: list[str], main_pid: int) -> None:
     # Ctrl-C reaches the whole process group; only the main process should act on it, so that
     # the episodes already running finish and are saved before the run stops.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    sys.path[:] = sys_path  # a `module:factory` policy imports from where the caller could
+    die_with(main_pid)
 
 
-def _run_local(pending: list[EpisodeTask], workers: int, sink: Sink) -> None:
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(pending)), initializer=_ignore_sigint)
-    futures: dict[Future, EpisodeTask] = {pool.submit(execute_task, t): t for t in pending}
+def die_with(main_pid: int) -> None:
+    """End this process when ``main_pid`` dies.
+
+    A forkserver worker's parent is the forkserver, which itself lives as long as any worker does, so a
+    parent-death signal would never fire: a watchdog thread polls the main process instead. A direct
+    child (``spawn``) on Linux gets the kernel's parent-death signal.
+    """
+    if sys.platform.startswith("linux") and os.getppid() == main_pid:
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        with contextlib.suppress(OSError, AttributeError):
+            if ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGKILL), 0, 0, 0) == 0:
+                if not _alive(main_pid):  # it died before the signal was armed
+                    os._exit(1)
+                return
+    threading.Thread(target=_watch, args=(main_pid,), daemon=True, name="darrms-main-watch").start()
+
+
+def _watch(main_pid: int) -> None:
+    while _alive(main_pid):
+        time.sleep(0.5)
+    os._exit(1)
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie, dead but not yet reaped, does not)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True  # no procfs: the signal probe above is all there is
+
+
+def _run_local(pending: list[EpisodeTask], workers: int, sink: Sink, timeout_s: float | None) -> None:
+    pool = ProcessPoolExecutor(
+        max_workers=min(workers, len(pending)),
+        mp_context=pool_context(),
+        initializer=_init_worker,
+        initargs=(list(sys.path), os.getpid()),
+    )
+    futures: dict[Future, EpisodeTask] = {pool.submit(execute_task, t, timeout_s): t for t in pending}
     consumed: set[Future] = set()
     try:
         for fut in as_completed(futures):
@@ -193,7 +367,9 @@ def _run_local(pending: list[EpisodeTask], workers: int, sink: Sink) -> None:
     pool.shutdown(wait=True)
 
 
-def _run_ray(pending: list[EpisodeTask], workers: int, address: str | None, sink: Sink) -> None:
+def _run_ray(
+    pending: list[EpisodeTask], workers: int, address: str | None, sink: Sink, timeout_s: float | None
+) -> None:
     import ray  # present: checked before the run directory was touched
 
     started = False
@@ -203,7 +379,7 @@ def _run_ray(pending: list[EpisodeTask], workers: int, address: str | None, sink
         ray.init(**kwargs, include_dashboard=False, logging_level=logging.WARNING)
         started = True
     remote = ray.remote(num_cpus=1, max_retries=0)(execute_task)
-    refs = {remote.remote(t): t for t in pending}
+    refs = {remote.remote(t, timeout_s): t for t in pending}
     waiting = list(refs)
     try:
         while waiting:
@@ -229,4 +405,16 @@ def _ray_result(ray: Any, ref: Any, task: EpisodeTask) -> dict[str, Any]:
         raise EpisodeError(f"episode failed ({task.describe()}) on Ray: {e}") from None
 
 
-__all__ = ["BACKENDS", "BackendUnavailable", "EpisodeError", "execute_task", "prepare_out_dir", "run_benchmark"]
+__all__ = [
+    "BACKENDS",
+    "BackendUnavailable",
+    "EpisodeError",
+    "EpisodeTimeout",
+    "default_episode_timeout",
+    "die_with",
+    "execute_task",
+    "pool_context",
+    "prepare_out_dir",
+    "run_benchmark",
+    "timed_out_record",
+]

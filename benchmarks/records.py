@@ -10,14 +10,22 @@ else is not a torn write, so it is an error rather than silently dropped.
 ``run.json`` is the run's manifest. Its ``identity`` block (schema and planner
 versions, the task set's hash, the configs) must match on ``--resume``, so
 records of two different runs are never mixed.
+
+One writer at a time: :class:`RunLock` holds an exclusive ``flock`` on
+``run.lock`` in the directory for the whole run, so a second run or a
+``--resume`` of a run still going is refused instead of appending duplicate
+records. The kernel drops the lock when its process dies, so a killed run
+never leaves a lock that blocks its resume.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
 import os
+import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -26,6 +34,9 @@ import numpy as np
 
 RECORDS_FILE = "records.jsonl"
 MANIFEST_FILE = "run.json"
+LOCK_FILE = "run.lock"
+TIMED_OUT = "timed_out"
+"""Record flag of an episode stopped by the episode timeout; normal records do not carry it."""
 
 
 class RunDirError(ValueError):
@@ -80,23 +91,24 @@ def load_records(path: Path) -> tuple[list[dict[str, Any]], list[str], bool]:
     """Records, their raw lines (newline included), and whether a torn last line was dropped."""
     if not path.exists():
         return [], [], False
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise RunDirError(f"{path} cannot be read ({e.strerror or e})") from None
     # Split on "\n" only: records are ASCII JSON, and any other line break would be data.
-    *complete, tail = path.read_text().split("\n")
-    lines = [line + "\n" for line in complete] + ([tail] if tail else [])
+    *complete, tail = data.split(b"\n")
+    lines = [line + b"\n" for line in complete] + ([tail] if tail else [])
     records: list[dict[str, Any]] = []
     kept: list[str] = []
     torn = False
-    for n, line in enumerate(lines):
+    for n, raw in enumerate(lines):
         last = n == len(lines) - 1
-        if not line.strip():
+        if not raw.strip():
             if last:
                 torn = True
                 continue
             raise RunDirError(f"{path}: line {n + 1} is empty; the records file is damaged")
-        try:
-            rec = json.loads(line) if line.endswith("\n") or not last else None
-        except json.JSONDecodeError:
-            rec = None
+        rec, line = _parse_line(raw) if raw.endswith(b"\n") or not last else (None, "")
         if not isinstance(rec, dict):
             if last:
                 torn = True  # a write cut short by a kill: that episode simply runs again
@@ -107,14 +119,44 @@ def load_records(path: Path) -> tuple[list[dict[str, Any]], list[str], bool]:
     return records, kept, torn
 
 
+def _parse_line(raw: bytes) -> tuple[Any, str]:
+    """A line's JSON value and text, or ``(None, "")`` when it is not UTF-8 JSON."""
+    try:
+        line = raw.decode("utf-8")
+        return json.loads(line), line
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        return None, ""
+
+
 def rewrite_records(path: Path, lines: Iterable[str]) -> None:
     """Replace the records file atomically with ``lines`` (used to drop a torn last line)."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w") as f:
-        f.writelines(lines)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    atomic_write(path, "".join(lines))
+
+
+@contextlib.contextmanager
+def atomic_file(path: Path, newline: str | None = None) -> Any:
+    """``with atomic_file(path) as f:`` writes a text file that replaces ``path`` only once it is whole.
+
+    Temp file, fsync, rename: a full disk or a file-size limit leaves ``path`` as it was, never truncated, and no temp file behind.
+    """
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        os.chmod(tmp, path.stat().st_mode & 0o777 if path.exists() else 0o644)  # mkstemp's 0600 is for secrets
+        with open(fd, "w", newline=newline, encoding="utf-8") as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (see :func:`atomic_file`)."""
+    with atomic_file(path) as f:
+        f.write(text)
 
 
 class RecordWriter:
@@ -141,19 +183,26 @@ class RecordWriter:
 
 def write_json(path: Path, data: Mapping[str, Any]) -> None:
     """Write a JSON document atomically, without NaN."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(to_json_value(data), indent=2, allow_nan=False) + "\n")
-    os.replace(tmp, path)
+    atomic_write(path, json.dumps(to_json_value(data), indent=2, allow_nan=False) + "\n")
 
 
 def read_manifest(out_dir: Path) -> dict[str, Any] | None:
+    """``run.json``, checked to be an object with an ``identity`` object; ``None`` when absent."""
     path = out_dir / MANIFEST_FILE
     if not path.exists():
         return None
     try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as e:
+        manifest = json.loads(path.read_bytes().decode("utf-8"))
+    except OSError as e:
+        raise RunDirError(f"{path} cannot be read ({e.strerror or e}); cannot check what this run was") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise RunDirError(f"{path} is not valid JSON ({e}); cannot check what this run was") from None
+    if not isinstance(manifest, dict) or not isinstance(manifest.get("identity"), dict):
+        raise RunDirError(
+            f"{path} is damaged: expected a JSON object with an 'identity' object, got {_short(manifest)}; "
+            "cannot check what this run was"
+        )
+    return manifest
 
 
 def check_manifest(stored: Mapping[str, Any] | None, identity: Mapping[str, Any], out_dir: Path) -> None:
@@ -163,7 +212,7 @@ def check_manifest(stored: Mapping[str, Any] | None, identity: Mapping[str, Any]
             f"{out_dir / MANIFEST_FILE} is missing, so the records in {out_dir} cannot be matched to this run; "
             "start a new run with a new --out"
         )
-    old = stored.get("identity", {})
+    old = stored["identity"]
     differing = sorted(k for k in set(old) | set(identity) if old.get(k) != to_json_value(identity.get(k)))
     if differing:
         details = "; ".join(f"{k}: stored {_short(old.get(k))}, now {_short(identity.get(k))}" for k in differing)
@@ -175,3 +224,42 @@ def check_manifest(stored: Mapping[str, Any] | None, identity: Mapping[str, Any]
 def _short(value: Any, limit: int = 80) -> str:
     text = json.dumps(to_json_value(value), sort_keys=True)
     return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+class RunLock:
+    """An exclusive lock on a run directory, held while one run writes into it (see the module doc).
+
+    Where ``fcntl`` is missing (Windows) the lock is a no-op.
+    """
+
+    def __init__(self, out_dir: Path) -> None:
+        self.path = out_dir / LOCK_FILE
+        self._file: Any = None
+
+    def __enter__(self) -> RunLock:
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - not POSIX
+            return self
+        self._file = open(self.path, "a+")  # noqa: SIM115 - closed in __exit__
+        try:
+            fcntl.flock(self._file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._file.seek(0)
+            holder = f" (pid {self._file.read().strip()})"
+            self._file.close()
+            self._file = None
+            raise RunDirError(
+                f"{self.path.parent} is in use by another darrms-bench run{holder}; wait for it to "
+                "finish, then --resume, or use another --out"
+            ) from None
+        self._file.seek(0)
+        self._file.truncate()
+        self._file.write(f"{os.getpid()}\n")
+        self._file.flush()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._file is not None:
+            self._file.close()  # closing the descriptor releases the flock
+            self._file = None

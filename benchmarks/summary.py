@@ -24,7 +24,14 @@ differences (scipy). ``time_to_goal_s`` pairs the per-episode mean over the
 agents that arrived, so scenarios where either policy got no agent home are
 left out of that metric (``n_pairs`` says how many remain).
 
-Missing values are ``None`` (JSON ``null``), never NaN.
+Episodes stopped by the episode timeout are failures, not data: they are left
+out of every metric above and counted per policy as ``timed_out`` (a key
+present only when some episode timed out, so a normal run's summary is
+unchanged), and ``summary.md`` says so under the Table.
+
+Missing values are ``None`` (JSON ``null``), never NaN. The files are written
+atomically (temp file, then rename), so a full disk never leaves a truncated
+summary behind.
 """
 
 from __future__ import annotations
@@ -39,7 +46,7 @@ import numpy as np
 from scipy import stats
 
 from benchmarks import metrics
-from benchmarks.records import by_policy, to_json_value, write_json
+from benchmarks.records import TIMED_OUT, atomic_file, atomic_write, by_policy, to_json_value, write_json
 
 PAIRED_KEYS = ("n_pairs", "baseline_mean", "mean", "ratio", "diff_mean", "diff_ci95")
 CONFIDENCE = 0.95
@@ -118,7 +125,8 @@ def summarize(
     ``policies`` fixes the column order; the first is the baseline. By default
     the order is that of first appearance in ``records``.
     """
-    groups = by_policy(records, policies)
+    finished = [r for r in records if not timed_out(r)]
+    groups = by_policy(finished, policies)
     names = list(groups)
     paired: dict[str, Any] = {}
     for name in names[1:]:
@@ -132,7 +140,20 @@ def summarize(
         "policies": {p: policy_summary(rs) for p, rs in groups.items()},
         "paired": paired,
     }
+    for p, rs in by_policy([r for r in records if timed_out(r)], names).items():
+        if rs:
+            summary["policies"][p]["timed_out"] = len(rs)
     return to_json_value(summary)
+
+
+def timed_out(record: Mapping[str, Any]) -> bool:
+    """Whether the record is of an episode stopped by the episode timeout."""
+    return record.get(TIMED_OUT) is True
+
+
+def timed_out_counts(summary: Mapping[str, Any]) -> dict[str, int]:
+    """``{policy: episodes timed out}``, for the policies that had any."""
+    return {p: s["timed_out"] for p, s in summary["policies"].items() if s.get("timed_out")}
 
 
 # --- formats -------------------------------------------------------------------------------------
@@ -179,6 +200,10 @@ def format_markdown(summary: Mapping[str, Any]) -> str:
         lines += ["", f"Paired differences against the baseline (policy minus baseline, {CONFIDENCE:.0%} CI):", ""]
         header = ["Comparison", "Metric", "Pairs", "Baseline mean", "Policy mean", "Ratio", "Mean diff", "95% CI"]
         lines += _md_table(header, _paired_rows(summary["paired"]), "---")
+    failed = timed_out_counts(summary)
+    if failed:
+        listed = ", ".join(f"`{p}`: {n}" for p, n in failed.items())
+        lines += ["", f"**Timed out** (episodes stopped by --episode-timeout, left out of every metric): {listed}."]
     return "\n".join(lines) + "\n"
 
 
@@ -206,9 +231,12 @@ def _paired_rows(paired: Mapping[str, Any]) -> list[list[str]]:
 def csv_rows(summary: Mapping[str, Any]) -> list[dict[str, Any]]:
     """One row per policy: its metrics, then its paired statistics against the baseline."""
     rows = []
+    any_timed_out = bool(timed_out_counts(summary))
     for i, (name, s) in enumerate(summary["policies"].items()):
         row: dict[str, Any] = {"policy": name, "role": "baseline" if i == 0 else "compared"}
         row.update({k: s.get(k) for k in policy_keys()})
+        if any_timed_out:
+            row["timed_out"] = s.get("timed_out", 0)
         entry = summary["paired"].get(name, {})
         for metric in paired_metrics():
             e = entry.get(metric, {})
@@ -226,9 +254,9 @@ def write_summary(summary: Mapping[str, Any], out_dir: str | Path) -> dict[str, 
     """Write ``summary.md``, ``summary.csv`` and ``summary.json`` into ``out_dir``."""
     out = Path(out_dir)
     paths = {"md": out / "summary.md", "csv": out / "summary.csv", "json": out / "summary.json"}
-    paths["md"].write_text(format_markdown(summary))
+    atomic_write(paths["md"], format_markdown(summary))
     rows = csv_rows(summary)
-    with open(paths["csv"], "w", newline="") as f:
+    with atomic_file(paths["csv"], newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["policy"])
         writer.writeheader()
         for row in rows:

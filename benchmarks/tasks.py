@@ -19,6 +19,8 @@ import importlib
 import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cache
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -32,6 +34,8 @@ from policies.base import TeamPolicy
 from policies.registry import POLICIES, darrms_params, make_policy
 
 SCHEMA_VERSION = 1
+MAX_SCENARIOS = 100_000
+"""More scenarios than a run can play in a day on one machine; the paper ran 500."""
 
 PolicyOverrides = Mapping[str, Mapping[str, Any]]
 """Policy parameter overrides by section, e.g. ``{"planner": {"kappa": 2.0}}`` (see ``policies.registry``)."""
@@ -39,6 +43,20 @@ PolicyOverrides = Mapping[str, Mapping[str, Any]]
 
 def planner_version() -> str:
     return str(getattr(policies, "__version__", "unknown"))
+
+
+@cache
+def env_version() -> str:
+    """``darrms_env``'s release plus a fingerprint of its source, as ``policies.__version__`` is built.
+
+    It is part of a run's identity, so ``--resume`` refuses to add records from changed simulator code.
+    """
+    digest = hashlib.sha256()
+    root = Path(darrms_env.__file__).parent
+    for path in sorted(root.rglob("*.py")):
+        digest.update(path.relative_to(root).as_posix().encode())
+        digest.update(path.read_bytes())
+    return f"{darrms_env.__version__}+{digest.hexdigest()[:12]}"
 
 
 def derive_seed(base_seed: int, scenario_index: int) -> int:
@@ -55,26 +73,32 @@ def load_policy(name: str, sections: PolicyOverrides | None = None) -> TeamPolic
     ``sections`` reach registry policies; a ``module:factory`` is called without arguments.
     """
     if ":" in name:
-        module, _, attr = name.partition(":")
-        try:
-            factory = getattr(importlib.import_module(module), attr)
-        except (ImportError, AttributeError) as e:
-            raise ValueError(f"policy {name!r} cannot be loaded: {e}") from None
+        factory, problem = _user_factory(name)
+        if problem:
+            raise ValueError(problem)
         return factory()
     return make_policy(name, sections)
+
+
+def _user_factory(name: str) -> tuple[Any, str | None]:
+    """The callable a ``module:factory`` names, or why it cannot be had (the module's own error included)."""
+    module, _, attr = name.partition(":")
+    if not module.strip() or not attr.strip():
+        return None, f"policy {name!r}: expected package.module:factory, both parts non-empty"
+    try:
+        mod = importlib.import_module(module)
+    except Exception as e:  # noqa: BLE001 - a user module may raise anything on import, a SyntaxError included
+        return None, f"policy {name!r}: cannot import module {module!r} ({type(e).__name__}: {e})"
+    factory = getattr(mod, attr, None)
+    if not callable(factory):
+        return None, f"policy {name!r}: module {module!r} has no callable {attr!r}"
+    return factory, None
 
 
 def policy_problem(name: str) -> str | None:
     """Why ``name`` cannot be used as a policy, or ``None`` if it can."""
     if ":" in name:
-        module, _, attr = name.partition(":")
-        try:
-            mod = importlib.import_module(module)
-        except ImportError as e:
-            return f"policy {name!r}: cannot import module {module!r} ({e})"
-        if not callable(getattr(mod, attr, None)):
-            return f"policy {name!r}: module {module!r} has no callable {attr!r}"
-        return None
+        return _user_factory(name)[1]
     if name not in POLICIES:
         return f"'policy' = {name!r} is not allowed; allowed: one of the known policies {sorted(POLICIES)} or module:factory"
     return None
@@ -128,13 +152,15 @@ def make_tasks(
 ) -> list[EpisodeTask]:
     """Every policy on every scenario, interleaved by scenario so a partial run is already paired.
 
-    Everything is checked here (policies, world and policy parameters), so a
-    bad option fails before any episode runs.
+    Everything is checked here (policies, world and policy parameters, and
+    that the world can lay out scenario 0), so a bad option fails before any
+    episode runs.
     """
     overrides = dict(env_overrides or {})
     sections = {s: dict(v) for s, v in (policy_overrides or {}).items() if v}
     _check_run(make_config(**overrides), policy_names, n_scenarios)
     darrms_params(sections)  # unknown sections, names or values raise here
+    _check_layout(overrides, derive_seed(base_seed, 0))
     return [
         EpisodeTask(i, derive_seed(base_seed, i), p, overrides, sections, record_trace)
         for i in range(n_scenarios)
@@ -151,13 +177,22 @@ def _check_run(cfg: DarrmsConfig, policy_names: Sequence[str], n_scenarios: int)
             f"one of {list(scripted)} (team policies drive only the cooperative agents; the others need a script)",
         )
     integer("n_coop", cfg.n_coop, 1)
-    integer("n_scenarios", n_scenarios, 1)
+    integer("n_scenarios", n_scenarios, 1, MAX_SCENARIOS)
     if not policy_names or len(set(policy_names)) != len(policy_names):
         fail("policies", list(policy_names), "at least one policy, none named twice")
     for name in policy_names:
         problem = policy_problem(name)
         if problem:
             raise ValueError(problem)
+
+
+def _check_layout(overrides: Mapping[str, Any], seed: int) -> None:
+    """Lay out scenario 0, so an infeasible world (``scenario_radius=1``) fails here with the layout's message."""
+    env = darrms_env.parallel_env(**overrides)
+    try:
+        env.reset(seed=seed)
+    finally:
+        env.close()
 
 
 def run_identity(tasks: Sequence[EpisodeTask]) -> dict[str, Any]:
@@ -167,7 +202,7 @@ def run_identity(tasks: Sequence[EpisodeTask]) -> dict[str, Any]:
     return {
         "schema_version": SCHEMA_VERSION,
         "planner_version": planner_version(),
-        "env_version": darrms_env.__version__,
+        "env_version": env_version(),
         "n_tasks": len(tasks),
         "policies": list(dict.fromkeys(t.policy for t in tasks)),
         "tasks_sha256": hashlib.sha256(json.dumps(keys).encode()).hexdigest(),
@@ -176,10 +211,12 @@ def run_identity(tasks: Sequence[EpisodeTask]) -> dict[str, Any]:
 
 
 __all__ = [
+    "MAX_SCENARIOS",
     "SCHEMA_VERSION",
     "EpisodeTask",
     "PolicyOverrides",
     "derive_seed",
+    "env_version",
     "load_policy",
     "make_tasks",
     "planner_version",

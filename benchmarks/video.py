@@ -53,6 +53,16 @@ def video_problem(path: str | Path) -> str | None:
     return None
 
 
+def figure_problem(path: str | Path) -> str | None:
+    """Why ``path`` cannot be written as the trajectory figure (its suffix names no format matplotlib writes)."""
+    formats = plt.figure().canvas.get_supported_filetypes()
+    plt.close("all")
+    suffix = Path(path).suffix.lower().lstrip(".")
+    if suffix not in formats:
+        return f"--figure {str(path)!r}: the file must end in one of {sorted('.' + f for f in formats)}"
+    return None
+
+
 class _VideoWriter:
     """Streams RGB frames into a GIF (palette per frame) or an MP4 (ffmpeg)."""
 

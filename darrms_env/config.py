@@ -144,5 +144,17 @@ def parameter_table() -> list[dict[str, str]]:
 
 
 def make_config(config: DarrmsConfig | None = None, **overrides: Any) -> DarrmsConfig:
-    """Merge keyword overrides into a config, rejecting unknown names clearly."""
+    """Merge keyword overrides into a config, rejecting unknown names clearly.
+
+    ``max_cycles`` is PettingZoo's name for ``max_steps``; giving both is refused rather than one winning.
+    """
+    if "max_cycles" in overrides:
+        if "max_steps" in overrides:
+            fail(
+                "max_cycles",
+                overrides["max_cycles"],
+                f"max_cycles or max_steps (= {overrides['max_steps']!r}), not both: max_cycles is PettingZoo's "
+                "name for max_steps",
+            )
+        overrides["max_steps"] = overrides.pop("max_cycles")
     return build(DarrmsConfig, config, overrides)
