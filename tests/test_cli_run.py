@@ -128,6 +128,14 @@ def _bad_option_cases(tmp_path: Path):
         "unwritable out": (["--out", str(a_file / "sub")], "not a writable directory"),
         "address without ray": (["--address", "auto"], "--backend ray"),
         "resume without out": (["--resume"], "--resume needs --out"),
+        # issue 11, items 11, 12 and 18
+        "too many scenarios": (["--scenarios", str(10**20)], "'n_scenarios' = 100000000000000000000"),
+        "empty out": (["--out", ""], "--out is empty"),
+        "empty address": (["--backend", "ray", "--address", ""], "--address is empty"),
+        "negative timeout": (["--episode-timeout", "-1"], "seconds >= 0"),
+        "empty module name": (["--policies", ":factory"], "both parts non-empty"),
+        "empty factory name": (["--policies", "policies.baselines:"], "both parts non-empty"),
+        "infeasible world": (["--set", "scenario_radius=1"], "'scenario_radius' = 1.0"),
     }
 
 
@@ -141,6 +149,52 @@ def test_bad_options_exit_2_with_a_message(tmp_path, capsys):
         assert message in err, (case, err)
         assert "Traceback" not in err, case
     assert not (tmp_path / "o" / "records.jsonl").exists()
+
+
+@pytest.mark.parametrize(
+    "source, message",
+    [("raise RuntimeError('broken at import')", "RuntimeError: broken at import"), ("def (", "SyntaxError")],
+)
+def test_a_policy_module_that_fails_to_import_is_a_clear_error(tmp_path, capsys, monkeypatch, source, message):
+    (tmp_path / "user_policy_mod.py").write_text(source)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    argv = ["run", "--policies", "user_policy_mod:Factory", "--scenarios", "1", "--out", str(tmp_path / "o")]
+    assert _exit_code(argv) == 2
+    err = capsys.readouterr().err
+    assert "cannot import module 'user_policy_mod'" in err and message in err and "Traceback" not in err
+
+
+def test_a_figure_matplotlib_cannot_write_is_refused_before_the_video(tmp_path, capsys):
+    out = tmp_path / "a.gif"
+    assert _exit_code(["render", "--policy", "goal_seeking", "--out", str(out), "--figure", "1.5"]) == 2
+    err = capsys.readouterr().err
+    assert "--figure '1.5'" in err and ".png" in err and "Traceback" not in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [(["--rounds", "1e20"], "[1, 1000]"), (["--rounds", "1001"], "[1, 1000]"), (["--seconds", "1e20"], "(0, 600]")],
+)
+def test_throughput_durations_are_bounded(capsys, extra, message):
+    assert _exit_code(["throughput", *extra]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_damaged_records_of_a_resumed_run_exit_2_without_a_traceback(tmp_path, capsys):
+    argv = ["run", "--policies", "goal_seeking", "--scenarios", "2", "--out", str(tmp_path), "--no-plots"]
+    assert cli.main(argv + ["--no-progress"]) == 0
+    capsys.readouterr()
+    path = tmp_path / "records.jsonl"
+    first, second = path.read_text().splitlines()
+    path.write_text(json.dumps({**json.loads(first), "collisions": "many"}) + "\n" + second + "\n")
+    assert _exit_code(argv + ["--resume", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "records file is damaged" in err and "Traceback" not in err
+    (tmp_path / "run.json").write_text("[]")
+    assert _exit_code(argv + ["--resume", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "run.json is damaged" in err and "Traceback" not in err
 
 
 def test_ray_requested_but_missing(tmp_path, capsys, monkeypatch):

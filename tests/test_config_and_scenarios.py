@@ -238,3 +238,60 @@ def test_registries_refuse_bad_entries_and_unknown_names():
     with pytest.raises(ValueError, match="'noncoop_behavior name' = 'nope'"):
         darrms_env.unregister_noncoop_behavior("nope")
     assert darrms_env.scenario_names() == ("circle_crossing", "random", "symmetric")
+
+
+# --- issue 11: no silent conversions, no holes (items 5 and 6) -----------------------------------
+def _param_sets():
+    from benchmarks.settings import SECTIONS
+    from darrms_env.checks import ParamSet
+
+    return [cls for cls in SECTIONS.values() if issubclass(cls, ParamSet)]
+
+
+@pytest.mark.parametrize("cls", _param_sets(), ids=lambda c: c.__name__)
+def test_every_real_field_given_as_a_fraction_is_stored_as_a_float(cls):
+    import dataclasses
+    from fractions import Fraction
+
+    reals = [f for f in dataclasses.fields(cls) if f.metadata.get("kind") == "real" and f.default is not None]
+    assert reals
+    for f in reals:
+        built = cls(**{f.name: Fraction(f.default).limit_denominator(10**6)})
+        assert type(getattr(built, f.name)) is float, f.name
+
+
+def test_fractions_reach_the_dynamics_and_noise_as_floats():
+    from fractions import Fraction
+
+    fields = {
+        "dt": Fraction(1, 10),
+        "v_max": Fraction(12),
+        "a_min": Fraction(-5),
+        "a_max": Fraction(3),
+        "vel_noise_std": Fraction(1, 2),
+        "scenario_radius": Fraction(150),
+    }
+    env = darrms_env.parallel_env(**fields)
+    obs, _ = env.reset(seed=3)
+    for _ in range(5):
+        obs, rewards, *_ = env.step({a: env.action_space(a).sample() for a in env.agents})
+    for a, o in obs.items():
+        assert o.dtype == np.float32 and np.all(np.isfinite(o)) and env.observation_space(a).contains(o)
+    assert all(isinstance(r, float) for r in rewards.values())
+    assert env.world_state["states"].dtype == np.float64
+
+
+def test_a_choice_given_as_a_one_element_array_is_refused_by_name():
+    with pytest.raises(ValueError, match=r"'scenario' = array\(\['random'\]"):
+        DarrmsConfig(scenario=np.array(["random"]))
+
+
+def test_config_must_be_a_darrms_config():
+    with pytest.raises(TypeError, match="'DarrmsConfig' = .* allowed: a DarrmsConfig or None"):
+        darrms_env.parallel_env(config={"dt": 0.1})
+
+
+def test_max_cycles_is_max_steps_and_giving_both_is_refused():
+    assert darrms_env.make_config(max_cycles=50).max_steps == 50
+    with pytest.raises(ValueError, match="'max_cycles' = 50 .* not both"):
+        darrms_env.make_config(max_cycles=50, max_steps=60)

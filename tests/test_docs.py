@@ -40,3 +40,14 @@ def test_readme_extending_examples_run_as_written():
             darrms_env.unregister_scenario("line_swap")
         if "parked" in darrms_env.noncoop_behavior_names():
             darrms_env.unregister_noncoop_behavior("parked")
+
+
+def test_docs_write_to_a_missing_file_a_directory_or_binary_exits_2(tmp_path, capsys):
+    from benchmarks import cli
+
+    binary = tmp_path / "binary.md"
+    binary.write_bytes(b"\xff\xfe\x00")
+    for target, reason in [(tmp_path / "missing.md", "No such file"), (tmp_path, "Is a directory"), (binary, "utf-8")]:
+        assert cli.main(["docs", "--write", str(target)]) == 2
+        err = capsys.readouterr().err
+        assert f"--write {str(target)!r}" in err and reason in err and "Traceback" not in err

@@ -227,3 +227,69 @@ def test_policy_overrides_change_behaviour_and_resume_refuses_a_mix(tmp_path):
 def test_bad_policy_overrides_fail_before_any_episode(overrides, message):
     with pytest.raises(ValueError, match=message):
         make_tasks(["darrms"], 1, policy_overrides=overrides)
+
+
+# --- issue 11: damaged run directories and infeasible worlds (items 11 and 12) -------------------
+DAMAGE = {
+    # case: (file, change of the first record or the manifest's bytes, message)
+    "record missing a field": ("records", lambda r: {k: v for k, v in r.items() if k != "collisions"}, "lacks"),
+    "record missing its key": ("records", lambda r: {k: v for k, v in r.items() if k != "seed"}, "no valid"),
+    "fractional scenario_index": ("records", lambda r: {**r, "scenario_index": 0.4}, "scenario_index"),
+    "scenario_index as text": ("records", lambda r: {**r, "scenario_index": "0"}, "scenario_index"),
+    "policy of the wrong type": ("records", lambda r: {**r, "policy": 5}, "no valid"),
+    "run.json is a list": ("manifest", b"[]", "expected a JSON object"),
+    "identity is null": ("manifest", b'{"identity": null}', "expected a JSON object"),
+    "run.json not UTF-8": ("manifest", b'{"identity": "\xff\xfe"}', "not valid JSON"),
+}
+
+
+@pytest.mark.parametrize("case", list(DAMAGE))
+def test_a_damaged_run_directory_is_refused_clearly(tmp_path, case):
+    kind, change, message = DAMAGE[case]
+    tasks = make_tasks(["goal_seeking"], 2)
+    run_benchmark(tasks, tmp_path, progress=False)
+    records_path = tmp_path / rec_io.RECORDS_FILE
+    if kind == "records":
+        first, second = records_path.read_text().splitlines()
+        records_path.write_text(json.dumps(change(json.loads(first))) + "\n" + second + "\n")
+    else:
+        (tmp_path / rec_io.MANIFEST_FILE).write_bytes(change)
+    with pytest.raises(rec_io.RunDirError, match=message):
+        run_benchmark(tasks, tmp_path, resume=True, progress=False)
+
+
+def test_non_utf8_bytes_are_damage_in_the_middle_and_a_torn_tail_at_the_end(tmp_path):
+    tasks = make_tasks(["goal_seeking"], 3)
+    run_benchmark(tasks, tmp_path, progress=False)
+    path = tmp_path / rec_io.RECORDS_FILE
+    lines = path.read_bytes().splitlines(keepends=True)
+    path.write_bytes(lines[0] + lines[1] + b'{"policy": "\xff')  # a torn tail, cut inside a bad byte
+    assert len(run_benchmark(tasks, tmp_path, resume=True, progress=False)) == 3
+    lines = path.read_bytes().splitlines(keepends=True)
+    path.write_bytes(lines[0] + b"\xff\xfe\n" + lines[2])
+    with pytest.raises(rec_io.RunDirError, match="line 2 is not a JSON record"):
+        run_benchmark(tasks, tmp_path, resume=True, progress=False)
+
+
+@pytest.mark.parametrize("name", [rec_io.RECORDS_FILE, rec_io.MANIFEST_FILE])
+def test_a_directory_where_a_run_file_should_be_is_refused(tmp_path, name):
+    tasks = make_tasks(["goal_seeking"], 1)
+    run_benchmark(tasks, tmp_path, progress=False)
+    (tmp_path / name).unlink()
+    (tmp_path / name).mkdir()
+    (tmp_path / name / "x").write_text("x")
+    with pytest.raises(rec_io.RunDirError, match=name):
+        run_benchmark(tasks, tmp_path, resume=True, progress=False)
+
+
+@pytest.mark.parametrize(
+    "overrides, fragment",
+    [
+        ({"scenario_radius": 1}, "'scenario_radius' = 1.0"),
+        ({"scenario": "random", "arena_half_size": 1}, "enlarge the arena"),
+        ({"scenario": "symmetric", "scenario_radius": 1}, "'symmetric' polygon"),
+    ],
+)
+def test_an_infeasible_world_fails_in_make_tasks_not_in_the_first_episode(overrides, fragment):
+    with pytest.raises(ValueError, match=fragment):
+        make_tasks(["goal_seeking"], 2, env_overrides=overrides)
