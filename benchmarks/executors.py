@@ -378,8 +378,8 @@ def _run_ray(
         kwargs: dict[str, Any] = {"address": address} if address else {"num_cpus": workers}
         ray.init(**kwargs, include_dashboard=False, logging_level=logging.WARNING)
         started = True
-    remote = ray.remote(num_cpus=1, max_retries=0)(execute_task)
-    refs = {remote.remote(t, timeout_s): t for t in pending}
+    remote = ray.remote(num_cpus=1, max_retries=0)(_execute_on_ray)
+    refs = {remote.remote(t, timeout_s, list(sys.path)): t for t in pending}
     waiting = list(refs)
     try:
         while waiting:
@@ -393,6 +393,13 @@ def _run_ray(
     finally:
         if started:
             ray.shutdown()
+
+
+def _execute_on_ray(task: EpisodeTask, timeout_s: float | None, sys_path: list[str]) -> dict[str, Any]:
+    # As in the pool: a `module:factory` policy imports from where the caller could (paths missing on
+    # a remote node are harmless).
+    sys.path.extend(p for p in sys_path if p not in sys.path)
+    return execute_task(task, timeout_s)
 
 
 def _ray_result(ray: Any, ref: Any, task: EpisodeTask) -> dict[str, Any]:

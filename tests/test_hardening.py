@@ -244,6 +244,18 @@ def test_a_hanging_episode_times_out_as_a_failure_and_the_others_are_untouched(t
     assert again == records
 
 
+def test_a_hanging_episode_times_out_on_ray_too(tmp_path):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        records = run_benchmark(
+            make_tasks([HANGING], 2), tmp_path, workers=2, backend="ray", progress=False, episode_timeout_s=8
+        )
+    finally:
+        ray.shutdown()
+    assert [(r["scenario_index"], r.get("timed_out", False)) for r in records] == [(0, False), (HANG_SCENARIO, True)]
+
+
 def test_the_cli_reports_timed_out_episodes_and_a_normal_summary_has_no_such_key(tmp_path, capsys):
     argv = ["run", "--policies", f"goal_seeking,{HANGING}", "--scenarios", "2", "--workers", "1", "--no-progress"]
     assert cli.main([*argv, "--no-plots", "--episode-timeout", "5", "--out", str(tmp_path / "t")]) == 0

@@ -158,7 +158,7 @@ def test_ray_backend_gives_the_same_records(tmp_path):
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         remote = run_benchmark(tasks, tmp_path / "ray", workers=2, backend="ray", progress=False)
-        with pytest.raises(EpisodeError, match=r"episode failed \(policy="):
+        with pytest.raises(EpisodeError, match=r"episode failed \(policy=.*ZeroDivisionError: planner bug"):
             run_benchmark(make_tasks([RAISING], 4), tmp_path / "ray_fail", backend="ray", progress=False)
     finally:
         ray.shutdown()
