@@ -113,22 +113,32 @@ def _deadline(seconds: float) -> Iterator[None]:
     """Raise :class:`EpisodeTimeout` in this thread after ``seconds`` (0: never).
 
     Needs ``SIGALRM`` and the main thread (pool and Ray workers, and the inline run, are); elsewhere
-    the episode runs unbounded.
+    the episode runs unbounded. A timer already armed by the caller (e.g. pytest-timeout) keeps
+    working: it fires at its own time through its own handler, and is re-armed afterwards.
     """
     if not seconds or not hasattr(signal, "setitimer") or threading.current_thread() is not threading.main_thread():
         yield
         return
+    start = time.monotonic()
+    outer_s, _ = signal.getitimer(signal.ITIMER_REAL)
 
     def expire(signum: int, frame: Any) -> None:
-        raise EpisodeTimeout
+        left = seconds - (time.monotonic() - start)
+        if left <= 1e-3:
+            raise EpisodeTimeout
+        if callable(previous):  # the caller's timer was due first
+            previous(signum, frame)
+        signal.setitimer(signal.ITIMER_REAL, left)
 
     previous = signal.signal(signal.SIGALRM, expire)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
+    signal.setitimer(signal.ITIMER_REAL, min(seconds, outer_s) if outer_s else seconds)
     try:
         yield
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
+        if outer_s:
+            signal.setitimer(signal.ITIMER_REAL, max(outer_s - (time.monotonic() - start), 1e-3))
 
 
 def run_benchmark(

@@ -322,3 +322,21 @@ def test_ci_runs_the_oldest_supported_and_the_newest_python():
     oldest = _pyproject("requires-python").lstrip(">=")
     assert f"OLDEST={oldest}" in script and "3.13" in script.split("NEWEST_CANDIDATES=")[1].splitlines()[0]
     subprocess.run(["bash", "-n", str(ROOT / ".ci" / "run")], check=True)
+
+
+def test_the_episode_timer_keeps_a_callers_alarm():
+    import signal
+
+    fired = []
+    previous = signal.signal(signal.SIGALRM, lambda *_: fired.append(time.monotonic()))
+    try:
+        signal.setitimer(signal.ITIMER_REAL, 1.5)
+        t0 = time.monotonic()
+        [task] = make_tasks(["goal_seeking"], 1, env_overrides={"max_steps": 20})
+        assert not executors.execute_task(task, timeout_s=30).get("timed_out")
+        while not fired and time.monotonic() - t0 < 5:
+            time.sleep(0.05)
+        assert fired and 1.2 < fired[0] - t0 < 3.0
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
