@@ -157,15 +157,14 @@ def run_scale(
     seed: int = 0,
     env_overrides: Mapping[str, Any] | None = None,
     policy_overrides: PolicyOverrides | None = None,
-    workers: int = 1,
-    backend: str = "local",
-    address: str | None = None,
-    resume: bool = False,
-    progress: bool = True,
     plots: bool = True,
     run_info: Mapping[str, Any] | None = None,
+    **execution: Any,
 ) -> dict[str, Any]:
     """Run every point (tasks of all of them checked first), then write the table and the plot.
+
+    ``execution`` goes to :func:`run_benchmark` as it is (workers, backend,
+    address, resume, progress, episode_timeout_s).
 
     Raises what :func:`run_benchmark` raises; records of finished episodes
     are on disk in each point's directory whatever happens.
@@ -176,16 +175,7 @@ def run_scale(
     for point, point_tasks_ in tasks.items():
         sub = out / point.name
         info = {**(run_info or {}), "scale_point": vars(point)}
-        records = run_benchmark(
-            point_tasks_,
-            sub,
-            workers=workers,
-            backend=backend,
-            address=address,
-            resume=resume,
-            progress=progress,
-            run_info=info,
-        )
+        records = run_benchmark(point_tasks_, sub, run_info=info, **execution)
         first = point_tasks_[0]
         summary = summarize(records, policies, config=first.settings)
         write_summary(summary, sub)

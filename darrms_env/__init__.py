@@ -12,6 +12,8 @@ Extension points are registries: :func:`register_scenario` adds a layout and
 choices, :func:`scenario_names` and :func:`noncoop_behavior_names` read them.
 """
 
+from pathlib import Path
+
 from darrms_env.actions import ACTION_DIM, from_physical, to_physical
 from darrms_env.config import DarrmsConfig, make_config, parameter_table
 from darrms_env.control import casadi_law, goal_seeking_control, goal_seeking_controls
@@ -34,6 +36,7 @@ from darrms_env.dynamics import (
 )
 from darrms_env.env import INFO_KEYS, DarrmsParallelEnv
 from darrms_env.factories import env, parallel_env, raw_env
+from darrms_env.fingerprint import source_fingerprint
 from darrms_env.noncoop import (
     NoncoopBehavior,
     get_noncoop_behavior,
@@ -52,7 +55,8 @@ from darrms_env.observation import (
 from darrms_env.rendering import PALETTE, Palette, RenderFrame
 from darrms_env.scenarios import Scenario, get_scenario, register_scenario, scenario_names, unregister_scenario
 
-__version__ = "0.1.0"
+__version__ = f"0.1.0+{source_fingerprint(Path(__file__).parent)}"
+"""The release plus a fingerprint of this package's source: records carry it, and ``--resume`` refuses a changed simulator."""
 
 
 def __getattr__(name: str) -> tuple[str, ...]:
@@ -110,6 +114,7 @@ __all__ = [
     "rhs",
     "rk4",
     "saturate",
+    "source_fingerprint",
     "step",
     "to_physical",
     "unregister_noncoop_behavior",

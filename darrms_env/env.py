@@ -83,8 +83,6 @@ class DarrmsParallelEnv(ParallelEnv):
     metadata = {"render_modes": list(RENDER_MODES), "name": "darrms_v0", "is_parallelizable": True, "render_fps": 30}
 
     def __init__(self, config: DarrmsConfig | None = None, render_mode: str | None = None, **overrides: Any) -> None:
-        if "max_cycles" in overrides:
-            overrides["max_steps"] = overrides.pop("max_cycles")
         self.config = cfg = make_config(config, **overrides)
         if render_mode is not None and render_mode not in RENDER_MODES:
             fail("render_mode", render_mode, f"None or one of {list(RENDER_MODES)}")

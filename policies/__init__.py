@@ -5,17 +5,8 @@ identity, so ``--resume`` never mixes episodes from different planner code:
 it is the release plus a fingerprint of this package's source, subpackages included.
 """
 
-import hashlib
 from pathlib import Path
 
+from darrms_env import source_fingerprint
 
-def _fingerprint() -> str:
-    digest = hashlib.sha256()
-    root = Path(__file__).parent
-    for path in sorted(root.rglob("*.py")):
-        digest.update(path.relative_to(root).as_posix().encode())
-        digest.update(path.read_bytes())
-    return digest.hexdigest()[:12]
-
-
-__version__ = f"0.1.0+{_fingerprint()}"
+__version__ = f"0.1.0+{source_fingerprint(Path(__file__).parent)}"
