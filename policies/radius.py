@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Protocol
 
 import numpy as np
@@ -49,6 +50,7 @@ from scipy.special import expit
 
 from darrms_env.checks import ParamSet, fail, fail_type, flag, integer, param, real
 from policies.planning.config import PlannerConfig
+from policies.prediction import make_predictor
 
 # --- helpers ------------------------------------------------------------------------------
 
@@ -111,6 +113,37 @@ def radius_lower_bound(sigma_max: float, v_self: float, v_max: float, horizon_s:
     """
     sigma_max = real("sigma_max", sigma_max, 0.0)
     return _unseen_reach(v_self, v_max, horizon_s, d_safe) - sigma_max
+
+
+@lru_cache(maxsize=64)
+def convergence_time_s(
+    predictor: str,
+    pos_noise_std: float,
+    vel_noise_std: float,
+    dt_s: float,
+    horizon_s: float,
+    sigma_max: float,
+    speed_m_s: float = 10.0,
+    max_s: float = 10.0,
+) -> float:
+    """Seconds from a track's first reading until its estimate is good to ``sigma_max`` over ``horizon_s``.
+
+    Runs the predictor itself on one reading per ``dt_s`` at the stated sensor
+    noise and returns the time of the first reading after which
+    :meth:`~policies.prediction.Prediction.estimation_sigma` at ``horizon_s``
+    (where the estimated agent may be, from the filtered state's own
+    uncertainty) is ``<= sigma_max``. A Kalman filter's covariance does not
+    depend on the readings, so noiseless readings of an agent at
+    ``speed_m_s`` give it exactly (the polar filters: to their linearisation).
+    Capped at ``max_s``. 0 when one reading already suffices.
+    """
+    p = make_predictor(predictor, meas_std_m=pos_noise_std, vel_std_m_s=vel_noise_std)
+    vel = np.array([speed_m_s, 0.0])
+    for k in range(int(round(max_s / dt_s)) + 1):
+        p.update(vel * k * dt_s, dt_s, velocity_xy=vel)
+        if float(p.predict(1, dt_s).estimation_sigma(horizon_s)) <= sigma_max:
+            return k * dt_s
+    return max_s
 
 
 # --- the cost ------------------------------------------------------------------------------
@@ -337,9 +370,25 @@ class RadiusWeights(ParamSet):
         """The strategy's look-ahead: the planner's horizon if interacting (gamma*), else ``horizon_opt_s``."""
         return planner.horizon_s if interacting else self.horizon_opt_s
 
-    def lower_bound(self, planner: SafetyTerms, v_self: float, v_max: float) -> float:
-        """``r_sigma`` for these weights (unseen-risk horizon ``horizon_opt_s``)."""
-        return radius_lower_bound(self.sigma_max_m, v_self, v_max, self.horizon_opt_s, self.d_safe_m(planner))
+    def lower_bound(self, planner: SafetyTerms, v_self: float, v_max: float, convergence_s: float = 0.0) -> float:
+        """``r_sigma`` for these weights: unseen-risk horizon ``horizon_opt_s`` plus the track's convergence time.
+
+        An agent first seen at ``r`` closes at up to ``v_max + v_self`` while its
+        new track converges (``convergence_s``, :func:`convergence_time_s`) and
+        then over the reaction look-ahead, so ``r >= (v_max + v_self) *
+        (convergence_s + horizon_opt_s) + d_safe - sigma_max``.
+        """
+        convergence_s = real("convergence_s", convergence_s, 0.0)
+        horizon_s = self.horizon_opt_s + convergence_s
+        return radius_lower_bound(self.sigma_max_m, v_self, v_max, horizon_s, self.d_safe_m(planner))
+
+    def convergence_s(self, predictor: str, pos_noise_std: float, vel_noise_std: float, dt_s: float) -> float:
+        """The convergence time at this sensor noise: estimate good to ``sigma_max_m`` over ``horizon_opt_s``.
+
+        The same look-ahead and tolerance as the unseen-risk bound: a new track is
+        "seen" once it is known as well as that bound assumes of an agent.
+        """
+        return convergence_time_s(predictor, pos_noise_std, vel_noise_std, dt_s, self.horizon_opt_s, self.sigma_max_m)
 
 
 DEFAULT_PLANNER = PlannerConfig()
@@ -391,10 +440,15 @@ def choose_radius(
     r_min: float,
     r_max: float,
     r_prev: float,
+    convergence_s: float = 0.0,
     max_iter: int = 200,
     tol: float = 1e-6,
 ) -> RadiusResult:
-    """:func:`radius_cost` + :meth:`RadiusWeights.lower_bound` + :func:`optimise_radius`, warm-started at ``r_prev``."""
+    """:func:`radius_cost` + :meth:`RadiusWeights.lower_bound` + :func:`optimise_radius`, warm-started at ``r_prev``.
+
+    ``convergence_s``: the time a new track needs to converge at the sensor's noise
+    (:meth:`RadiusWeights.convergence_s`), added to the lower bound's look-ahead.
+    """
     cost = radius_cost(weights, planner, v_close=v_close, sigma=sigma, n=n, interacting=interacting)
-    r_sigma = weights.lower_bound(planner, v_self, v_max)
+    r_sigma = weights.lower_bound(planner, v_self, v_max, convergence_s)
     return optimise_radius(cost, r_min, r_max, r_prev, r_sigma=r_sigma, max_iter=max_iter, tol=tol)

@@ -27,6 +27,12 @@ SPEED_M_S = 10.0
 SEEDS = range(8)
 
 
+def arc_velocity(theta0: float, omega: float, t_s: np.ndarray) -> np.ndarray:
+    """Exact ``(n, 2)`` world velocities along :func:`arc`."""
+    th = theta0 + omega * t_s
+    return SPEED_M_S * np.stack([np.cos(th), np.sin(th)], axis=1)
+
+
 def arc(p0: np.ndarray, theta0: float, omega: float, t_s: np.ndarray) -> np.ndarray:
     """Exact ``(n, 2)`` positions of a unicycle at constant speed and turn rate."""
     if omega == 0.0:
@@ -37,21 +43,31 @@ def arc(p0: np.ndarray, theta0: float, omega: float, t_s: np.ndarray) -> np.ndar
 
 
 def prediction_error(
-    kind: str, n_meas: int, ahead_steps: int, omega: float, meas_std_m: float = 0.5, every: int = 1
+    kind: str,
+    n_meas: int,
+    ahead_steps: int,
+    omega: float,
+    meas_std_m: float = 0.5,
+    every: int = 1,
+    with_velocity: bool = True,
 ) -> tuple[float, float]:
     """Seed-averaged error (m) of the ``ahead_steps``-ahead prediction, and the mean sigma.
 
     Measurements arrive every ``every`` sim steps (``every > 1`` models an
-    agent that is only attended now and then).
+    agent that is only attended now and then); they are positions and, like the
+    env's sensor, velocities, both with std ``meas_std_m``.
     """
     errors, sigmas = [], []
     for seed in SEEDS:
         rng = np.random.default_rng(seed)
         n_steps = (n_meas - 1) * every + 1
-        truth = arc(rng.uniform(-50, 50, 2), rng.uniform(-np.pi, np.pi), omega, np.arange(n_steps + ahead_steps) * DT_S)
-        p = make_predictor(kind, meas_std_m)
+        theta0, t_s = rng.uniform(-np.pi, np.pi), np.arange(n_steps + ahead_steps) * DT_S
+        truth = arc(rng.uniform(-50, 50, 2), theta0, omega, t_s)
+        vel = arc_velocity(theta0, omega, t_s)
+        p = make_predictor(kind, meas_std_m, meas_std_m)
         for i in range(0, n_steps, every):
-            p.update(truth[i] + rng.normal(0.0, meas_std_m, 2), every * DT_S)
+            v = vel[i] + rng.normal(0.0, meas_std_m, 2)
+            p.update(truth[i] + rng.normal(0.0, meas_std_m, 2), every * DT_S, v if with_velocity else None)
         pred = p.predict(ahead_steps, DT_S)
         errors.append(np.linalg.norm(pred.mean[-1] - truth[n_steps - 1 + ahead_steps]))
         sigmas.append(pred.sigma)
@@ -59,38 +75,44 @@ def prediction_error(
 
 
 def fed(kind: str, n_meas: int, omega: float = 0.3, seed: int = 0, meas_std_m: float = 0.5) -> Predictor:
+    return feed(make_predictor(kind, meas_std_m, meas_std_m), n_meas, omega, seed, meas_std_m)
+
+
+def feed(p: Predictor, n_meas: int, omega: float = 0.3, seed: int = 0, meas_std_m: float = 0.5) -> Predictor:
+    """Fuse ``n_meas`` noisy position and velocity readings of an arc into ``p``."""
     rng = np.random.default_rng(seed)
-    truth = arc(np.zeros(2), 0.4, omega, np.arange(n_meas) * DT_S)
-    p = make_predictor(kind, meas_std_m)
-    for z in truth + rng.normal(0.0, meas_std_m, truth.shape):
-        p.update(z, DT_S)
+    t_s = np.arange(n_meas) * DT_S
+    truth, vel = arc(np.zeros(2), 0.4, omega, t_s), arc_velocity(0.4, omega, t_s)
+    z, v = truth + rng.normal(0.0, meas_std_m, truth.shape), vel + rng.normal(0.0, meas_std_m, vel.shape)
+    for zi, vi in zip(z, v, strict=True):
+        p.update(zi, DT_S, vi)
     return p
 
 
 # --- accuracy --------------------------------------------------------------------
 
 
-# Measured (8 seeds): 1 s-ahead error after 50 measurements cv 0.32, ukf 1.12,
-# imm 0.31 m; after 5 measurements 2.6 m for all (still on the CV warm-up).
-@pytest.mark.parametrize(("kind", "bound_m"), [("cv", 0.7), ("ukf", 1.6), ("imm", 0.8)])
-def test_error_shrinks_as_measurements_arrive_on_a_straight_agent(kind: str, bound_m: float) -> None:
-    early, _ = prediction_error(kind, n_meas=5, ahead_steps=10, omega=0.0)
-    late, _ = prediction_error(kind, n_meas=50, ahead_steps=10, omega=0.0)
-    assert early > 2.0 * late, (early, late)
-    assert late < bound_m, late
+# Measured (8 seeds, 0.5 m and 0.5 m/s noise), 1 s-ahead error after 5 readings:
+# with velocity readings cv 0.64, ukf 0.81, imm 0.69 m; positions only 2.0-2.2 m.
+@pytest.mark.parametrize("kind", PREDICTOR_KINDS)
+def test_velocity_readings_make_a_young_track_predict_well(kind: str) -> None:
+    with_vel, _ = prediction_error(kind, n_meas=5, ahead_steps=10, omega=0.0)
+    positions_only, _ = prediction_error(kind, n_meas=5, ahead_steps=10, omega=0.0, with_velocity=False)
+    assert with_vel < 1.2, with_vel
+    assert positions_only > 2.0 * with_vel, (positions_only, with_vel)
 
 
 def test_ukf_and_imm_beat_cv_on_a_turning_agent() -> None:
     cv, _ = prediction_error("cv", n_meas=50, ahead_steps=20, omega=0.3)
     ukf, _ = prediction_error("ukf", n_meas=50, ahead_steps=20, omega=0.3)
     imm, _ = prediction_error("imm", n_meas=50, ahead_steps=20, omega=0.3)
-    # Measured: cv 12.8 m (it cannot bend), ukf 1.8 m, imm 2.7 m.
+    # Measured: cv 6.0 m (it cannot bend), ukf 1.7 m, imm 2.3 m.
     assert ukf < 0.5 * cv, (ukf, cv)
     assert imm < 0.5 * cv, (imm, cv)
     assert ukf < 3.0 and imm < 4.0, (ukf, imm)
 
 
-# Measured: cv 0.83, ukf 1.71, imm 0.80 m.
+# Measured: cv 0.56, ukf 0.53, imm 0.35 m.
 @pytest.mark.parametrize(("kind", "bound_m"), [("cv", 1.3), ("ukf", 2.5), ("imm", 1.3)])
 def test_sparse_measurements_still_track(kind: str, bound_m: float) -> None:
     # One measurement every 0.5 s exercises elapsed_s != dt and the IMM's rate-based switching.
@@ -145,7 +167,7 @@ def test_sigma_is_the_worst_knot_and_nbytes_counts_the_arrays() -> None:
     pred = fed("imm", 30).predict(15, DT_S)
     assert pred.sigma == pytest.approx(float(np.max(np.sqrt(np.trace(pred.cov, axis1=1, axis2=2)))))
     assert pred.sigma == pytest.approx(pred.sigma_per_step[-1])
-    assert pred.nbytes == (15 * 2 + 15 * 4 + 2) * 8
+    assert pred.nbytes == (15 * 2 + 15 * 4 + 2 + 2 + 4 + 4) * 8
 
 
 def test_velocity_estimate_is_close_after_settling() -> None:
@@ -179,10 +201,7 @@ def test_reset_forgets_everything(kind: str) -> None:
     assert not p.initialized and p.state_nbytes == 0
     with pytest.raises(RuntimeError, match="update"):
         p.predict(5, DT_S)
-    rng = np.random.default_rng(0)
-    truth = arc(np.zeros(2), 0.4, 0.3, np.arange(20) * DT_S)
-    for z in truth + rng.normal(0.0, 0.5, truth.shape):
-        p.update(z, DT_S)
+    feed(p, 20)
     np.testing.assert_array_equal(p.predict(5, DT_S).mean, before.mean)
 
 
@@ -204,13 +223,15 @@ def test_prediction_arrays_are_read_only_copies_of_checked_shape() -> None:
     with pytest.raises(ValueError):
         pred.mean[0, 0] = 1.0
     mean, cov, vel = np.zeros((4, 2)), np.tile(np.eye(2), (4, 1, 1)), np.ones(2)
-    own = Prediction(mean, cov, vel)
+    own = Prediction(mean, cov, vel, np.zeros(2), np.eye(2), np.eye(2))
     mean[0, 0] = 5.0  # the caller's arrays stay theirs and writeable
     assert own.mean[0, 0] == 0.0 and own.sigma == pytest.approx(math.sqrt(2.0))
     with pytest.raises(ValueError, match="cov"):
-        Prediction(mean, cov[:3], vel)
+        Prediction(mean, cov[:3], vel, np.zeros(2), np.eye(2), np.eye(2))
     with pytest.raises(ValueError, match="velocity"):
-        Prediction(mean, cov, np.ones(3))
+        Prediction(mean, cov, np.ones(3), np.zeros(2), np.eye(2), np.eye(2))
+    with pytest.raises(ValueError, match="position_cov"):
+        Prediction(mean, cov, vel, np.zeros(2), np.eye(3), np.eye(2))
 
 
 # --- validation ------------------------------------------------------------------------
@@ -279,3 +300,28 @@ def test_seeded_velocity_predicts_motion_from_one_observation(kind):
 def test_unknown_predictor_parameters_are_named():
     with pytest.raises(ValueError, match=r"parameter\(s\) \['foo'\]; allowed"):
         make_predictor("cv", foo=1.0)
+
+
+@pytest.mark.parametrize("kind", PREDICTOR_KINDS)
+@pytest.mark.parametrize(("pos_std", "vel_std"), [(0.5, 0.5), (2.0, 3.0), (5.0, 5.0)])
+def test_a_new_track_starts_from_the_sensors_stated_noise(kind: str, pos_std: float, vel_std: float) -> None:
+    p = make_predictor(kind, meas_std_m=pos_std, vel_std_m_s=vel_std)
+    p.update(np.array([3.0, 4.0]), DT_S, velocity_xy=np.array([10.0, 0.0]))
+    pred = p.predict(3, DT_S)
+    np.testing.assert_allclose(pred.position_cov, pos_std**2 * np.eye(2))
+    np.testing.assert_allclose(pred.velocity_cov, vel_std**2 * np.eye(2))
+    np.testing.assert_allclose(
+        pred.estimation_sigma(np.array([0.0, 2.0])), np.sqrt(2 * pos_std**2 + np.array([0.0, 8 * vel_std**2]))
+    )
+    # The band never tightens below what the reading carries forward.
+    assert np.all(pred.sigma_per_step >= pred.estimation_sigma(np.arange(1, 4) * DT_S) - 1e-9)
+
+
+def test_path_starts_at_the_filtered_position_and_follows_the_knots() -> None:
+    pred = fed("cv", 20, omega=0.0).predict(5, 0.2)
+    t = np.array([0.0, 0.2, 0.3, 1.0, 1.5])
+    path = pred.path(t, 0.2)
+    np.testing.assert_allclose(path[0], pred.position)
+    np.testing.assert_allclose(path[1], pred.mean[0])
+    np.testing.assert_allclose(path[2], 0.5 * (pred.mean[0] + pred.mean[1]))
+    np.testing.assert_allclose(path[4], pred.mean[-1] + 0.5 * pred.velocity)

@@ -481,3 +481,24 @@ def test_bad_helper_arguments_raise_naming_them():
 def test_non_positive_alpha_or_softness_always_raises(name, value):
     with pytest.raises(ValueError, match=name):
         RadiusCost(**{**GOOD_COST, name: value})
+
+
+def test_convergence_time_grows_with_sensor_noise_and_lifts_the_lower_bound() -> None:
+    from policies.darrms.params import DarrmsParams
+
+    p = DarrmsParams()
+    w, planner = p.radius, p.planner
+    times = [w.convergence_s("cv", n, n, 0.1) for n in (0.0, 0.5, 2.0, 5.0, 10.0, 20.0)]
+    assert times[0] == 0.0 and times == sorted(times) and times[-1] > 1.0, times
+    for c in times:
+        lifted = w.lower_bound(planner, 10.0, 12.0, c) - w.lower_bound(planner, 10.0, 12.0)
+        assert lifted == pytest.approx(22.0 * c)
+    # The derivation is the filter's own: after the convergence time its estimate is good to Sigma_max.
+    from policies.prediction import make_predictor
+
+    pr = make_predictor("cv", meas_std_m=10.0, vel_std_m_s=10.0)
+    for k in range(int(round(times[4] / 0.1)) + 1):
+        pr.update(np.array([k * 1.0, 0.0]), 0.1, velocity_xy=np.array([10.0, 0.0]))
+    assert pr.predict(1, 0.1).estimation_sigma(w.horizon_opt_s) <= w.sigma_max_m
+    with pytest.raises(ValueError, match="convergence_s"):
+        w.lower_bound(planner, 10.0, 12.0, -1.0)

@@ -68,9 +68,11 @@ class AdaptiveRadius(RadiusStrategy):
 
     adapts = True
 
-    def __init__(self, cfg: DarrmsConfig, weights: RadiusWeights, planner: SafetyTerms) -> None:
+    def __init__(self, cfg: DarrmsConfig, weights: RadiusWeights, planner: SafetyTerms, predictor: str) -> None:
         super().__init__(cfg)
         self.weights, self.planner = weights, planner
+        # How long a new track takes to converge at this sensor's noise: the lower bound allows for it.
+        self.convergence_s = weights.convergence_s(predictor, cfg.pos_noise_std, cfg.vel_noise_std, cfg.dt)
 
     def initial(self) -> float:
         return float(self.cfg.r_max)  # DARRMS starts wide and shrinks once it has looked around
@@ -98,6 +100,7 @@ class AdaptiveRadius(RadiusStrategy):
             r_min=cfg.r_min,
             r_max=cfg.r_max,
             r_prev=self.radii[agent],
+            convergence_s=self.convergence_s,
         )
         self.radii[agent] = result.radius_m
 
@@ -111,7 +114,7 @@ def closing_speed(pose: np.ndarray, n: Neighbour) -> float:
 
 
 RADIUS_STRATEGIES = {
-    "adaptive": lambda cfg, params: AdaptiveRadius(cfg, params.radius, params.planner),
+    "adaptive": lambda cfg, params: AdaptiveRadius(cfg, params.radius, params.planner, params.predictor),
     "fixed": lambda cfg, params: FixedRadius(cfg, params.fixed_radius_m),
     "sensor": lambda cfg, _params: SensorRadius(cfg),
 }

@@ -19,12 +19,25 @@ class _Track:
 
 
 class Tracks:
-    """Every ``(agent, target)`` predictor, and this step's predictions (made once, counted once)."""
+    """Every ``(agent, target)`` predictor, and this step's predictions (made once, counted once).
+
+    ``meas_std_m`` and ``vel_std_m_s`` are the sensor's stated noise (the env
+    config's ``pos_noise_std`` and ``vel_noise_std``): a track starts from one
+    reading with exactly that uncertainty and fuses position and velocity
+    readings at every step.
+    """
 
     def __init__(
-        self, predictor: str, meas_std_m: float, dt_s: float, horizon: tuple[int, float], accounting: ComputeAccounting
+        self,
+        predictor: str,
+        meas_std_m: float,
+        dt_s: float,
+        horizon: tuple[int, float],
+        accounting: ComputeAccounting,
+        *,
+        vel_std_m_s: float,
     ) -> None:
-        self.predictor, self.meas_std_m, self.dt_s = predictor, meas_std_m, dt_s
+        self.predictor, self.meas_std_m, self.vel_std_m_s, self.dt_s = predictor, meas_std_m, vel_std_m_s, dt_s
         self.n_knots, self.knot_dt_s = horizon  # the planner's knots: predictions land on them
         self.accounting = accounting
         self.step = 0
@@ -44,13 +57,12 @@ class Tracks:
         key = (agent, n.id)
         track = self._tracks.get(key)
         if track is None:
-            track = _Track(make_predictor(self.predictor, meas_std_m=self.meas_std_m), -1)
+            predictor = make_predictor(self.predictor, meas_std_m=self.meas_std_m, vel_std_m_s=self.vel_std_m_s)
+            track = _Track(predictor, self.step - 1)
             self._tracks[key] = track
-            track.predictor.update(n.pos, self.dt_s, velocity_xy=n.vel)
-        else:
-            track.predictor.update(n.pos, (self.step - track.last_step) * self.dt_s)
+        track.predictor.update(n.pos, (self.step - track.last_step) * self.dt_s, velocity_xy=n.vel)
         track.last_step = self.step
-        self.accounting.prediction_bytes += track.predictor.state_nbytes + n.pos.nbytes
+        self.accounting.prediction_bytes += track.predictor.state_nbytes + n.pos.nbytes + n.vel.nbytes
 
     def prediction(self, agent: str, target: int) -> Prediction | None:
         """``agent``'s prediction of ``target`` this step, if it tracks it now."""
@@ -73,13 +85,12 @@ class Tracks:
         for a in members:
             pred = self.prediction(a, leader_id)
             if pred is not None:
-                return leader_trajectory(pred, self.knot_dt_s)
+                return leader_trajectory(pred)
         return None
 
 
-def leader_trajectory(pred: Prediction, knot_dt_s: float) -> Trajectory:
-    """A prediction of knots 1..N as the planner's trajectory of knots 0..N (the one conversion)."""
-    start = pred.mean[0] - pred.velocity * knot_dt_s  # back to "now" from the first knot
-    positions = np.vstack([start, pred.mean])
-    sigma = np.concatenate([[pred.sigma_per_step[0]], pred.sigma_per_step])
+def leader_trajectory(pred: Prediction) -> Trajectory:
+    """A prediction of knots 1..N as the planner's trajectory of knots 0..N; knot 0 is the filtered position now."""
+    positions = np.vstack([pred.position, pred.mean])
+    sigma = np.concatenate([[pred.sigma_now], pred.sigma_per_step])
     return Trajectory(positions, sigma)

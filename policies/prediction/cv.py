@@ -3,46 +3,50 @@
 from __future__ import annotations
 
 import numpy as np
-from filterpy.common import Q_discrete_white_noise
+from filterpy.common import Q_continuous_white_noise
 from filterpy.kalman import KalmanFilter
 
 from policies.prediction.base import (
     Prediction,
     check_horizon,
     check_nonnegative,
-    check_position,
     check_positive,
     meas_var,
+    reading,
     require_initialized,
 )
 
 
 class ConstantVelocityPredictor:
-    """Kalman filter on ``[x, y, vx, vy]`` with white-noise acceleration.
+    """Kalman filter on ``[x, y, vx, vy]`` with continuous white-noise acceleration.
 
-    The first measurement sets the position; velocity starts at zero with
-    standard deviation ``init_speed_std_m_s`` per axis, so the second
-    measurement effectively sets it by finite difference.
+    Readings are the sensor's position (std ``meas_std_m``) and, when given,
+    its velocity (std ``vel_std_m_s``), both fused at every update. The first
+    reading starts the track with exactly the sensor's variances; without a
+    velocity reading the velocity starts at zero with std
+    ``init_speed_std_m_s``, so the second position sets it by finite
+    difference. ``accel_std_m_s2`` is the white acceleration's spectral
+    density, sqrt(m^2/s^3): it covers the manoeuvres the model does not carry.
     """
 
     def __init__(
         self,
         meas_std_m: float = 0.5,
-        accel_std_m_s2: float = 1.0,
+        vel_std_m_s: float = 0.5,
+        accel_std_m_s2: float = 3.0,
         init_speed_std_m_s: float = 15.0,
-        seeded_speed_std_m_s: float = 1.0,
     ):
         self._r = meas_var(meas_std_m)
-        self._seeded_vel_var = check_positive("seeded_speed_std_m_s", seeded_speed_std_m_s) ** 2
+        self._rv = meas_var(vel_std_m_s, "vel_std_m_s")
         self._accel_var = check_nonnegative("accel_std_m_s2", accel_std_m_s2) ** 2
         self._init_vel_var = check_positive("init_speed_std_m_s", init_speed_std_m_s) ** 2
+        self._r4 = np.diag([self._r, self._r, self._rv, self._rv])
+        self._r2 = self._r * np.eye(2)
         self.reset()
 
     def reset(self) -> None:
-        kf = KalmanFilter(dim_x=4, dim_z=2)
+        kf = KalmanFilter(dim_x=4, dim_z=4)
         kf.x = np.zeros(4)
-        kf.H = np.eye(2, 4)
-        kf.R = self._r * np.eye(2)
         self._kf = kf
         self._n_updates = 0
 
@@ -50,24 +54,24 @@ class ConstantVelocityPredictor:
         f = np.eye(4)
         f[0, 2] = f[1, 3] = dt_s
         # order_by_dim=False matches the [x, y, vx, vy] layout.
-        q = Q_discrete_white_noise(dim=2, dt=dt_s, var=self._accel_var, block_size=2, order_by_dim=False)
+        q = Q_continuous_white_noise(dim=2, dt=dt_s, spectral_density=self._accel_var, block_size=2, order_by_dim=False)
         return f, q
 
     def update(self, position_xy: np.ndarray, elapsed_s: float, velocity_xy: np.ndarray | None = None) -> None:
-        """Predict ``elapsed_s`` forward, then fuse the position (the first call initialises)."""
-        z = check_position(position_xy)
+        """Predict ``elapsed_s`` forward, then fuse the reading (the first call initialises)."""
+        z, vel = reading(position_xy, velocity_xy)
         dt_s = check_positive("elapsed_s", elapsed_s)
         if self._n_updates == 0:
-            if velocity_xy is None:
-                vel, var = np.zeros(2), self._init_vel_var
-            else:
-                vel, var = check_position(velocity_xy, "velocity_xy"), self._seeded_vel_var
-            self._kf.x = np.array([z[0], z[1], vel[0], vel[1]])
+            v0, var = (np.zeros(2), self._init_vel_var) if vel is None else (vel, self._rv)
+            self._kf.x = np.array([z[0], z[1], v0[0], v0[1]])
             self._kf.P = np.diag([self._r, self._r, var, var])
         else:
             f, q = self._transition(dt_s)
             self._kf.predict(F=f, Q=q)
-            self._kf.update(z)
+            if vel is None:
+                self._kf.update(z, R=self._r2, H=np.eye(2, 4))
+            else:
+                self._kf.update(np.concatenate([z, vel]), R=self._r4, H=np.eye(4))
         self._n_updates += 1
 
     def predict(self, horizon_steps: int, step_s: float) -> Prediction:
@@ -80,11 +84,11 @@ class ConstantVelocityPredictor:
         for k in range(h):
             x, p = f @ x, f @ p @ f.T + q
             means[k], covs[k] = x[:2], p[:2, :2]
-        return Prediction(means, covs, self._kf.x[2:4])
+        return Prediction(means, covs, self._kf.x[2:4], self._kf.x[:2], self._kf.P[:2, :2], self._kf.P[2:, 2:])
 
     @property
     def n_updates(self) -> int:
-        """Measurements fused since the last reset."""
+        """Readings fused since the last reset."""
         return self._n_updates
 
     @property

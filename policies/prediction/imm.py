@@ -13,7 +13,14 @@ import numpy as np
 from filterpy.kalman import IMMEstimator
 
 from policies.prediction.base import Prediction, check_nonnegative
-from policies.prediction.polar import PolarUKF, WarmStartedPredictor, ctrv_move, cv_move, to_world_velocity
+from policies.prediction.polar import (
+    PolarUKF,
+    WarmStartedPredictor,
+    ctrv_move,
+    cv_move,
+    to_world_velocity,
+    world_velocity_cov,
+)
 
 
 def _switch_matrix(rate_hz: float, dt_s: float) -> np.ndarray:
@@ -40,6 +47,7 @@ class IMMPredictor(WarmStartedPredictor):
     def __init__(
         self,
         meas_std_m: float = 0.5,
+        vel_std_m_s: float = 0.5,
         cv_accel_std_m_s2: float = 0.5,
         cv_yaw_accel_std_rad_s2: float = 0.02,
         ctrv_accel_std_m_s2: float = 1.0,
@@ -48,7 +56,7 @@ class IMMPredictor(WarmStartedPredictor):
         warmup_updates: int = 5,
         init_omega_std_rad_s: float = 0.5,
     ):
-        super().__init__(meas_std_m, warmup_updates, init_omega_std_rad_s, ctrv_accel_std_m_s2)
+        super().__init__(meas_std_m, vel_std_m_s, warmup_updates, init_omega_std_rad_s, ctrv_accel_std_m_s2)
         self._noise = {
             "cv": (
                 check_nonnegative("cv_accel_std_m_s2", cv_accel_std_m_s2),
@@ -65,8 +73,8 @@ class IMMPredictor(WarmStartedPredictor):
 
     def _start(self, x5: np.ndarray, p5: np.ndarray) -> None:
         self._modes = [
-            PolarUKF(cv_move, *self._noise["cv"], self._meas_var, x5, p5),
-            PolarUKF(ctrv_move, *self._noise["ctrv"], self._meas_var, x5, p5),
+            PolarUKF(cv_move, *self._noise["cv"], self._meas_var, self._vel_var, x5, p5),
+            PolarUKF(ctrv_move, *self._noise["ctrv"], self._meas_var, self._vel_var, x5, p5),
         ]
         # M is replaced by the elapsed time's transition matrix at every step.
         self._imm = IMMEstimator([m.ukf for m in self._modes], np.array([0.5, 0.5]), np.eye(2))
@@ -79,6 +87,7 @@ class IMMPredictor(WarmStartedPredictor):
         imm._compute_mixing_probabilities()
         for m in self._modes:
             m.set_noise(dt_s)
+            m.set_reading(len(z) == 4)
         # IMMEstimator.predict(u) calls f.predict(u): for a UKF that is the dt.
         imm.predict(dt_s)
         imm.update(z)
@@ -100,7 +109,8 @@ class IMMPredictor(WarmStartedPredictor):
         d = means_m - means
         covs = np.einsum("hm,mhij->hij", mus, covs_m + d[..., :, None] * d[..., None, :])
         vel = self._imm.mu @ np.stack([to_world_velocity(m.ukf.x) for m in self._modes])
-        return Prediction(means, covs, vel)
+        x, p = self._imm.x, self._imm.P
+        return Prediction(means, covs, vel, x[:2], p[:2, :2], world_velocity_cov(x, p))
 
     @property
     def mode_probabilities(self) -> np.ndarray:

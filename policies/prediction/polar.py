@@ -26,9 +26,9 @@ from policies.prediction.base import (
     Prediction,
     check_horizon,
     check_nonnegative,
-    check_position,
     check_positive,
     meas_var,
+    reading,
 )
 from policies.prediction.cv import ConstantVelocityPredictor
 
@@ -131,6 +131,11 @@ def _hx(s: np.ndarray) -> np.ndarray:
     return s[:2]
 
 
+def _hx_with_velocity(s: np.ndarray) -> np.ndarray:
+    """A reading of position and world velocity ``v (cos theta, sin theta)``."""
+    return np.array([s[PX], s[PY], s[PV] * math.cos(s[PTHETA]), s[PV] * math.sin(s[PTHETA])])
+
+
 class _PolarUKFilter(UnscentedKalmanFilter):
     """filterpy's UKF whose predict uses :func:`_polar_ut`, also when the IMM calls ``predict(dt)``."""
 
@@ -157,6 +162,7 @@ class PolarUKF:
         accel_std: float,
         yaw_accel_std: float,
         meas_var: float,
+        vel_var: float,
         x0: np.ndarray,
         p0: np.ndarray,
     ):
@@ -173,17 +179,24 @@ class PolarUKF:
             x_mean_fn=_polar_mean,
             residual_x=_polar_residual,
         )
-        ukf.R = meas_var * np.eye(2)
         ukf.x, ukf.P = x0.copy(), p0.copy()
         self.ukf = ukf
+        self._r = {False: meas_var * np.eye(2), True: np.diag([meas_var, meas_var, vel_var, vel_var])}
+
+    def set_reading(self, with_velocity: bool) -> None:
+        """Make the next ``ukf.update`` (also via the IMM) fuse a position, or a position and velocity."""
+        self.ukf.hx = _hx_with_velocity if with_velocity else _hx
+        self.ukf.R = self._r[with_velocity]
 
     def set_noise(self, dt_s: float) -> None:
         """Set Q for a step of ``dt_s`` (before ``ukf.predict(dt_s)``, also via the IMM)."""
         self.ukf.Q = _ctrv_q(self.ukf.x[PTHETA], dt_s, self.accel_var, self.yaw_accel_var)
 
     def step(self, z: np.ndarray, dt_s: float) -> None:
+        """Predict ``dt_s``, then fuse ``z``: a position (2,) or a position and velocity (4,)."""
         self.set_noise(dt_s)
         self.ukf.predict(dt_s)
+        self.set_reading(len(z) == 4)
         self.ukf.update(z)
         self.ukf.P = 0.5 * (self.ukf.P + self.ukf.P.T)
 
@@ -224,15 +237,30 @@ def to_world_velocity(x5: np.ndarray) -> np.ndarray:
     return x5[PV] * np.array([math.cos(x5[PTHETA]), math.sin(x5[PTHETA])])
 
 
+def world_velocity_cov(x5: np.ndarray, p5: np.ndarray) -> np.ndarray:
+    """Covariance of ``v (cos theta, sin theta)``, linearised at ``x5``."""
+    c, s = math.cos(x5[PTHETA]), math.sin(x5[PTHETA])
+    j = np.array([[c, -x5[PV] * s], [s, x5[PV] * c]])
+    return j @ p5[PV : PTHETA + 1, PV : PTHETA + 1] @ j.T
+
+
 class WarmStartedPredictor:
     """Shared life cycle of the polar predictors: CV warm-up, then the polar filter(s)."""
 
-    def __init__(self, meas_std_m: float, warmup_updates: int, init_omega_std_rad_s: float, cv_accel_std_m_s2: float):
+    def __init__(
+        self,
+        meas_std_m: float,
+        vel_std_m_s: float,
+        warmup_updates: int,
+        init_omega_std_rad_s: float,
+        cv_accel_std_m_s2: float,
+    ):
         warmup_updates = integer("warmup_updates", warmup_updates, 2)  # heading needs two positions
         self._meas_var = meas_var(meas_std_m)
+        self._vel_var = meas_var(vel_std_m_s, "vel_std_m_s")
         self._warmup = int(warmup_updates)
         self._omega_std = check_nonnegative("init_omega_std_rad_s", init_omega_std_rad_s)
-        self._cv = ConstantVelocityPredictor(meas_std_m, accel_std_m_s2=cv_accel_std_m_s2)
+        self._cv = ConstantVelocityPredictor(meas_std_m, vel_std_m_s, accel_std_m_s2=cv_accel_std_m_s2)
         self._started = False
 
     def reset(self) -> None:
@@ -240,11 +268,11 @@ class WarmStartedPredictor:
         self._started = False
 
     def update(self, position_xy: np.ndarray, elapsed_s: float, velocity_xy: np.ndarray | None = None) -> None:
-        """Predict ``elapsed_s`` forward, then fuse the position (the first call initialises)."""
-        z = check_position(position_xy)
+        """Predict ``elapsed_s`` forward, then fuse the reading (the first call initialises)."""
+        z, vel = reading(position_xy, velocity_xy)
         dt_s = check_positive("elapsed_s", elapsed_s)
         if self._started:
-            self._step(z, dt_s)
+            self._step(z if vel is None else np.concatenate([z, vel]), dt_s)
             return
         self._cv.update(z, dt_s, velocity_xy)
         if self._cv.n_updates >= self._warmup:

@@ -18,13 +18,14 @@ def predictor_names() -> tuple[str, ...]:
     return tuple(PREDICTORS)
 
 
-def make_predictor(kind: str, meas_std_m: float = 0.5, **kw: float) -> Predictor:
+def make_predictor(kind: str, meas_std_m: float = 0.5, vel_std_m_s: float = 0.5, **kw: float) -> Predictor:
     """Build a predictor by name (:data:`PREDICTORS`); ``kw`` go to its constructor.
 
-    ``meas_std_m`` is the sensor's position noise; 0 is allowed and floored at
-    ``MIN_MEAS_STD_M``. Unknown names or constructor parameters raise ``ValueError``.
+    ``meas_std_m`` and ``vel_std_m_s`` are the sensor's stated position and
+    velocity noise (the env config's ``pos_noise_std``, ``vel_noise_std``); 0 is
+    allowed and floored at ``MIN_MEAS_STD_M``. Unknown names or constructor parameters raise ``ValueError``.
     """
     choice("predictor", kind, predictor_names())
-    known = set(inspect.signature(PREDICTORS[kind]).parameters) - {"meas_std_m"}
+    known = set(inspect.signature(PREDICTORS[kind]).parameters) - {"meas_std_m", "vel_std_m_s"}
     known_names(f"{kind!r} predictor parameter(s)", kw, known)
-    return PREDICTORS[kind](meas_std_m=meas_std_m, **kw)
+    return PREDICTORS[kind](meas_std_m=meas_std_m, vel_std_m_s=vel_std_m_s, **kw)
