@@ -74,9 +74,13 @@ class DarrmsPolicy:
         self.plans = TeamPlans(env_config.dt)
         meas_std_m = max(env_config.pos_noise_std, 1e-3)
         horizon = (p.planner.n_knots, p.planner.knot_dt_s)
-        self.tracks = Tracks(p.predictor, meas_std_m, env_config.dt, horizon, self.accounting)
+        self.tracks = Tracks(
+            p.predictor, meas_std_m, env_config.dt, horizon, self.accounting, vel_std_m_s=env_config.vel_noise_std
+        )
         self.interaction = InteractionState()
-        self._safety = SafetyCheck(env_config, p.safety_horizon_s, p.safety_margin_m)
+        self._safety = SafetyCheck(
+            env_config, p.safety_horizon_s, p.safety_margin_m, kappa=p.planner.kappa, knot_dt_s=p.planner.knot_dt_s
+        )
         self._roster = Roster({}, {})
 
     def act(self, observations: Observations, infos: Infos) -> Actions:
@@ -183,18 +187,17 @@ class DarrmsPolicy:
         if not seen or not self._safety.enabled:
             return u
         t = self._safety.t
-        others = np.stack([self._expected_path(n, t) for n in seen])  # (m, steps, 2)
-        evasive = self._safety.override(pose, u, self.plans.positions(agent, self._step, t), others)
+        others, grow = self._safety.others(
+            seen,
+            lambda n: self.plans.positions(self._roster.names.get(n.id), self._step, t),
+            lambda n: self.tracks.prediction(agent, n.id) if n.noncoop else None,
+        )
+        evasive = self._safety.override(pose, u, self.plans.positions(agent, self._step, t), others, grow)
         if evasive is None:
             return u
         self.accounting.safety_overrides += 1
         self.interaction.replan_next.add(agent)
         return evasive
-
-    def _expected_path(self, n: Neighbour, t: np.ndarray) -> np.ndarray:
-        """A teammate's plan if it has a live one (a message), else constant velocity."""
-        planned = self.plans.positions(self._roster.names.get(n.id), self._step, t)
-        return planned if planned is not None else n.pos + t[:, None] * n.vel
 
     def _require_reset(self) -> DarrmsConfig:
         if self._cfg is None:
