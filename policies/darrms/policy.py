@@ -78,9 +78,7 @@ class DarrmsPolicy:
             p.predictor, meas_std_m, env_config.dt, horizon, self.accounting, vel_std_m_s=env_config.vel_noise_std
         )
         self.interaction = InteractionState()
-        self._safety = SafetyCheck(
-            env_config, p.safety_horizon_s, p.safety_margin_m, kappa=p.planner.kappa, knot_dt_s=p.planner.knot_dt_s
-        )
+        self._safety = SafetyCheck(env_config, p.safety_horizon_s, p.safety_margin_m, knot_dt_s=p.planner.knot_dt_s)
         self._roster = Roster({}, {})
 
     def act(self, observations: Observations, infos: Infos) -> Actions:
@@ -187,12 +185,12 @@ class DarrmsPolicy:
         if not seen or not self._safety.enabled:
             return u
         t = self._safety.t
-        others, grow = self._safety.others(
+        others = self._safety.others(
             seen,
             lambda n: self.plans.positions(self._roster.names.get(n.id), self._step, t),
             lambda n: self.tracks.prediction(agent, n.id) if n.noncoop else None,
         )
-        evasive = self._safety.override(pose, u, self.plans.positions(agent, self._step, t), others, grow)
+        evasive = self._safety.override(pose, u, self.plans.positions(agent, self._step, t), others)
         if evasive is None:
             return u
         self.accounting.safety_overrides += 1

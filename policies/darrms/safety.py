@@ -16,31 +16,32 @@ class SafetyCheck:
     """Checks an agent's next ``horizon_s`` against everyone it perceives.
 
     Its own path and attended teammates' come from their plans (messages). A
-    tracked non-cooperative agent's path is its track's *filtered* prediction,
-    and the limit grows by ``kappa`` times the track's estimation sigma (the
-    filtered state's own uncertainty carried forward,
-    :meth:`Prediction.estimation_sigma`); anyone else is extrapolated from the
-    raw reading at constant velocity, with the limit grown by ``kappa`` times
-    that reading's stated noise carried forward. Process noise (future
-    manoeuvres) is not added: the check re-runs every step and the planner's
-    band carries it.
+    tracked non-cooperative agent's path is its track's *filtered* prediction
+    (:meth:`Prediction.path`), not the raw noisy reading; anyone else (a
+    teammate without a live plan, which no track filters) is extrapolated from
+    its reading at constant velocity.
 
-    When the path comes within the env's collision distance plus ``margin_m``
-    (plus that growth), the constant control among {brake, hold, accelerate} x
-    {left, straight, right} that keeps the largest clearance takes over;
-    braking alone would leave the agent in the way of a non-cooperative agent
-    that drives at it.
+    The limit is *not* widened by the track's uncertainty. Measured at 5 m and
+    5 m/s sensor noise (100 scenarios): widening it by the planner's kappa times
+    the track's estimation sigma (15.8 m at 2 s for a new track) set off
+    overrides against agents 30 m away; teammates overriding one another's plans
+    at once then collided in 4 episodes, and in none of those 4 without the
+    widening. The planner's band (``d_safe + kappa * sigma``) carries the
+    uncertainty; this check is the last resort.
+
+    When the path comes within the env's collision distance plus ``margin_m``,
+    the constant control among {brake, hold, accelerate} x {left, straight,
+    right} that keeps the largest clearance takes over; braking alone would
+    leave the agent in the way of a non-cooperative agent that drives at it.
     """
 
-    def __init__(self, cfg: DarrmsConfig, horizon_s: float, margin_m: float, *, kappa: float, knot_dt_s: float) -> None:
+    def __init__(self, cfg: DarrmsConfig, horizon_s: float, margin_m: float, *, knot_dt_s: float) -> None:
         self.enabled = horizon_s != 0
         self.dt_s = cfg.dt
         self.steps = max(1, int(round(horizon_s / cfg.dt)))
         self.t = np.arange(1, self.steps + 1) * cfg.dt
         self.limit_m = cfg.collision_distance + margin_m
-        self.kappa, self.knot_dt_s = kappa, knot_dt_s
-        # sqrt(tr) of a raw reading's error carried t seconds: 2-D position and velocity noise.
-        self.raw_sigma = np.sqrt(2 * cfg.pos_noise_std**2 + 2 * (self.t * cfg.vel_noise_std) ** 2)
+        self.knot_dt_s = knot_dt_s  # the predictions' knot spacing
         self.bounds = ControlBounds.from_config(cfg)
         self.candidates = np.array(
             [[a, w] for a in (cfg.a_min, 0.0, cfg.a_max) for w in (-cfg.omega_max, 0.0, cfg.omega_max)]
@@ -51,46 +52,34 @@ class SafetyCheck:
         seen: list[Neighbour],
         planned: Callable[[Neighbour], np.ndarray | None],
         tracked: Callable[[Neighbour], Prediction | None],
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Everyone's expected path ``(m, steps, 2)`` at :attr:`t` and the limit's growth ``(m, steps)``, metres.
+    ) -> np.ndarray:
+        """Everyone's expected path ``(m, steps, 2)`` at :attr:`t`, metres.
 
         ``planned(n)``: a teammate's planned positions at :attr:`t` (a message), or ``None``;
         ``tracked(n)``: the agent's track of ``n`` this step, or ``None``.
         """
-        paths, grow = np.empty((len(seen), self.steps, 2)), np.zeros((len(seen), self.steps))
+        paths = np.empty((len(seen), self.steps, 2))
         for i, n in enumerate(seen):
             plan = planned(n)
             if plan is not None:
                 paths[i] = plan
                 continue
             pred = tracked(n)
-            if pred is not None:
-                paths[i] = pred.path(self.t, self.knot_dt_s)
-                grow[i] = self.kappa * pred.estimation_sigma(self.t)
-            else:
-                paths[i] = n.pos + self.t[:, None] * n.vel
-                grow[i] = self.kappa * self.raw_sigma
-        return paths, grow
+            paths[i] = pred.path(self.t, self.knot_dt_s) if pred is not None else n.pos + self.t[:, None] * n.vel
+        return paths
 
     def override(
-        self,
-        pose: np.ndarray,
-        u: np.ndarray,
-        mine: np.ndarray | None,
-        others: np.ndarray,
-        grow: np.ndarray | None = None,
+        self, pose: np.ndarray, u: np.ndarray, mine: np.ndarray | None, others: np.ndarray
     ) -> np.ndarray | None:
         """``None`` if the path keeps clear of ``others`` ``(m, steps, 2)``; else the best evasive control.
 
-        ``mine`` is the agent's planned path at ``self.t``, or ``None`` to hold ``u``;
-        ``grow`` ``(m, steps)`` widens the limit per other and step (uncertainty).
+        ``mine`` is the agent's planned path at ``self.t``, or ``None`` to hold ``u``.
         """
-        grow = np.zeros(others.shape[:2]) if grow is None else grow
         if mine is None:
             mine = self.paths(pose, u[None])[0]
-        if _min_gap(mine, others, grow) >= self.limit_m:
+        if _min_gap(mine, others) >= self.limit_m:
             return None
-        clear = [_min_gap(p, others, grow) for p in self.paths(pose, self.candidates)]
+        clear = [_min_gap(p, others) for p in self.paths(pose, self.candidates)]
         return self.candidates[int(np.argmax(clear))]
 
     def paths(self, pose: np.ndarray, controls: np.ndarray) -> np.ndarray:
@@ -104,6 +93,6 @@ class SafetyCheck:
         return np.ascontiguousarray(states[1:, :, :2].transpose(1, 0, 2))
 
 
-def _min_gap(path: np.ndarray, others: np.ndarray, grow: np.ndarray) -> float:
-    """Smallest distance, less the limit's growth, between ``path`` ``(steps, 2)`` and ``others`` ``(m, steps, 2)``."""
-    return float(np.min(np.linalg.norm(others - path[None], axis=-1) - grow))
+def _min_gap(path: np.ndarray, others: np.ndarray) -> float:
+    """Smallest distance between ``path`` ``(steps, 2)`` and any of ``others`` ``(m, steps, 2)``."""
+    return float(np.min(np.linalg.norm(others - path[None], axis=-1)))
