@@ -41,12 +41,7 @@ class DarrmsParams(ParamSet):
         optional=True,
         open_low=True,
     )
-    predictor: str = param(
-        "cv",
-        "-",
-        "predictor of the non-cooperative agents (cv: the calibrated default, tests/test_calibration.py)",
-        choices=predictor_names,
-    )
+    predictor: str = param("cv", "-", "predictor of the non-cooperative agents", choices=predictor_names)
     planner: PlannerConfig = param(unit="-", doc="the follower planner (section 'planner')", factory=_planner)
     radius: RadiusWeights = param(unit="-", doc="the radius weights (section 'radius')", factory=RadiusWeights)
     exhaustive_max: int = param(3, "-", "most followers searched exhaustively; branch and bound beyond", 0)
