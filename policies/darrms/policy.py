@@ -78,7 +78,7 @@ class DarrmsPolicy:
             p.predictor, meas_std_m, env_config.dt, horizon, self.accounting, vel_std_m_s=env_config.vel_noise_std
         )
         self.interaction = InteractionState()
-        self._safety = SafetyCheck(env_config, p.safety_horizon_s, p.safety_margin_m, knot_dt_s=p.planner.knot_dt_s)
+        self._safety = SafetyCheck(env_config, p.safety_horizon_s, p.safety_margin_m)
         self._roster = Roster({}, {})
 
     def act(self, observations: Observations, infos: Infos) -> Actions:
@@ -188,7 +188,7 @@ class DarrmsPolicy:
         others = self._safety.others(
             seen,
             lambda n: self.plans.positions(self._roster.names.get(n.id), self._step, t),
-            lambda n: self.tracks.prediction(agent, n.id) if n.noncoop else None,
+            lambda n: self.tracks.filtered(agent, n.id) if n.noncoop else None,
         )
         evasive = self._safety.override(pose, u, self.plans.positions(agent, self._step, t), others)
         if evasive is None:

@@ -9,17 +9,18 @@ import numpy as np
 from darrms_env import ControlBounds, DarrmsConfig, step
 from policies.darrms.perception import Neighbour
 from policies.planning.plan import rollout
-from policies.prediction import Prediction
 
 
 class SafetyCheck:
     """Checks an agent's next ``horizon_s`` against everyone it perceives.
 
-    Its own path and attended teammates' come from their plans (messages). A
-    tracked non-cooperative agent's path is its track's *filtered* prediction
-    (:meth:`Prediction.path`), not the raw noisy reading; anyone else (a
-    teammate without a live plan, which no track filters) is extrapolated from
-    its reading at constant velocity.
+    Its own path and attended teammates' come from their plans (messages).
+    Everyone else is extrapolated at constant velocity: a tracked
+    non-cooperative agent from its track's *filtered* position and velocity
+    (read from the filter's state, so the every-step check makes no
+    prediction and costs no bytes beyond the track's), not the raw noisy
+    reading; a teammate without a live plan, which no track filters, from its
+    reading.
 
     The limit is *not* widened by the track's uncertainty. Measured at 5 m and
     5 m/s sensor noise (100 scenarios): widening it by the planner's kappa times
@@ -35,13 +36,12 @@ class SafetyCheck:
     leave the agent in the way of a non-cooperative agent that drives at it.
     """
 
-    def __init__(self, cfg: DarrmsConfig, horizon_s: float, margin_m: float, *, knot_dt_s: float) -> None:
+    def __init__(self, cfg: DarrmsConfig, horizon_s: float, margin_m: float) -> None:
         self.enabled = horizon_s != 0
         self.dt_s = cfg.dt
         self.steps = max(1, int(round(horizon_s / cfg.dt)))
         self.t = np.arange(1, self.steps + 1) * cfg.dt
         self.limit_m = cfg.collision_distance + margin_m
-        self.knot_dt_s = knot_dt_s  # the predictions' knot spacing
         self.bounds = ControlBounds.from_config(cfg)
         self.candidates = np.array(
             [[a, w] for a in (cfg.a_min, 0.0, cfg.a_max) for w in (-cfg.omega_max, 0.0, cfg.omega_max)]
@@ -51,12 +51,12 @@ class SafetyCheck:
         self,
         seen: list[Neighbour],
         planned: Callable[[Neighbour], np.ndarray | None],
-        tracked: Callable[[Neighbour], Prediction | None],
+        tracked: Callable[[Neighbour], tuple[np.ndarray, np.ndarray] | None],
     ) -> np.ndarray:
         """Everyone's expected path ``(m, steps, 2)`` at :attr:`t`, metres.
 
         ``planned(n)``: a teammate's planned positions at :attr:`t` (a message), or ``None``;
-        ``tracked(n)``: the agent's track of ``n`` this step, or ``None``.
+        ``tracked(n)``: the agent's filtered position and velocity of ``n`` this step, or ``None``.
         """
         paths = np.empty((len(seen), self.steps, 2))
         for i, n in enumerate(seen):
@@ -64,8 +64,9 @@ class SafetyCheck:
             if plan is not None:
                 paths[i] = plan
                 continue
-            pred = tracked(n)
-            paths[i] = pred.path(self.t, self.knot_dt_s) if pred is not None else n.pos + self.t[:, None] * n.vel
+            est = tracked(n)
+            pos, vel = est if est is not None else (n.pos, n.vel)
+            paths[i] = pos + self.t[:, None] * vel
         return paths
 
     def override(

@@ -76,6 +76,13 @@ class Tracks:
             self._predictions[key] = pred
         return self._predictions[key]
 
+    def filtered(self, agent: str, target: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """``agent``'s filtered position and velocity of ``target`` this step (no prediction made), if it tracks it now."""
+        track = self._tracks.get((agent, target))
+        if track is None or track.last_step != self.step:
+            return None
+        return track.predictor.filtered
+
     def leader(self, members: list[str], leader_id: int) -> Trajectory | None:
         """The leader's trajectory as the first member attending it predicts it.
 

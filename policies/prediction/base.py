@@ -139,6 +139,11 @@ class Predictor(Protocol):
     def initialized(self) -> bool: ...
 
     @property
+    def filtered(self) -> tuple[np.ndarray, np.ndarray]:
+        """The filtered world position (m) and velocity (m/s) at the last update, without predicting."""
+        ...
+
+    @property
     def state_nbytes(self) -> int: ...
 
 

@@ -96,6 +96,11 @@ class ConstantVelocityPredictor:
         return self._n_updates > 0
 
     @property
+    def filtered(self) -> tuple[np.ndarray, np.ndarray]:
+        require_initialized(self)
+        return self._kf.x[:2].copy(), self._kf.x[2:4].copy()
+
+    @property
     def state_nbytes(self) -> int:
         return int(self._kf.x.nbytes + self._kf.P.nbytes) if self.initialized else 0
 

@@ -117,5 +117,8 @@ class IMMPredictor(WarmStartedPredictor):
         """``[P(cv), P(ctrv)]``; uniform before the polar filters start."""
         return self._imm.mu.copy() if self._started else np.array([0.5, 0.5])
 
+    def _state(self) -> np.ndarray:
+        return self._imm.x
+
     def _polar_nbytes(self) -> int:
         return sum(m.nbytes for m in self._modes) + int(self._imm.mu.nbytes)

@@ -291,8 +291,19 @@ class WarmStartedPredictor:
         return self._cv.initialized
 
     @property
+    def filtered(self) -> tuple[np.ndarray, np.ndarray]:
+        if not self._started:
+            return self._cv.filtered
+        x = self._state()
+        return x[:2].copy(), to_world_velocity(x)
+
+    @property
     def state_nbytes(self) -> int:
         return self._polar_nbytes() if self._started else self._cv.state_nbytes
+
+    def _state(self) -> np.ndarray:
+        """The polar state ``[x, y, v, theta, omega]`` (subclasses)."""
+        raise NotImplementedError
 
     # Implemented by the subclasses.
     def _start(self, x5: np.ndarray, p5: np.ndarray) -> None:

@@ -42,5 +42,8 @@ class UnicyclePredictor(WarmStartedPredictor):
             means[:, :2], covs[:, :2, :2], to_world_velocity(x), x[:2], p[:2, :2], world_velocity_cov(x, p)
         )
 
+    def _state(self) -> np.ndarray:
+        return self._f.ukf.x
+
     def _polar_nbytes(self) -> int:
         return self._f.nbytes
