@@ -330,11 +330,11 @@ def test_path_starts_at_the_filtered_position_and_follows_the_knots() -> None:
 @pytest.mark.parametrize("kind", PREDICTOR_KINDS)
 def test_filtered_state_matches_the_prediction_and_leaves_the_filter_alone(kind: str) -> None:
     p = fed(kind, 30, omega=0.0)
-    pos, vel = p.filtered
+    pos, vel = p.filtered()
     pred = p.predict(4, DT_S)
     np.testing.assert_allclose(pos, pred.position)
     np.testing.assert_allclose(vel, pred.velocity, atol=1e-9 if kind != "imm" else 0.5)
     pos[0] += 100.0  # a copy
-    np.testing.assert_allclose(p.filtered[0], pred.position)
+    np.testing.assert_allclose(p.filtered()[0], pred.position)
     with pytest.raises(RuntimeError, match="update"):
-        _ = make_predictor(kind).filtered
+        make_predictor(kind).filtered()

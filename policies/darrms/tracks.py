@@ -81,7 +81,7 @@ class Tracks:
         track = self._tracks.get((agent, target))
         if track is None or track.last_step != self.step:
             return None
-        return track.predictor.filtered
+        return track.predictor.filtered()
 
     def leader(self, members: list[str], leader_id: int) -> Trajectory | None:
         """The leader's trajectory as the first member attending it predicts it.

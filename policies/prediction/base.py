@@ -138,7 +138,6 @@ class Predictor(Protocol):
     @property
     def initialized(self) -> bool: ...
 
-    @property
     def filtered(self) -> tuple[np.ndarray, np.ndarray]:
         """The filtered world position (m) and velocity (m/s) at the last update, without predicting."""
         ...

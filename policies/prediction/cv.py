@@ -95,7 +95,6 @@ class ConstantVelocityPredictor:
     def initialized(self) -> bool:
         return self._n_updates > 0
 
-    @property
     def filtered(self) -> tuple[np.ndarray, np.ndarray]:
         require_initialized(self)
         return self._kf.x[:2].copy(), self._kf.x[2:4].copy()

@@ -290,10 +290,9 @@ class WarmStartedPredictor:
     def initialized(self) -> bool:
         return self._cv.initialized
 
-    @property
     def filtered(self) -> tuple[np.ndarray, np.ndarray]:
         if not self._started:
-            return self._cv.filtered
+            return self._cv.filtered()
         x = self._state()
         return x[:2].copy(), to_world_velocity(x)
 
