@@ -2,21 +2,38 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from darrms_env import ControlBounds, DarrmsConfig, step
+from policies.darrms.perception import Neighbour
 from policies.planning.plan import rollout
 
 
 class SafetyCheck:
     """Checks an agent's next ``horizon_s`` against everyone it perceives.
 
-    Its own path and attended teammates' come from their plans (messages),
-    others' from constant velocity. When the path comes within the env's
-    collision distance plus ``margin_m``, the constant control among {brake,
-    hold, accelerate} x {left, straight, right} that keeps the largest
-    clearance takes over; braking alone would leave the agent in the way of a
-    non-cooperative agent that drives at it.
+    Its own path and attended teammates' come from their plans (messages).
+    Everyone else is extrapolated at constant velocity: a tracked
+    non-cooperative agent from its track's *filtered* position and velocity
+    (read from the filter's state, so the every-step check makes no
+    prediction and costs no bytes beyond the track's), not the raw noisy
+    reading; a teammate without a live plan, which no track filters, from its
+    reading.
+
+    The limit is *not* widened by the track's uncertainty. Measured at 5 m and
+    5 m/s sensor noise (100 scenarios): widening it by the planner's kappa times
+    the track's estimation sigma (15.8 m at 2 s for a new track) set off
+    overrides against agents 30 m away; teammates overriding one another's plans
+    at once then collided in 4 episodes, and in none of those 4 without the
+    widening. The planner's band (``d_safe + kappa * sigma``) carries the
+    uncertainty; this check is the last resort.
+
+    When the path comes within the env's collision distance plus ``margin_m``,
+    the constant control among {brake, hold, accelerate} x {left, straight,
+    right} that keeps the largest clearance takes over; braking alone would
+    leave the agent in the way of a non-cooperative agent that drives at it.
     """
 
     def __init__(self, cfg: DarrmsConfig, horizon_s: float, margin_m: float) -> None:
@@ -29,6 +46,28 @@ class SafetyCheck:
         self.candidates = np.array(
             [[a, w] for a in (cfg.a_min, 0.0, cfg.a_max) for w in (-cfg.omega_max, 0.0, cfg.omega_max)]
         )
+
+    def others(
+        self,
+        seen: list[Neighbour],
+        planned: Callable[[Neighbour], np.ndarray | None],
+        tracked: Callable[[Neighbour], tuple[np.ndarray, np.ndarray] | None],
+    ) -> np.ndarray:
+        """Everyone's expected path ``(m, steps, 2)`` at :attr:`t`, metres.
+
+        ``planned(n)``: a teammate's planned positions at :attr:`t` (a message), or ``None``;
+        ``tracked(n)``: the agent's filtered position and velocity of ``n`` this step, or ``None``.
+        """
+        paths = np.empty((len(seen), self.steps, 2))
+        for i, n in enumerate(seen):
+            plan = planned(n)
+            if plan is not None:
+                paths[i] = plan
+                continue
+            est = tracked(n)
+            pos, vel = est if est is not None else (n.pos, n.vel)
+            paths[i] = pos + self.t[:, None] * vel
+        return paths
 
     def override(
         self, pose: np.ndarray, u: np.ndarray, mine: np.ndarray | None, others: np.ndarray
