@@ -40,10 +40,22 @@ class ComputeAccounting:
     safety_overrides: int = 0
     agent_steps: int = 0
     interacting_agent_steps: int = 0
+    check_bytes: int = 0
+    """Bytes read by the standing-plan checks (plans and predictions compared)."""
+    plan_checks: int = 0
+    """Standing plans checked against the latest predictions instead of a periodic re-solve."""
+    plans_kept: int = 0
+    """Checked plans that kept their margin, so were not re-solved."""
+    order_searches: int = 0
+    """Order-of-play searches run: fresh sets, and re-decisions whose bound said a search could win."""
+    decision_overruns: int = 0
+    """Order decisions cut by the team decision's budget; the rest was deferred to the next step."""
 
     @property
     def data_bytes(self) -> int:
-        return self.perception_bytes + self.prediction_bytes + self.message_bytes + self.planner_bytes
+        return (
+            self.perception_bytes + self.prediction_bytes + self.message_bytes + self.planner_bytes + self.check_bytes
+        )
 
     def as_dict(self) -> dict[str, int]:
         return {**dataclasses.asdict(self), "data_bytes": self.data_bytes}

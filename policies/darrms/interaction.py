@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from policies.darrms.perception import Neighbour
 from policies.planning import OrderCache
 
@@ -39,33 +41,75 @@ def components(agents: list[str], ids: dict[str, int], seen: dict[str, list[Neig
     return [(members, sorted(leaders)) for members, leaders in groups.values()]
 
 
+@dataclass(frozen=True)
+class LinkRule:
+    """When a perceived agent joins an agent's interaction set (hysteresis, so sets do not churn as radii breathe).
+
+    A teammate joins only inside ``radius - join_margin_m`` and, once linked,
+    stays while it is perceived: a radius that breathes by less than the
+    margin neither makes nor breaks a link. Anyone whose closest approach is
+    in the past (distance not shrinking) and who is farther than ``clear_m``
+    (the planner's safety distance plus a margin) is not interacted with:
+    straight motion cannot bring it closer, and the every-step safety check
+    still watches it.
+    """
+
+    join_margin_m: float
+    clear_m: float
+
+    def receding(self, pose: np.ndarray, n: Neighbour) -> bool:
+        rel = n.pos - pose[:2]
+        if float(rel @ rel) <= self.clear_m**2:
+            return False
+        own_vel = pose[2] * np.array([np.cos(pose[3]), np.sin(pose[3])])
+        return float(rel @ (n.vel - own_vel)) >= 0.0
+
+    def links(self, pose: np.ndarray, radius_m: float, seen: list[Neighbour], was: frozenset[int]) -> list[Neighbour]:
+        """The perceived agents this agent interacts with (non-cooperative ones and linked teammates)."""
+        out = []
+        for n in seen:
+            if self.receding(pose, n):
+                continue
+            near = float(np.linalg.norm(n.pos - pose[:2])) <= radius_m - self.join_margin_m
+            if n.noncoop or n.id in was or near:
+                out.append(n)
+        return out
+
+
 @dataclass
 class InteractionState:
     """What the team remembers between replans about who interacts with whom.
 
-    ``partners``: whom each agent attended at its last replan; ``interacting``:
-    agents in a component that plays the game; ``replan_next``: agents whose
-    component replans next step (after a safety override); ``orders``: the
+    ``partners``: whom each agent interacted with at its last replan (its
+    links); ``seen_noncoop``: the non-cooperative agents it perceived then;
+    ``interacting``: agents in a component that plays the game;
+    ``replan_next``: agents whose component replans next step (after a
+    safety override, or a decision deferred by the budget); ``orders``: the
     order of play of every live interaction set.
     """
 
     partners: dict[str, frozenset[int]] = field(default_factory=dict)
+    seen_noncoop: dict[str, frozenset[int]] = field(default_factory=dict)
     interacting: set[str] = field(default_factory=set)
     replan_next: set[str] = field(default_factory=set)
     orders: OrderCache = field(default_factory=OrderCache)
 
-    def triggered(self, agents: list[str], seen: dict[str, list[Neighbour]], tick: bool) -> set[str]:
-        """Agents whose component replans now: all on the period; off it, only those with news.
+    def news(self, agents: list[str], linked: dict[str, list[Neighbour]], seen: dict[str, list[Neighbour]]) -> set[str]:
+        """Agents with news: a new link, a non-cooperative agent newly perceived, or a replan asked for."""
+        out = set(self.replan_next)
+        for a in agents:
+            noncoop = frozenset(n.id for n in seen[a] if n.noncoop)
+            if noncoop - self.seen_noncoop.get(a, frozenset()):
+                out.add(a)
+            if frozenset(n.id for n in linked[a] if not n.noncoop) - self.partners.get(a, frozenset()):
+                out.add(a)
+        return out & set(agents)
 
-        News is someone newly attended, or a safety override last step.
-        """
-        if tick:
-            return set(agents)
-        news = {a for a in agents if frozenset(n.id for n in seen[a]) - self.partners.get(a, frozenset())}
-        return (news | self.replan_next) & set(agents)
-
-    def settle(self, triggered: set[str], seen: dict[str, list[Neighbour]], keys: set) -> None:
-        """After a replan: remember whom the triggered agents attend, forget dissolved interaction sets."""
+    def settle(
+        self, triggered: set[str], linked: dict[str, list[Neighbour]], seen: dict[str, list[Neighbour]], keys: set
+    ) -> None:
+        """After a replan: remember the triggered agents' links and sightings, forget dissolved interaction sets."""
         for a in triggered:
-            self.partners[a] = frozenset(n.id for n in seen[a])
+            self.partners[a] = frozenset(n.id for n in linked[a])
+            self.seen_noncoop[a] = frozenset(n.id for n in seen[a] if n.noncoop)
         self.orders.retain(keys)

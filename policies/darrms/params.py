@@ -48,3 +48,46 @@ class DarrmsParams(ParamSet):
     node_cap: int = param(64, "-", "branch-and-bound expansions per decision", 1)
     safety_horizon_s: float = param(2.0, "s", "look-ahead of the every-step safety check (0: off)", 0.0)
     safety_margin_m: float = param(1.0, "m", "safety check threshold beyond the env's collision distance", 0.0)
+    # --- decisions that stay cheap (DESIGN §4b); fixed and darrms share them all ---
+    join_margin_m: float = param(
+        5.0, "m", "a teammate joins the interaction set inside radius - this; once linked it stays while perceived", 0.0
+    )
+    recede_margin_m: float = param(
+        10.0,
+        "m",
+        "past its closest approach, an agent farther than d_safe_m + this (+ kappa*sigma) is not interacted with",
+        0.0,
+    )
+    keep_horizon_s: float = param(
+        2.0,
+        "s",
+        "a standing plan is kept (not re-solved) only while it covers this much future and keeps its margin; 0: always re-solve",
+        0.0,
+    )
+    keep_drift_m: float = param(
+        1.0, "m", "largest distance between an agent and its standing plan for the plan to be kept", 0.0
+    )
+    reorder_min_gain: float = param(
+        0.02,
+        "-",
+        "a re-decision searches orders afresh only if its bound can beat the kept order by this fraction of its cost",
+        0.0,
+        1.0,
+    )
+    decision_budget_solves: int | None = param(
+        None,
+        "-",
+        "solves one team decision (one step) may spend; the rest waits for the next step. None: unlimited",
+        1,
+        kind="int",
+        optional=True,
+    )
+    decision_budget_ms: float | None = param(
+        None,
+        "ms",
+        "wall-clock budget of one team decision (makes records machine-dependent); None: off",
+        0.0,
+        kind="real",
+        optional=True,
+        open_low=True,
+    )

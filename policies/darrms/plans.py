@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -66,3 +67,62 @@ class TeamPlans:
             return None
         pos = plan.positions()
         return np.column_stack([np.interp(when, knots, pos[:, 0]), np.interp(when, knots, pos[:, 1])])
+
+    def keeps_margin(
+        self, members: list[str], pose: dict[str, np.ndarray], leaders: list, step: int, rule: KeepRule
+    ) -> tuple[bool, int]:
+        """Whether every member's standing plan still keeps its margin against the latest predictions.
+
+        A plan is kept only if it still covers ``rule.horizon_s``, was not a
+        fallback or slacked, the agent is within ``rule.drift_m`` of it, and it
+        stays ``d_safe_m + kappa*sigma`` from each leader's prediction and
+        ``d_safe_m`` from every other member's plan over their common future.
+        Returns ``(kept, bytes read)``; the bytes are the plans' positions and
+        the predictions compared.
+        """
+        paths, nbytes = [], 0
+        for a in members:
+            path = self._standing_path(a, pose[a], step, rule)
+            if path is None:
+                return False, nbytes
+            paths.append(path)
+            nbytes += path.nbytes
+        n = min(len(p) for p in paths)
+        for lead in leaders:
+            m = min(n, lead.positions.shape[0])
+            need = rule.d_safe_m + rule.kappa * lead.sigma[:m]
+            nbytes += lead.positions[:m].nbytes + lead.sigma[:m].nbytes
+            if any(np.any(np.linalg.norm(p[:m] - lead.positions[:m], axis=1) < need) for p in paths):
+                return False, nbytes
+        for i, p in enumerate(paths):
+            for q in paths[i + 1 :]:
+                if np.any(np.linalg.norm(p[:n] - q[:n], axis=1) < rule.d_safe_m):
+                    return False, nbytes
+        return True, nbytes
+
+    def _standing_path(self, agent: str, pose: np.ndarray, step: int, rule: KeepRule) -> np.ndarray | None:
+        """The agent's plan from now on at its knots, if it is fit to keep; else ``None``."""
+        entry = self._plans.get(agent)
+        if entry is None:
+            return None
+        plan, start = entry
+        if plan.fallback or plan.max_slack > 1e-6:
+            return None
+        remaining_s = plan.n_knots * plan.knot_dt_s - (step - start) * self.dt_s
+        if remaining_s < rule.horizon_s - 1e-9:
+            return None
+        t = np.arange(int(remaining_s / plan.knot_dt_s + 1e-9) + 1) * plan.knot_dt_s
+        path = self.positions(agent, step, t)
+        if path is None or float(np.linalg.norm(path[0] - pose[:2])) > rule.drift_m:
+            return None
+        return path
+
+
+@dataclass(frozen=True)
+class KeepRule:
+    """When a standing plan is kept instead of re-solved at the period (event-triggered re-solves)."""
+
+    horizon_s: float
+    drift_m: float
+    d_safe_m: float
+    kappa: float

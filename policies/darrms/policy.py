@@ -29,14 +29,14 @@ import numpy as np
 
 from darrms_env import ControlBounds, DarrmsConfig, from_physical, goal_seeking_controls
 from policies.base import Actions, ComputeAccounting, Infos, Observations, coop_agents, own_states
-from policies.darrms.interaction import InteractionState, components
+from policies.darrms.interaction import InteractionState, LinkRule, components
 from policies.darrms.params import DarrmsParams
 from policies.darrms.perception import Neighbour, Roster, perceive
-from policies.darrms.plans import TeamPlans
+from policies.darrms.plans import KeepRule, TeamPlans
 from policies.darrms.radius_strategy import RADIUS_STRATEGIES, RadiusStrategy
 from policies.darrms.safety import SafetyCheck
 from policies.darrms.tracks import Tracks
-from policies.planning import FollowerPlanner, FollowerSpec, Trajectory, choose_order
+from policies.planning import FollowerPlanner, FollowerSpec, SolveBudget, Trajectory, choose_order
 
 Poses = dict[str, np.ndarray]
 Seen = dict[str, list[Neighbour]]
@@ -78,6 +78,10 @@ class DarrmsPolicy:
         self.interaction = InteractionState()
         self._safety = SafetyCheck(env_config, p.safety_horizon_s, p.safety_margin_m)
         self._roster = Roster({}, {})
+        self._deferred: set[str] = set()
+        d_safe = p.planner.d_safe_m
+        self._link_rule = LinkRule(p.join_margin_m, d_safe + p.recede_margin_m)
+        self._keep_rule = KeepRule(p.keep_horizon_s, p.keep_drift_m, d_safe, p.planner.kappa)
 
     def act(self, observations: Observations, infos: Infos) -> Actions:
         cfg = self._require_reset()
@@ -90,13 +94,15 @@ class DarrmsPolicy:
         seen = self._observe(agents, observations, infos)
         self.tracks.update(self._step, agents, seen)
         tick = self._step % self.params.replan_period == 0
-        triggered = self.interaction.triggered(agents, seen, tick)
+        linked = self._links(agents, pose, seen, filtered=False)
+        urgent = self.interaction.news(agents, linked, seen)
+        triggered = set(agents) if tick else urgent
         if triggered:
-            self._replan(agents, pose, goal, seen, triggered)
+            self._replan(agents, pose, goal, seen, triggered, urgent)
         if tick:
             self._update_radii(agents, pose, seen)
         actions = {}
-        self.interaction.replan_next = set()
+        self.interaction.replan_next = self._deferred
         for a in agents:
             u = self._checked_control(a, pose[a], goal[a], seen[a])
             actions[a] = from_physical(u[0], u[1], self.radius.radius(a), cfg)
@@ -115,14 +121,34 @@ class DarrmsPolicy:
         return seen
 
     # --- 4.-6. interaction set, order of play, Stackelberg solves --------------------
-    def _replan(self, agents: list[str], pose: Poses, goal: Poses, seen: Seen, triggered: set[str]) -> None:
-        """Replan every component holding a triggered agent; the others keep their plans."""
-        planner = self._require_planner()
+    def _links(self, agents: list[str], pose: Poses, seen: Seen, filtered: bool) -> Seen:
+        """Whom each agent interacts with (:class:`LinkRule`); ``filtered``: judge leaders by their tracks' velocity."""
+        partners = self.interaction.partners
+        out = {}
+        for a in agents:
+            view = [self._tracked(a, n) for n in seen[a]] if filtered else seen[a]
+            out[a] = self._link_rule.links(pose[a], self.radius.radius(a), view, partners.get(a, frozenset()))
+        return out
+
+    def _tracked(self, agent: str, n: Neighbour) -> Neighbour:
+        """A non-cooperative neighbour with its track's filtered velocity, when it has a prediction."""
+        pred = self.tracks.prediction(agent, n.id) if n.noncoop else None
+        return n if pred is None else Neighbour(n.id, n.pos, pred.velocity, True)
+
+    def _replan(
+        self, agents: list[str], pose: Poses, goal: Poses, seen: Seen, triggered: set[str], urgent: set[str]
+    ) -> None:
+        """Replan every component holding a triggered agent, urgent ones first, within the step's budget."""
+        planner, p = self._require_planner(), self.params
         inter, ids = self.interaction, self._roster.ids
+        linked = self._links(agents, pose, seen, filtered=True)
         if triggered.issuperset(agents):
             inter.interacting = set()  # a full replan re-derives who interacts
-        keys = set()
-        for members, leader_ids in components(agents, ids, seen):
+        budget = SolveBudget(self.accounting, p.decision_budget_solves, p.decision_budget_ms)
+        keys, done = set(), set()
+        self._deferred = set()
+        parts = sorted(components(agents, ids, linked), key=lambda c: not urgent.intersection(c[0]))
+        for members, leader_ids in parts:
             key = (frozenset(ids[a] for a in members), tuple(leader_ids))
             keys.add(key)
             if not triggered.intersection(members):
@@ -130,14 +156,38 @@ class DarrmsPolicy:
             if not leader_ids and len(members) < 2:
                 inter.interacting.discard(members[0])
                 self.plans.drop(members[0])  # gamma_opt: no solve
+                done.update(members)
                 continue
             inter.interacting.update(members)
+            if budget.exhausted:
+                self._deferred.update(members)  # keep flying the standing plans; decide next step
+                self.accounting.decision_overruns += 1
+                continue
             leaders = [lead for lead in (self.tracks.leader(members, j) for j in leader_ids) if lead is not None]
-            self._play(members, pose, goal, leaders[: planner.cfg.max_obstacles], key[1])
-        inter.settle(triggered, seen, keys)
+            leaders = leaders[: planner.cfg.max_obstacles]
+            done.update(members)
+            if urgent.intersection(members) or not self._keep(members, pose, leaders, key):
+                self._play(members, pose, goal, leaders, key[1], budget)
+        inter.settle(done, linked, seen, keys)
+
+    def _keep(self, members: list[str], pose: Poses, leaders: list[Trajectory], key: tuple) -> bool:
+        """Event-triggered re-solve: a settled set whose standing plans keep their margin is not re-solved."""
+        if self._keep_rule.horizon_s <= 0.0 or not self.interaction.orders.settled(*key):
+            return False
+        kept, nbytes = self.plans.keeps_margin(members, pose, leaders, self._step, self._keep_rule)
+        self.accounting.plan_checks += len(members)
+        self.accounting.check_bytes += nbytes
+        self.accounting.plans_kept += len(members) * kept
+        return kept
 
     def _play(
-        self, members: list[str], pose: Poses, goal: Poses, leaders: list[Trajectory], context: tuple[int, ...]
+        self,
+        members: list[str],
+        pose: Poses,
+        goal: Poses,
+        leaders: list[Trajectory],
+        context: tuple[int, ...],
+        budget: SolveBudget,
     ) -> None:
         """One component's game: order of play and plans; counts the messages it takes."""
         specs, warm = [], {}
@@ -146,16 +196,21 @@ class DarrmsPolicy:
             shifted = self.plans.warm(a, self._step)
             if shifted is not None:
                 warm[i] = shifted
+        p = self.params
         result = choose_order(
             self._require_planner(),
             specs,
             leaders,
             warm=warm,
-            exhaustive_max=self.params.exhaustive_max,
-            node_cap=self.params.node_cap,
+            exhaustive_max=p.exhaustive_max,
+            node_cap=p.node_cap,
             cache=self.interaction.orders,
             context=context,
+            budget=budget,
+            min_gain=p.reorder_min_gain,
         )
+        if result.capped and budget.exhausted:
+            self._deferred.update(members)  # the search goes on next step, from the best order found
         # Messages inside the component: every member receives every other member's goal and
         # plan, and the leaders' predictions from the member that made them.
         sent = {members[i]: goal[members[i]].nbytes + plan.positions().nbytes for i, plan in result.plans.items()}

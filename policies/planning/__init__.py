@@ -10,6 +10,7 @@
 """
 
 from policies.planning.backends import BACKENDS, DUAL_WARM_START
+from policies.planning.budget import SolveBudget
 from policies.planning.config import PlannerConfig
 from policies.planning.follower import FollowerPlanner
 from policies.planning.nlp import compiled_problem, safety_margin
@@ -23,6 +24,7 @@ from policies.planning.ordering import (
     branch_and_bound_order,
     choose_order,
     exhaustive_order,
+    incremental_order,
 )
 from policies.planning.plan import Plan, Trajectory, replay, rollout, rollout_goal_seeking, shift_plan
 
@@ -38,11 +40,13 @@ __all__ = [
     "OrderResult",
     "Plan",
     "PlannerConfig",
+    "SolveBudget",
     "Trajectory",
     "branch_and_bound_order",
     "choose_order",
     "compiled_problem",
     "exhaustive_order",
+    "incremental_order",
     "replay",
     "rollout",
     "rollout_goal_seeking",

@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from darrms_env.checks import choice, fail, fail_type, finite_array, integer
+from policies.planning.budget import SolveBudget
 from policies.planning.follower import FollowerPlanner
 from policies.planning.plan import Plan, Trajectory
 
@@ -99,31 +100,63 @@ class OrderResult:
 
 @dataclass
 class OrderCache:
-    """Keeps an order while its interaction set, and the leaders it plays against, are unchanged.
+    """The order of every live interaction set, the incumbent of its next decision.
 
-    Keys are the follower ids plus a caller's ``context`` (the leaders' ids);
-    :meth:`retain` drops every set that has dissolved, so a set that forms
-    again is searched afresh.
+    Keys are the follower ids plus a caller's ``context`` (the leaders' ids).
+    An entry is ``settled`` once a search finished; one cut by its budget
+    stays unsettled and the next decision continues from it. :meth:`incumbent`
+    finds the entry a changed set grew from (most shared ids), so a set that
+    gains or loses a player keeps its order; :meth:`retain` drops dissolved sets.
     """
 
-    orders: dict[tuple[frozenset[int], object], tuple[int, ...]] = field(default_factory=dict)
+    orders: dict[tuple[frozenset[int], object], tuple[tuple[int, ...], bool]] = field(default_factory=dict)
     hits: int = 0
 
     def get(self, followers: Sequence[FollowerSpec], context: object = None) -> tuple[int, ...] | None:
-        """The cached order as indices into ``followers``, or ``None``."""
-        ids = _ids(followers)
-        order_ids = self.orders.get((frozenset(ids), context))
-        if order_ids is None:
+        """The cached, settled order as indices into ``followers``, or ``None``."""
+        entry = self.orders.get((frozenset(_ids(followers)), context))
+        if entry is None or not entry[1]:
             return None
-        where = {fid: i for i, fid in enumerate(ids)}
-        return tuple(where[fid] for fid in order_ids)
+        return _as_indices(followers, entry[0])
 
-    def put(self, followers: Sequence[FollowerSpec], order: tuple[int, ...], context: object = None) -> None:
-        self.orders[(frozenset(_ids(followers)), context)] = tuple(followers[i].id for i in order)
+    def incumbent(
+        self, followers: Sequence[FollowerSpec], context: object = None
+    ) -> tuple[tuple[int, ...], bool] | None:
+        """The order of the entry sharing most ids with ``followers`` (same context first), restricted to them.
+
+        Returns ``(order as indices, search)``: ``search`` is false only when
+        the set merely lost members of a settled order under the same leaders.
+        """
+        ids = frozenset(_ids(followers))
+        best, best_rank = None, None
+        for (key_ids, key_context), (order_ids, settled) in self.orders.items():
+            shared = len(ids & key_ids)
+            rank = (shared, key_context == context, -len(key_ids), sorted(order_ids))
+            if shared and (best_rank is None or rank > best_rank):
+                best, best_rank = (order_ids, settled, key_context == context), rank
+        if best is None:
+            return None
+        order_ids, settled, same_context = best
+        kept = tuple(i for i in order_ids if i in ids)
+        return _as_indices(followers, kept), not (settled and same_context and len(kept) == len(ids))
+
+    def put(
+        self, followers: Sequence[FollowerSpec], order: tuple[int, ...], context: object = None, settled: bool = True
+    ) -> None:
+        self.orders[(frozenset(_ids(followers)), context)] = (tuple(followers[i].id for i in order), settled)
+
+    def settled(self, ids: frozenset[int], context: object = None) -> bool:
+        """Whether the set ``ids`` under ``context`` has an order whose search finished."""
+        return self.orders.get((ids, context), ((), False))[1]
 
     def retain(self, keys: set[tuple[frozenset[int], object]]) -> None:
         """Forget every entry whose (follower ids, context) is not in ``keys``."""
         self.orders = {k: v for k, v in self.orders.items() if k in keys}
+
+
+def _as_indices(followers: Sequence[FollowerSpec], order_ids: tuple[int, ...]) -> tuple[int, ...]:
+    where = {f.id: i for i, f in enumerate(followers)}
+    return tuple(where[fid] for fid in order_ids)
 
 
 # --------------------------------------------------------------------------
@@ -138,15 +171,14 @@ class _GameTree:
         followers: Sequence[FollowerSpec],
         leader: Leaders,
         warm: Mapping[int, Plan] | None,
-        blind_starts: int = BLIND_STARTS,
-        search_warm: bool = True,
+        parents: str = "solve",
     ) -> None:
         self.leaders = _leaders(planner, followers, leader)
-        self.blind_starts = blind_starts
-        # In a search, a node starts from j's plans at the parent prefix and at the root
-        # (solved on demand, so every search solves a node identically); replaying one
-        # known order only uses the caller's warm plans.
-        self.search_warm = search_warm
+        # A node starts from j's plans at the parent prefix and at the root: in a fresh
+        # search solved on demand ("solve"), so every search solves a node identically;
+        # in an incremental decision only if already solved ("memo"); replaying one known
+        # order uses the caller's warm plans alone ("none").
+        self.parents = parents
         self.planner = planner
         self.followers = list(followers)
         self.warm = _warm_by_index(followers, warm)
@@ -157,20 +189,32 @@ class _GameTree:
         """Follower ``j``'s plan against the leader and the followers in ``prefix``, in that order."""
         key = (prefix, j)
         if key not in self.memo:
-            candidates = []
-            if prefix and self.search_warm:
-                candidates.append(self.plan(prefix[:-1], j))
-                if prefix[:-1]:
-                    candidates.append(self.plan((), j))
-            if self.warm[j] is not None:
-                candidates.append(self.warm[j])
             f = self.followers[j]
-            # A lone follower has no bound to protect: one start will do.
-            starts = self.blind_starts if not prefix and len(self.followers) > 1 else 1
-            plan = self.planner.solve(f.x0, f.goal, self._obstacles(prefix, j), candidates or None, n_starts=starts)
+            plan = self.planner.solve(
+                f.x0,
+                f.goal,
+                self._obstacles(prefix, j),
+                self._candidates(prefix, j) or None,
+                n_starts=self._starts(prefix, j),
+            )
             self.memo[key] = plan
             self.floor[j] = min(self.floor.get(j, math.inf), plan.cost)
         return self.memo[key]
+
+    def _candidates(self, prefix: tuple[int, ...], j: int) -> list[Plan]:
+        parents = [prefix[:-1], ()] if prefix[:-1] else [()]
+        out = []
+        if prefix and self.parents != "none":
+            out = [self.plan(q, j) if self.parents == "solve" else self.memo.get((q, j)) for q in parents]
+        return [p for p in (*out, self.warm[j]) if p is not None]
+
+    def _starts(self, prefix: tuple[int, ...], j: int) -> int:
+        """Blind nodes carry the bound: two starts, unless a lone follower or (incremental) warm from its last plan."""
+        if prefix or len(self.followers) == 1 or self.parents == "none":
+            return 1
+        if self.parents == "memo" and self.warm[j] is not None:
+            return 1
+        return BLIND_STARTS
 
     def cost(self, order: tuple[int, ...]) -> float:
         """Sum of plan costs along a (partial) order."""
@@ -212,21 +256,29 @@ def exhaustive_order(
     followers: Sequence[FollowerSpec],
     leader: Leaders = None,
     warm: Mapping[int, Plan] | None = None,
+    budget: SolveBudget | None = None,
 ) -> OrderResult:
     """The best order over all permutations, with shared prefixes solved once.
 
     A tree of F followers has ``sum_{d=1..F} F!/(F-d)!`` nodes (3: 15, 4: 64); the F root
     (blind) nodes take ``BLIND_STARTS`` starts each, so 3 followers cost 18 solves, 4 cost 68.
-    Ties keep the lexicographically first order.
+    Ties keep the lexicographically first order. A ``budget`` that runs out stops the
+    enumeration (``capped``), keeping the best order scored so far.
     """
     tree = _GameTree(planner, followers, leader, warm)
     n = len(tree.followers)
     if n == 0:
         return tree.result((), 0, False, "exhaustive")
-    costs = {order: tree.cost(order) for order in itertools.permutations(range(n))}
+    costs: dict[tuple[int, ...], float] = {}
+    capped = False
+    for order in itertools.permutations(range(n)):
+        if costs and budget is not None and budget.exhausted:
+            capped = True
+            break
+        costs[order] = tree.cost(order)
     best = min(costs, key=lambda order: (costs[order], order))
     internal = sum(math.perm(n, d) for d in range(n))  # prefixes of length 0..F-1
-    result = tree.result(best, internal, False, "exhaustive")
+    result = tree.result(best, internal, capped, "exhaustive")
     result.order_costs = costs
     return result
 
@@ -238,6 +290,7 @@ def branch_and_bound_order(
     node_cap: int = DEFAULT_NODE_CAP,
     warm: Mapping[int, Plan] | None = None,
     bound: str = "blind",
+    budget: SolveBudget | None = None,
 ) -> OrderResult:
     """Branch-and-Play: depth-first, best child first, pruned by the blind-cost bound.
 
@@ -259,9 +312,9 @@ def branch_and_bound_order(
     The blind bound, with its two-start blind solves, matched exhaustive
     search on every case measured; so it is the default.
 
-    At most ``node_cap`` nodes are expanded (the root counts as one); a capped
-    search returns the best order found, with ``capped=True``.
-    ``node_cap=0`` returns the greedy order unchanged.
+    At most ``node_cap`` nodes are expanded (the root counts as one), and none
+    once ``budget`` is spent; a capped search returns the best order found,
+    with ``capped=True``. ``node_cap=0`` returns the greedy order unchanged.
     """
     node_cap = integer("node_cap", node_cap, 0)
     choice("bound", bound, BOUNDS)
@@ -271,7 +324,7 @@ def branch_and_bound_order(
         return tree.result((), 0, False, "branch_and_bound")
     blind = [tree.plan((), j).cost for j in range(n)]
     greedy = tuple(sorted(range(n), key=lambda j: (blind[j], j)))
-    search = _BranchAndBound(tree, node_cap, greedy, tree.cost(greedy), bound == "sibling")
+    search = _BranchAndBound(tree, node_cap, greedy, tree.cost(greedy), bound == "sibling", budget)
     if n > 1:
         search.visit(())
     return tree.result(search.best_order, search.expanded, search.capped, "branch_and_bound")
@@ -279,17 +332,24 @@ def branch_and_bound_order(
 
 class _BranchAndBound:
     def __init__(
-        self, tree: _GameTree, node_cap: int, order: tuple[int, ...], cost: float, sibling_bound: bool
+        self,
+        tree: _GameTree,
+        node_cap: int,
+        order: tuple[int, ...],
+        cost: float,
+        sibling_bound: bool,
+        budget: SolveBudget | None = None,
     ) -> None:
         self.tree = tree
         self.sibling_bound = sibling_bound
         self.node_cap = node_cap
+        self.budget = budget
         self.best_order, self.best_cost = order, cost
         self.expanded = 0
         self.capped = False
 
     def visit(self, prefix: tuple[int, ...]) -> None:
-        if self.expanded >= self.node_cap:
+        if self.expanded >= self.node_cap or (self.budget is not None and self.budget.exhausted):
             self.capped = True
             return
         self.expanded += 1
@@ -317,6 +377,71 @@ class _BranchAndBound:
                 return
 
 
+def incremental_order(
+    planner: FollowerPlanner,
+    followers: Sequence[FollowerSpec],
+    incumbent: Sequence[int],
+    leader: Leaders = None,
+    warm: Mapping[int, Plan] | None = None,
+    search: bool = True,
+    min_gain: float = 0.0,
+    node_cap: int = DEFAULT_NODE_CAP,
+    budget: SolveBudget | None = None,
+) -> OrderResult:
+    """Re-decide a changed set from its previous order (the incumbent), searching only where a bound allows.
+
+    ``incumbent`` lists the followers (indices) that kept their place, in their
+    previous order; every other follower is inserted into it one at a time
+    (:func:`_insert`). With ``search``, a full branch and bound, seeded with
+    that order, runs only if its root bound (the sum of blind costs) beats
+    the order's cost by more than ``min_gain`` (a fraction of it). Nodes
+    start from the caller's ``warm`` plans (the previous plans shifted) and
+    from already solved parents, never from extra solves, and a follower with
+    a warm plan solves its blind node from one start. A member that left
+    simply drops out of the order (``search=False``): fewer obstacles.
+    """
+    tree = _GameTree(planner, followers, leader, warm, parents="memo")
+    n = len(tree.followers)
+    order = tuple(integer("incumbent", i, 0, n - 1) for i in incumbent)
+    if len(set(order)) != len(order):
+        fail("incumbent", order, "distinct follower indices")
+    budget = budget if budget is not None else SolveBudget.unlimited(planner.accounting)
+    for new in (j for j in range(n) if j not in order):
+        order = _insert(tree, order, new, min_gain, budget)
+    cost, capped, expanded, method = tree.cost(order), False, 0, "incremental" if search else "kept"
+    if search and n > 1:
+        capped = budget.exhausted
+        root = 0.0 if capped else sum(tree.plan((), j).cost for j in range(n))
+        if not capped and root < cost * (1.0 - min_gain):
+            bnb = _BranchAndBound(tree, node_cap, order, cost, False, budget)
+            bnb.visit(())
+            order, capped, expanded, method = bnb.best_order, bnb.capped, bnb.expanded, "incremental_search"
+    return tree.result(order, expanded, capped, method)
+
+
+def _insert(tree: _GameTree, order: tuple[int, ...], new: int, min_gain: float, budget: SolveBudget) -> tuple[int, ...]:
+    """``order`` with ``new`` inserted where it costs least; the end first, other places only if a bound allows.
+
+    Inserting ``new`` at place ``k`` keeps the players before it and adds an
+    obstacle to every player after it, so (at exact optima) it costs at least
+    the old order's cost plus ``new``'s cost against ``order[:k]``; one solve
+    tells whether place ``k`` can beat the best so far by ``min_gain``.
+    """
+    best = (*order, new)
+    best_cost = tree.cost(best)
+    old = tree.cost(order)  # the players of `order` along it: already solved by the line above
+    for k in reversed(range(len(order))):  # the longest shared prefix first: fewest new solves
+        if budget.exhausted:
+            break
+        if old + tree.plan(order[:k], new).cost >= best_cost * (1.0 - min_gain):
+            continue
+        cand = (*order[:k], new, *order[k:])
+        cand_cost = tree.cost(cand)
+        if cand_cost < best_cost:
+            best, best_cost = cand, cand_cost
+    return best
+
+
 def choose_order(
     planner: FollowerPlanner,
     followers: Sequence[FollowerSpec],
@@ -326,25 +451,41 @@ def choose_order(
     node_cap: int = DEFAULT_NODE_CAP,
     cache: OrderCache | None = None,
     context: object = None,
+    budget: SolveBudget | None = None,
+    min_gain: float = 0.0,
 ) -> OrderResult:
-    """Exhaustive search for up to ``exhaustive_max`` followers, branch and bound beyond.
+    """The order of a decision: the cached one, an incremental re-decision, or a fresh search.
 
-    With a ``cache``, an interaction set seen before (same follower ids and
-    ``context``) keeps its order: only that order is re-planned (F solves,
-    method ``"cached"``).
+    With a ``cache``: an interaction set seen before, with its search
+    finished, keeps its order (F solves, method ``"cached"``); a set that
+    grew from, shrank from, or changed leaders against a cached one is
+    re-decided from that order (:func:`incremental_order`). Otherwise, and
+    without a cache: exhaustive search up to ``exhaustive_max`` followers,
+    branch and bound beyond. A decision cut by ``budget`` is ``capped``,
+    cached unsettled (the next decision continues it) and counted in the
+    accounting's ``decision_overruns``.
     """
     exhaustive_max = integer("exhaustive_max", exhaustive_max, 0)
+    acct = planner.accounting
     cached = cache.get(followers, context) if cache is not None else None
+    incumbent = cache.incumbent(followers, context) if cache is not None and cached is None else None
     if cached is not None:
-        tree = _GameTree(planner, followers, leader, warm, blind_starts=1, search_warm=False)
+        assert cache is not None
         cache.hits += 1
-        return tree.result(cached, 0, False, "cached")
-    if len(followers) <= exhaustive_max:
-        result = exhaustive_order(planner, followers, leader, warm)
+        return _GameTree(planner, followers, leader, warm, parents="none").result(cached, 0, False, "cached")
+    if incumbent is not None:
+        order, search = incumbent
+        result = incremental_order(planner, followers, order, leader, warm, search, min_gain, node_cap, budget)
     else:
-        result = branch_and_bound_order(planner, followers, leader, node_cap, warm)
+        acct.order_searches += 1
+        if len(followers) <= exhaustive_max:
+            result = exhaustive_order(planner, followers, leader, warm, budget)
+        else:
+            result = branch_and_bound_order(planner, followers, leader, node_cap, warm, budget=budget)
+    acct.order_searches += result.method == "incremental_search"
+    acct.decision_overruns += result.capped and budget is not None and budget.exhausted
     if cache is not None:
-        cache.put(followers, result.order, context)
+        cache.put(followers, result.order, context, settled=not result.capped)
     return result
 
 
