@@ -106,10 +106,15 @@ class InteractionState:
         return out & set(agents)
 
     def settle(
-        self, triggered: set[str], linked: dict[str, list[Neighbour]], seen: dict[str, list[Neighbour]], keys: set
+        self,
+        triggered: set[str],
+        linked: dict[str, list[Neighbour]],
+        seen: dict[str, list[Neighbour]],
+        keys: set,
+        step: int,
     ) -> None:
         """After a replan: remember the triggered agents' links and sightings, forget dissolved interaction sets."""
         for a in triggered:
             self.partners[a] = frozenset(n.id for n in linked[a])
             self.seen_noncoop[a] = frozenset(n.id for n in seen[a] if n.noncoop)
-        self.orders.retain(keys)
+        self.orders.retain(keys, step)

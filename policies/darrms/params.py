@@ -50,7 +50,7 @@ class DarrmsParams(ParamSet):
     safety_margin_m: float = param(1.0, "m", "safety check threshold beyond the env's collision distance", 0.0)
     # --- decisions that stay cheap (DESIGN §4b); fixed and darrms share them all ---
     join_margin_m: float = param(
-        5.0, "m", "a teammate joins the interaction set inside radius - this; once linked it stays while perceived", 0.0
+        0.0, "m", "a teammate joins the interaction set inside radius - this; once linked it stays while perceived", 0.0
     )
     recede_margin_m: float = param(
         10.0,
@@ -58,10 +58,22 @@ class DarrmsParams(ParamSet):
         "past its closest approach, an agent farther than d_safe_m + this (+ kappa*sigma) is not interacted with",
         0.0,
     )
+    order_memory_s: float = param(
+        5.0,
+        "s",
+        "a dissolved interaction set's order is remembered this long, so a set that forms again replays it",
+        0.0,
+    )
     keep_horizon_s: float = param(
         2.0,
         "s",
         "a standing plan is kept (not re-solved) only while it covers this much future and keeps its margin; 0: always re-solve",
+        0.0,
+    )
+    keep_tolerance_m: float = param(
+        0.5,
+        "m",
+        "a standing plan may come this much inside d_safe_m (+ kappa*sigma) of the latest predictions and still be kept",
         0.0,
     )
     keep_drift_m: float = param(

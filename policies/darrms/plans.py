@@ -76,7 +76,8 @@ class TeamPlans:
         A plan is kept only if it still covers ``rule.horizon_s``, was not a
         fallback or slacked, the agent is within ``rule.drift_m`` of it, and it
         stays ``d_safe_m + kappa*sigma`` from each leader's prediction and
-        ``d_safe_m`` from every other member's plan over their common future.
+        ``d_safe_m`` from every other member's plan over their common future,
+        less ``rule.tolerance_m``.
         Returns ``(kept, bytes read)``; the bytes are the plans' positions and
         the predictions compared.
         """
@@ -90,13 +91,13 @@ class TeamPlans:
         n = min(len(p) for p in paths)
         for lead in leaders:
             m = min(n, lead.positions.shape[0])
-            need = rule.d_safe_m + rule.kappa * lead.sigma[:m]
+            need = rule.d_safe_m - rule.tolerance_m + rule.kappa * lead.sigma[:m]
             nbytes += lead.positions[:m].nbytes + lead.sigma[:m].nbytes
             if any(np.any(np.linalg.norm(p[:m] - lead.positions[:m], axis=1) < need) for p in paths):
                 return False, nbytes
         for i, p in enumerate(paths):
             for q in paths[i + 1 :]:
-                if np.any(np.linalg.norm(p[:n] - q[:n], axis=1) < rule.d_safe_m):
+                if np.any(np.linalg.norm(p[:n] - q[:n], axis=1) < rule.d_safe_m - rule.tolerance_m):
                     return False, nbytes
         return True, nbytes
 
@@ -126,3 +127,4 @@ class KeepRule:
     drift_m: float
     d_safe_m: float
     kappa: float
+    tolerance_m: float

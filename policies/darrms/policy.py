@@ -36,7 +36,7 @@ from policies.darrms.plans import KeepRule, TeamPlans
 from policies.darrms.radius_strategy import RADIUS_STRATEGIES, RadiusStrategy
 from policies.darrms.safety import SafetyCheck
 from policies.darrms.tracks import Tracks
-from policies.planning import FollowerPlanner, FollowerSpec, SolveBudget, Trajectory, choose_order
+from policies.planning import FollowerPlanner, FollowerSpec, SolveBudget, Trajectory, choose_order, repair_order
 
 Poses = dict[str, np.ndarray]
 Seen = dict[str, list[Neighbour]]
@@ -76,12 +76,13 @@ class DarrmsPolicy:
         horizon = (p.planner.n_knots, p.planner.knot_dt_s)
         self.tracks = Tracks(p.predictor, meas_std_m, env_config.dt, horizon, self.accounting)
         self.interaction = InteractionState()
+        self.interaction.orders.memory = round(p.order_memory_s / env_config.dt)
         self._safety = SafetyCheck(env_config, p.safety_horizon_s, p.safety_margin_m)
         self._roster = Roster({}, {})
         self._deferred: set[str] = set()
         d_safe = p.planner.d_safe_m
         self._link_rule = LinkRule(p.join_margin_m, d_safe + p.recede_margin_m)
-        self._keep_rule = KeepRule(p.keep_horizon_s, p.keep_drift_m, d_safe, p.planner.kappa)
+        self._keep_rule = KeepRule(p.keep_horizon_s, p.keep_drift_m, d_safe, p.planner.kappa, p.keep_tolerance_m)
 
     def act(self, observations: Observations, infos: Infos) -> Actions:
         cfg = self._require_reset()
@@ -166,9 +167,12 @@ class DarrmsPolicy:
             leaders = [lead for lead in (self.tracks.leader(members, j) for j in leader_ids) if lead is not None]
             leaders = leaders[: planner.cfg.max_obstacles]
             done.update(members)
-            if urgent.intersection(members) or not self._keep(members, pose, leaders, key):
-                self._play(members, pose, goal, leaders, key[1], budget)
-        inter.settle(done, linked, seen, keys)
+            # News inside an unchanged, settled set changes nothing in its game: check, maybe keep;
+            # an agent whose plan was overridden re-solves alone, in its place in the order.
+            forced = self.interaction.replan_next.intersection(members)
+            if forced or not self._keep(members, pose, leaders, key):
+                self._play(members, pose, goal, leaders, key[1], budget, forced)
+        inter.settle(done, linked, seen, keys, self._step)
 
     def _keep(self, members: list[str], pose: Poses, leaders: list[Trajectory], key: tuple) -> bool:
         """Event-triggered re-solve: a settled set whose standing plans keep their margin is not re-solved."""
@@ -188,6 +192,7 @@ class DarrmsPolicy:
         leaders: list[Trajectory],
         context: tuple[int, ...],
         budget: SolveBudget,
+        forced: set[str] = frozenset(),
     ) -> None:
         """One component's game: order of play and plans; counts the messages it takes."""
         specs, warm = [], {}
@@ -196,29 +201,37 @@ class DarrmsPolicy:
             shifted = self.plans.warm(a, self._step)
             if shifted is not None:
                 warm[i] = shifted
-        p = self.params
-        result = choose_order(
-            self._require_planner(),
-            specs,
-            leaders,
-            warm=warm,
-            exhaustive_max=p.exhaustive_max,
-            node_cap=p.node_cap,
-            cache=self.interaction.orders,
-            context=context,
-            budget=budget,
-            min_gain=p.reorder_min_gain,
-        )
+        p, planner, cache = self.params, self._require_planner(), self.interaction.orders
+        order = cache.get(specs, context) if forced and len(forced) < len(members) else None
+        if order is not None:
+            standing = {i: plan for i, plan in warm.items() if members[i] not in forced}
+            result = repair_order(planner, specs, order, standing, leaders, warm)
+        else:
+            result = choose_order(
+                planner,
+                specs,
+                leaders,
+                warm=warm,
+                exhaustive_max=p.exhaustive_max,
+                node_cap=p.node_cap,
+                cache=cache,
+                context=context,
+                budget=budget,
+                min_gain=p.reorder_min_gain,
+            )
         if result.capped and budget.exhausted:
             self._deferred.update(members)  # the search goes on next step, from the best order found
-        # Messages inside the component: every member receives every other member's goal and
-        # plan, and the leaders' predictions from the member that made them.
-        sent = {members[i]: goal[members[i]].nbytes + plan.positions().nbytes for i, plan in result.plans.items()}
-        self.accounting.message_bytes += sum(sent.values()) * (len(members) - 1)
-        for lead in leaders:
-            self.accounting.message_bytes += lead.nbytes * (len(members) - 1)
+        self._count_messages(members, goal, leaders, {i: q for i, q in result.plans.items() if q is not warm.get(i)})
         for i, plan in result.plans.items():
             self.plans.store(members[i], plan, self._step)
+
+    def _count_messages(self, members: list[str], goal: Poses, leaders: list[Trajectory], new: dict) -> None:
+        """Every member receives each new plan (with its sender's goal); the leaders' predictions go from
+        the member that made them to the others, or, in a repair, to the members that re-solved."""
+        sent = sum(goal[members[i]].nbytes + plan.positions().nbytes for i, plan in new.items())
+        self.accounting.message_bytes += sent * (len(members) - 1)
+        receivers = len(members) - 1 if len(new) == len(members) else len(new)
+        self.accounting.message_bytes += sum(lead.nbytes for lead in leaders) * receivers
 
     # --- 7. the radius ---------------------------------------------------------------
     def _update_radii(self, agents: list[str], pose: Poses, seen: Seen) -> None:

@@ -25,6 +25,7 @@ from policies.planning.ordering import (
     choose_order,
     exhaustive_order,
     incremental_order,
+    repair_order,
 )
 from policies.planning.plan import Plan, Trajectory, replay, rollout, rollout_goal_seeking, shift_plan
 
@@ -47,6 +48,7 @@ __all__ = [
     "compiled_problem",
     "exhaustive_order",
     "incremental_order",
+    "repair_order",
     "replay",
     "rollout",
     "rollout_goal_seeking",

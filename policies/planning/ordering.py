@@ -106,11 +106,15 @@ class OrderCache:
     An entry is ``settled`` once a search finished; one cut by its budget
     stays unsettled and the next decision continues from it. :meth:`incumbent`
     finds the entry a changed set grew from (most shared ids), so a set that
-    gains or loses a player keeps its order; :meth:`retain` drops dissolved sets.
+    gains or loses a player keeps its order; :meth:`retain` drops sets
+    dissolved for longer than ``memory`` (in the caller's time unit), so a
+    set that dissolves and forms again within it replays its order.
     """
 
     orders: dict[tuple[frozenset[int], object], tuple[tuple[int, ...], bool]] = field(default_factory=dict)
     hits: int = 0
+    memory: int = 0
+    last_live: dict[tuple[frozenset[int], object], int] = field(default_factory=dict)
 
     def get(self, followers: Sequence[FollowerSpec], context: object = None) -> tuple[int, ...] | None:
         """The cached, settled order as indices into ``followers``, or ``None``."""
@@ -149,9 +153,11 @@ class OrderCache:
         """Whether the set ``ids`` under ``context`` has an order whose search finished."""
         return self.orders.get((ids, context), ((), False))[1]
 
-    def retain(self, keys: set[tuple[frozenset[int], object]]) -> None:
-        """Forget every entry whose (follower ids, context) is not in ``keys``."""
-        self.orders = {k: v for k, v in self.orders.items() if k in keys}
+    def retain(self, keys: set[tuple[frozenset[int], object]], now: int = 0) -> None:
+        """Mark ``keys`` live at ``now``; forget every entry not live since ``now - memory``."""
+        self.last_live.update(dict.fromkeys(keys, now))
+        self.last_live = {k: t for k, t in self.last_live.items() if now - t <= self.memory and k in self.orders}
+        self.orders = {k: v for k, v in self.orders.items() if k in self.last_live or k in keys}
 
 
 def _as_indices(followers: Sequence[FollowerSpec], order_ids: tuple[int, ...]) -> tuple[int, ...]:
@@ -440,6 +446,28 @@ def _insert(tree: _GameTree, order: tuple[int, ...], new: int, min_gain: float, 
         if cand_cost < best_cost:
             best, best_cost = cand, cand_cost
     return best
+
+
+def repair_order(
+    planner: FollowerPlanner,
+    followers: Sequence[FollowerSpec],
+    order: Sequence[int],
+    standing: Mapping[int, Plan],
+    leader: Leaders = None,
+    warm: Mapping[int, Plan] | None = None,
+) -> OrderResult:
+    """Re-solve, in place along ``order``, only the followers without a ``standing`` plan.
+
+    The others keep their standing plans (shifted to now), which are the
+    obstacles of every follower after them, so one overridden agent costs one
+    solve; the standing-plan check of the next period verifies the whole set.
+    """
+    tree = _GameTree(planner, followers, leader, warm, parents="none")
+    order = tuple(order)
+    for i, j in enumerate(order):
+        if j in standing:
+            tree.memo[(order[:i], j)] = standing[j]
+    return tree.result(order, 0, False, "repaired")
 
 
 def choose_order(
