@@ -12,7 +12,7 @@ import numpy as np
 
 from darrms_env import DarrmsConfig
 from policies.darrms import DarrmsParams
-from policies.planning import FollowerSpec, Trajectory
+from policies.planning import FollowerSpec, Plan, Trajectory, shift_plan
 
 POLICY = DarrmsParams()
 PLANNER = POLICY.planner
@@ -83,3 +83,20 @@ def single_cases(
         me = followers[0]
         cases.append((me.x0, me.goal, trajs))
     return cases
+
+
+def one_period_later(
+    followers: list[FollowerSpec], plans: dict[int, Plan], leader: Trajectory | None
+) -> tuple[list[FollowerSpec], dict[int, Plan], Trajectory | None]:
+    """The same followers one replanning period on: each at its plan's state then (or driven straight
+    without a plan), its plan shifted as the warm start, and the leader advanced."""
+    later, warm = [], {}
+    for i, f in enumerate(followers):
+        if i in plans:
+            x0 = plans[i].states[REPLAN_KNOTS].copy()
+            warm[i] = shift_plan(plans[i], REPLAN_KNOTS)
+        else:
+            t = REPLAN_KNOTS * KNOT_DT_S
+            x0 = f.x0 + np.array([f.x0[2] * t * np.cos(f.x0[3]), f.x0[2] * t * np.sin(f.x0[3]), 0.0, 0.0])
+        later.append(FollowerSpec(f.id, x0, f.goal))
+    return later, warm, advance([leader], REPLAN_KNOTS)[0] if leader is not None else None

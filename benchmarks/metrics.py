@@ -273,6 +273,29 @@ METRICS: tuple[Metric, ...] = (
         ),
     ),
     Metric(None, summary="episodes", reads="policy", reducer=count, label="Episodes"),
+    # --- decisions that stay cheap (issue 8): checks, keeps, searches, budget overruns ----------
+    Metric("check_kBps", _kbps(lambda ep: ep.accounting.check_bytes)),
+    Metric("plan_checks", lambda ep: ep.accounting.plan_checks),
+    Metric(
+        "plans_kept",
+        lambda ep: ep.accounting.plans_kept,
+        reducer=mean,
+        label="Standing plans kept per episode",
+        fmt=".1f",
+    ),
+    Metric(
+        "order_searches",
+        lambda ep: ep.accounting.order_searches,
+        reducer=mean,
+        label="Order-of-play searches per episode",
+        fmt=".2f",
+    ),
+    Metric(
+        "decision_overruns",
+        lambda ep: ep.accounting.decision_overruns,
+        reducer=total,
+        label="Decisions deferred by the budget (total)",
+    ),
 )
 
 

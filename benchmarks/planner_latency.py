@@ -21,19 +21,21 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.cases import PLANNER, REPLAN_KNOTS, advance, crossing_case, single_cases
+from benchmarks.cases import PLANNER, POLICY, REPLAN_KNOTS, advance, crossing_case, one_period_later, single_cases
 from darrms_env import DarrmsConfig
 from darrms_env.checks import integer
 from policies.base import ComputeAccounting
 from policies.planning import (
     BACKENDS,
     FollowerPlanner,
+    OrderCache,
     branch_and_bound_order,
     choose_order,
     exhaustive_order,
     shift_plan,
 )
 
+MIN_GAIN = POLICY.reorder_min_gain
 BARS_MS = {"single_solve_median": 5.0, "decision_3_followers_median": 60.0}
 
 
@@ -119,6 +121,56 @@ def measure_decisions(n_followers: int, repeats: int, seed: int, jit: bool = Fal
     return out
 
 
+REDECISIONS = {
+    # name: (followers before, followers after, leader before, leader after)
+    "joins (2 -> 3 followers)": ((0, 1), (0, 1, 2), True, True),
+    "leaves (4 -> 3 followers)": ((0, 1, 2, 3), (0, 1, 2), True, True),
+    "leader appears (3 followers)": ((0, 1, 2), (0, 1, 2), False, True),
+}
+"""One-member changes of a standing set; the bar (DESIGN §7): at most two solves per follower after it."""
+
+
+def measure_redecisions(repeats: int, seed: int, jit: bool = False) -> list[dict[str, Any]]:
+    """Re-decision of a standing set one replanning period after a one-member change (the cached order is the incumbent)."""
+    planner = FollowerPlanner(DarrmsConfig(), PLANNER.replace(jit=jit))
+    planner.warm_up()
+    rng = np.random.default_rng(seed)
+    cases = [crossing_case(rng, 4) for _ in range(repeats + 1)]
+    out = []
+    for name, (before, after, lead_before, lead_after) in REDECISIONS.items():
+        times, solves, methods = [], [], []
+        for i, (followers, leader) in enumerate(cases):
+            cache = OrderCache()
+            lead0, ctx0 = (leader, (-1,)) if lead_before else (None, ())
+            first = choose_order(planner, [followers[j] for j in before], lead0, cache=cache, context=ctx0)
+            plans = {before[k]: plan for k, plan in first.plans.items()}
+            later, warm, lead = one_period_later(followers, plans, leader)
+            specs = [later[j] for j in after]
+            warm_after = {k: warm[j] for k, j in enumerate(after) if j in warm}
+            planner.accounting = ComputeAccounting()
+            t0 = time.perf_counter()
+            lead1, ctx1 = (lead, (-1,)) if lead_after else (None, ())
+            result = choose_order(planner, specs, lead1, warm=warm_after, cache=cache, context=ctx1, min_gain=MIN_GAIN)
+            elapsed = time.perf_counter() - t0
+            if i == 0:
+                continue
+            times.append(elapsed)
+            solves.append(planner.accounting.solves)
+            methods.append(result.method)
+        methods_seen = {m: methods.count(m) for m in sorted(set(methods))}
+        out.append(
+            {
+                "change": name,
+                "followers": len(after),
+                "mean_solves": float(np.mean(solves)),
+                "max_solves": int(max(solves)),
+                "methods": methods_seen,
+            }
+            | _summary(times)
+        )
+    return out
+
+
 def run_planner_latency(
     repeats: int = 30,
     seed: int = 0,
@@ -135,6 +187,7 @@ def run_planner_latency(
     repeats = integer("repeats", repeats, 1)
     single = [measure_single_solves(b, m, repeats, seed, jit) for b in backends for m in obstacle_counts]
     decisions = [measure_decisions(n, repeats, seed, jit) for n in follower_counts]
+    redecisions = measure_redecisions(repeats, seed, jit)
     default = PLANNER
     result: dict[str, Any] = {
         "repeats": repeats,
@@ -144,6 +197,7 @@ def run_planner_latency(
         "bars_ms": BARS_MS,
         "single_solve": single,
         "decision": decisions,
+        "redecision": redecisions,
     }
     result["bars_met"] = _bars_met(result)
     return result
@@ -154,6 +208,9 @@ def _bars_met(result: dict[str, Any]) -> dict[str, bool]:
     warm = [s["warm"]["median_ms"] for s in result["single_solve"] if s["backend"] == backend]
     three = [d["choose_order"]["median_ms"] for d in result["decision"] if d["n_followers"] == 3]
     met = {}
+    redecisions = result.get("redecision", [])
+    if redecisions:
+        met["redecision_two_solves_per_follower"] = all(r["mean_solves"] <= 2 * r["followers"] for r in redecisions)
     if warm:
         met["single_solve_median"] = max(warm) <= BARS_MS["single_solve_median"]
     if three:
@@ -194,6 +251,19 @@ def format_table(result: dict[str, Any]) -> str:
                 f"| {d['n_followers']} | {name} | {m['median_ms']:.1f} | {m['p95_ms']:.1f} | "
                 f"{m['mean_solves']:.1f} | {gap_s} |"
             )
+    lines += [
+        "",
+        "Re-decision after a one-member change, one replanning period later (bar: <= 2 solves per follower)",
+        "",
+        "| change | followers | mean solves | max solves | median ms | p95 ms | methods |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in result.get("redecision", []):
+        methods = ", ".join(f"{m}: {n}" for m, n in r["methods"].items())
+        lines.append(
+            f"| {r['change']} | {r['followers']} | {r['mean_solves']:.1f} | {r['max_solves']} | "
+            f"{r['median_ms']:.1f} | {r['p95_ms']:.1f} | {methods} |"
+        )
     lines += [
         "",
         "Bars: "

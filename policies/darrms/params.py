@@ -80,16 +80,17 @@ class DarrmsParams(ParamSet):
         1.0, "m", "largest distance between an agent and its standing plan for the plan to be kept", 0.0
     )
     reorder_min_gain: float = param(
-        0.02,
+        0.05,
         "-",
         "a re-decision searches orders afresh only if its bound can beat the kept order by this fraction of its cost",
         0.0,
         1.0,
     )
     decision_budget_solves: int | None = param(
-        None,
+        20,
         "-",
-        "solves one team decision (one step) may spend; the rest waits for the next step. None: unlimited",
+        "solves one team decision (one step) may spend before it defers searches to the next step "
+        "(about dt = 100 ms of CPU here); None: unlimited",
         1,
         kind="int",
         optional=True,

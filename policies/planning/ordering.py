@@ -215,10 +215,11 @@ class _GameTree:
         return [p for p in (*out, self.warm[j]) if p is not None]
 
     def _starts(self, prefix: tuple[int, ...], j: int) -> int:
-        """Blind nodes carry the bound: two starts, unless a lone follower or (incremental) warm from its last plan."""
-        if prefix or len(self.followers) == 1 or self.parents == "none":
-            return 1
-        if self.parents == "memo" and self.warm[j] is not None:
+        """Blind nodes carry a fresh search's bound: two starts, unless a lone follower.
+
+        An incremental decision gates its search by ``min_gain``, far above
+        the bound errors a second start guards against, so one start does."""
+        if prefix or len(self.followers) == 1 or self.parents != "solve":
             return 1
         return BLIND_STARTS
 
@@ -402,8 +403,8 @@ def incremental_order(
     that order, runs only if its root bound (the sum of blind costs) beats
     the order's cost by more than ``min_gain`` (a fraction of it). Nodes
     start from the caller's ``warm`` plans (the previous plans shifted) and
-    from already solved parents, never from extra solves, and a follower with
-    a warm plan solves its blind node from one start. A member that left
+    from already solved parents, never from extra solves, and blind nodes
+    from one start. A member that left
     simply drops out of the order (``search=False``): fewer obstacles.
     """
     tree = _GameTree(planner, followers, leader, warm, parents="memo")
@@ -436,6 +437,8 @@ def _insert(tree: _GameTree, order: tuple[int, ...], new: int, min_gain: float, 
     best = (*order, new)
     best_cost = tree.cost(best)
     old = tree.cost(order)  # the players of `order` along it: already solved by the line above
+    if old + tree.plan((), new).cost >= best_cost * (1.0 - min_gain):
+        return best  # no place can win: `new` costs at least its blind cost anywhere
     for k in reversed(range(len(order))):  # the longest shared prefix first: fewest new solves
         if budget.exhausted:
             break
@@ -456,17 +459,18 @@ def repair_order(
     leader: Leaders = None,
     warm: Mapping[int, Plan] | None = None,
 ) -> OrderResult:
-    """Re-solve, in place along ``order``, only the followers without a ``standing`` plan.
+    """Re-solve along ``order`` from the first follower without a ``standing`` plan on.
 
-    The others keep their standing plans (shifted to now), which are the
-    obstacles of every follower after them, so one overridden agent costs one
-    solve; the standing-plan check of the next period verifies the whole set.
+    The players before it keep their standing plans (shifted to now); it and
+    every later player (who must avoid its new plan) are solved again, so an
+    overridden last player costs one solve.
     """
     tree = _GameTree(planner, followers, leader, warm, parents="none")
     order = tuple(order)
     for i, j in enumerate(order):
-        if j in standing:
-            tree.memo[(order[:i], j)] = standing[j]
+        if j not in standing:
+            break
+        tree.memo[(order[:i], j)] = standing[j]
     return tree.result(order, 0, False, "repaired")
 
 
