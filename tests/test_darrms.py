@@ -232,3 +232,58 @@ def test_every_attended_noncoop_is_a_leader(monkeypatch):
     _episode(DarrmsPolicy(), env, layout, steps=40)
     assert max(seen_leaders) == 2
     assert env.collisions == 0
+
+
+# --- decisions that stay cheap ---------------------------------------------------------
+def test_link_rule_drops_receding_agents_and_keeps_linked_ones():
+    from policies.darrms.interaction import LinkRule
+    from policies.darrms.perception import Neighbour
+
+    rule = LinkRule(join_margin_m=5.0, clear_m=16.0)
+    pose = np.array([0.0, 0.0, 10.0, 0.0])  # heading +x at 10 m/s
+    ahead = Neighbour(1, np.array([30.0, 0.0]), np.array([-10.0, 0.0]), False)  # closing
+    behind = Neighbour(2, np.array([-30.0, 0.0]), np.array([-10.0, 0.0]), False)  # receding, far
+    close = Neighbour(3, np.array([-10.0, 0.0]), np.array([-10.0, 0.0]), False)  # receding but within clear_m
+    edge = Neighbour(4, np.array([0.0, 38.0]), np.array([10.0, -1.0]), False)  # closing, inside radius - margin? no
+    linked = rule.links(pose, 40.0, [ahead, behind, close, edge], frozenset())
+    assert [n.id for n in linked] == [1, 3]
+    # Once linked, the teammate near the edge stays while perceived: the radius may breathe.
+    assert 4 in [n.id for n in rule.links(pose, 40.0, [edge], frozenset({4}))]
+
+
+def test_standing_plans_are_kept_while_they_keep_their_margin():
+    from policies.darrms.plans import KeepRule, TeamPlans
+    from policies.planning import Plan, Trajectory
+
+    n, dt = 20, 0.2
+    t = np.arange(n + 1) * dt
+    states = np.zeros((n + 1, 4))
+    states[:, 0], states[:, 2] = 10.0 * t, 10.0
+    plan = Plan(states=states, controls=np.zeros((n, 2)), knot_dt_s=dt, cost=1.0, success=True)
+    plans = TeamPlans(0.1)
+    plans.store("a", plan, 0)
+    rule = KeepRule(horizon_s=2.0, drift_m=1.0, d_safe_m=6.0, kappa=1.0, tolerance_m=0.0)
+    far = Trajectory(np.column_stack([10.0 + 10.0 * t, np.full(n + 1, 20.0)]), np.ones(n + 1))  # from now on
+    near = Trajectory(np.column_stack([10.0 + 10.0 * t, np.full(n + 1, 6.5)]), np.ones(n + 1))
+    pose = {"a": np.array([10.0, 0.0, 10.0, 0.0])}  # one second (10 steps) on, on its plan
+    kept, nbytes = plans.keeps_margin(["a"], pose, [far], 10, rule)
+    assert kept and nbytes > 0
+    assert not plans.keeps_margin(["a"], pose, [near], 10, rule)[0]  # 6.5 m < 6 + 1*sigma
+    assert not plans.keeps_margin(["a"], {"a": np.array([12.0, 0.0, 10.0, 0.0])}, [far], 10, rule)[0]  # drifted
+    assert not plans.keeps_margin(["a"], {"a": np.array([25.0, 0.0, 10.0, 0.0])}, [far], 25, rule)[0]  # too short
+
+
+def test_checks_keeps_and_budget_are_counted_and_deterministic():
+    env = darrms_env.parallel_env(n_coop=6, n_noncoop=1)
+
+    def counts(**params) -> dict[str, int]:
+        policy = DarrmsPolicy(DarrmsParams(radius_mode="fixed", **params))
+        _episode(policy, env, seed=3, steps=150)
+        return policy.accounting.as_dict()
+
+    acct = counts()
+    assert acct == counts()
+    assert acct["plan_checks"] >= acct["plans_kept"] > 0
+    assert acct["check_bytes"] > 0 and acct["data_bytes"] >= acct["check_bytes"]
+    tight = counts(decision_budget_solves=2)
+    assert tight["decision_overruns"] > 0 and acct["decision_overruns"] == 0

@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 import pytest
 
-from benchmarks.cases import crossing_case
+from benchmarks.cases import crossing_case, one_period_later
 from darrms_env.config import DarrmsConfig
 from policies.base import ComputeAccounting
 from policies.planning import (
@@ -15,10 +15,13 @@ from policies.planning import (
     FollowerSpec,
     OrderCache,
     PlannerConfig,
+    SolveBudget,
     Trajectory,
     branch_and_bound_order,
     choose_order,
     exhaustive_order,
+    incremental_order,
+    repair_order,
 )
 
 N = 20
@@ -126,9 +129,78 @@ def test_choose_order_dispatches_and_keeps_order_while_set_unchanged(planner):
     assert again.method == "cached" and cache.hits == 1
     assert solves == 4
     assert again.order_ids(shuffled) == first.order_ids(followers)
-    # A changed set searches again.
-    smaller = choose_order(planner, followers[:3], leader, cache=cache)
-    assert smaller.method == "exhaustive"
+    # A member left: the order minus that member is kept, F solves, no search.
+    smaller, solves = counted(planner, choose_order, followers[:3], leader, cache=cache)
+    assert smaller.method == "kept" and solves == 3
+    assert smaller.order_ids(followers[:3]) == tuple(i for i in first.order_ids(followers) if i != 3)
+    # A set sharing no one with any cached one is searched afresh.
+    assert choose_order(planner, [followers[3]], leader, cache=OrderCache()).method == "exhaustive"
+
+
+def test_join_is_an_insertion_into_the_incumbent_within_two_solves_per_follower(planner):
+    solves, gaps = [], []
+    for followers, leader in cases(4, 8, 29):
+        cache = OrderCache()
+        first = choose_order(planner, followers[:2], leader, cache=cache)
+        later, warm, lead = one_period_later(followers, first.plans, leader)
+        result, n = counted(planner, choose_order, later[:3], lead, warm=warm, cache=cache, min_gain=0.05)
+        assert result.method in ("incremental", "incremental_search")
+        kept = [i for i in result.order_ids(later[:3]) if i != 2]
+        assert result.method == "incremental_search" or kept == list(first.order_ids(followers[:2]))
+        best = exhaustive_order(planner, later[:3], lead, warm=warm)
+        gaps.append(result.total_cost / best.total_cost - 1.0)
+        solves.append(n)
+    assert np.mean(solves) <= 2 * 3 + 1  # the bar of DESIGN §7 (measured 6.2 on 20 cases in the benchmark)
+    assert max(gaps) <= 0.05 + REL_TOL  # a search runs whenever the bound says it could gain more
+
+
+def test_incremental_search_runs_when_its_bound_can_win(planner):
+    ((followers, leader),) = cases(3, 1, 31)
+    best = exhaustive_order(planner, followers, leader)
+    worst = max(best.order_costs, key=best.order_costs.get)
+    forced = incremental_order(planner, followers, worst, leader, min_gain=0.0)
+    assert forced.total_cost <= best.total_cost * (1 + REL_TOL)
+    if best.order_costs[worst] > best.total_cost * (1 + REL_TOL):
+        assert forced.method == "incremental_search" and forced.order != worst
+    kept = incremental_order(planner, followers, worst, leader, search=False)
+    assert kept.method == "kept" and kept.order == worst
+
+
+def test_budget_caps_a_search_and_leaves_it_unsettled(planner):
+    ((followers, leader),) = cases(4, 1, 37)
+    planner.accounting = ComputeAccounting()
+    cache = OrderCache()
+    budget = SolveBudget(planner.accounting, limit_solves=6)
+    result = choose_order(planner, followers, leader, cache=cache, budget=budget)
+    assert result.capped and planner.accounting.decision_overruns == 1
+    assert sorted(result.order) == [0, 1, 2, 3]
+    assert cache.get(followers) is None and not cache.settled(frozenset(f.id for f in followers))
+    again = choose_order(planner, followers, leader, cache=cache)  # the search goes on from the best order found
+    assert again.method.startswith("incremental") and not again.capped
+    assert cache.get(followers) is not None
+    with pytest.raises(ValueError, match="limit_solves"):
+        SolveBudget(planner.accounting, limit_solves=0)
+
+
+def test_repair_solves_from_the_first_replaced_player_on(planner):
+    ((followers, leader),) = cases(3, 1, 41)
+    first = exhaustive_order(planner, followers, leader)
+    standing = {j: first.plans[j] for j in first.order[:2]}  # the last player lost its plan
+    result, n = counted(planner, repair_order, followers, first.order, standing, leader)
+    assert n == 1 and result.order == first.order
+    assert all(result.plans[j] is standing[j] for j in standing)
+
+
+def test_order_memory_outlives_a_dissolved_set(planner):
+    ((followers, leader),) = cases(2, 1, 43)
+    cache = OrderCache(memory=3)
+    first = choose_order(planner, followers, leader, cache=cache)
+    key = frozenset(f.id for f in followers)
+    cache.retain({(key, None)}, now=0)
+    cache.retain(set(), now=3)
+    assert cache.get(followers) == first.order
+    cache.retain(set(), now=4)
+    assert cache.get(followers) is None
 
 
 def test_without_leader_and_degenerate_sizes(planner):
