@@ -48,3 +48,59 @@ class DarrmsParams(ParamSet):
     node_cap: int = param(64, "-", "branch-and-bound expansions per decision", 1)
     safety_horizon_s: float = param(2.0, "s", "look-ahead of the every-step safety check (0: off)", 0.0)
     safety_margin_m: float = param(1.0, "m", "safety check threshold beyond the env's collision distance", 0.0)
+    # --- decisions that stay cheap (DESIGN §4b); fixed and darrms share them all ---
+    join_margin_m: float = param(
+        0.0, "m", "a teammate joins the interaction set inside radius - this; once linked it stays while perceived", 0.0
+    )
+    recede_margin_m: float = param(
+        10.0,
+        "m",
+        "past its closest approach, an agent farther than d_safe_m + this (+ kappa*sigma) is not interacted with",
+        0.0,
+    )
+    order_memory_s: float = param(
+        5.0,
+        "s",
+        "a dissolved interaction set's order is remembered this long, so a set that forms again replays it",
+        0.0,
+    )
+    keep_horizon_s: float = param(
+        2.0,
+        "s",
+        "a standing plan is kept (not re-solved) only while it covers this much future and keeps its margin; 0: always re-solve",
+        0.0,
+    )
+    keep_tolerance_m: float = param(
+        0.5,
+        "m",
+        "a standing plan may come this much inside d_safe_m (+ kappa*sigma) of the latest predictions and still be kept",
+        0.0,
+    )
+    keep_drift_m: float = param(
+        1.0, "m", "largest distance between an agent and its standing plan for the plan to be kept", 0.0
+    )
+    reorder_min_gain: float = param(
+        0.05,
+        "-",
+        "a re-decision searches orders afresh only if its bound can beat the kept order by this fraction of its cost",
+        0.0,
+        1.0,
+    )
+    decision_budget_solves: int | None = param(
+        20,
+        "-",
+        "solves one team decision (one step) may spend before it defers searches to the next step "
+        "(about dt = 100 ms of CPU here); None: unlimited",
+        1,
+        kind="int",
+        optional=True,
+    )
+    decision_budget_ms: float | None = param(
+        None,
+        "ms",
+        "wall-clock budget of one team decision (makes records machine-dependent); None: off",
+        0.0,
+        kind="real",
+        optional=True,
+        open_low=True,
+    )
