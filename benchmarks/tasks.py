@@ -19,7 +19,6 @@ import importlib
 import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from functools import cache
 from typing import Any
 
 import numpy as np
@@ -46,7 +45,6 @@ def planner_version() -> str:
     return str(getattr(policies, "__version__", "unknown"))
 
 
-@cache
 def env_version() -> str:
     """``darrms_env``'s release plus its source fingerprint: part of a run's identity, so ``--resume``
     refuses to add records from changed simulator code."""

@@ -62,5 +62,10 @@ RECORD_FIELDS = (
     "min_separation_m",
     "radius_trace_dt_s",
     "radius_trace",
+    "check_kBps",
+    "plan_checks",
+    "plans_kept",
+    "order_searches",
+    "decision_overruns",
 )
 """A record's fields, in order (records.jsonl's schema version 2)."""

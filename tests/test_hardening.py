@@ -201,25 +201,19 @@ def test_env_version_fingerprints_the_env_source_and_resume_refuses_changed_code
         run_benchmark(tasks, tmp_path, resume=True, progress=False)
 
 
-def test_the_fingerprint_changes_with_any_env_source_file(tmp_path, monkeypatch):
+def test_the_fingerprint_changes_with_any_env_source_file(tmp_path):
     import shutil
 
     import darrms_env
-    from benchmarks import tasks as tasks_module
 
-    original = env_version()
+    package = Path(darrms_env.__file__).parent
+    assert env_version() == darrms_env.__version__ == f"0.1.0+{darrms_env.source_fingerprint(package)}"
     copy = tmp_path / "darrms_env"
-    shutil.copytree(Path(darrms_env.__file__).parent, copy, ignore=shutil.ignore_patterns("__pycache__"))
-    monkeypatch.setattr(darrms_env, "__file__", str(copy / "__init__.py"))
-    tasks_module.env_version.cache_clear()
-    try:
-        same = tasks_module.env_version()
-        (copy / "scenarios" / "base.py").write_text((copy / "scenarios" / "base.py").read_text() + "\n# changed\n")
-        tasks_module.env_version.cache_clear()
-        assert tasks_module.env_version() != same
-    finally:
-        tasks_module.env_version.cache_clear()
-    assert same == original  # the hash is of the source, not of where it lies
+    shutil.copytree(package, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    same = darrms_env.source_fingerprint(copy)
+    (copy / "scenarios" / "base.py").write_text((copy / "scenarios" / "base.py").read_text() + "\n# changed\n")
+    assert darrms_env.source_fingerprint(copy) != same
+    assert same == darrms_env.source_fingerprint(package)  # the hash is of the source, not of where it lies
 
 
 # --- item 17: a hanging episode times out --------------------------------------------------------

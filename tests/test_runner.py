@@ -210,7 +210,7 @@ def test_policy_overrides_change_behaviour_and_resume_refuses_a_mix(tmp_path):
     tasks = make_tasks(["darrms"], 1, base_seed=2)
     tuned = make_tasks(["darrms"], 1, base_seed=2, policy_overrides={"policy": {"replan_period": 3}})
     a, b = run_episode(tasks[0]), run_episode(tuned[0])
-    assert a["config_hash"] != b["config_hash"] and a["solves"] != b["solves"]
+    assert a["config_hash"] != b["config_hash"] and a["plan_checks"] != b["plan_checks"]
     run_benchmark(tasks, tmp_path, progress=False)
     with pytest.raises(rec_io.RunDirError, match="different run"):
         run_benchmark(tuned, tmp_path, resume=True, progress=False)

@@ -48,6 +48,11 @@ def _record(
         "decision_cpu_max_ms": 20 * cpu + i,
         "min_separation_m": 6.0 + i,
         "radius_trace": [radius] * (5 + i),
+        "check_kBps": 0.0,
+        "plan_checks": 0,
+        "plans_kept": 0,
+        "order_searches": 0,
+        "decision_overruns": 0,
     }
 
 
