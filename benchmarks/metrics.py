@@ -303,7 +303,6 @@ METRICS: tuple[Metric, ...] = (
             "cooperative attention radius (m)",
         ),
     ),
-    Metric(None, summary="episodes", reads="policy", reducer=count, label="Episodes"),
     # --- decisions that stay cheap (issue 8): checks, keeps, searches, budget overruns ----------
     Metric("check_kBps", _kbps(lambda ep: ep.accounting.check_bytes)),
     Metric("plan_checks", lambda ep: ep.accounting.plan_checks),
@@ -327,6 +326,7 @@ METRICS: tuple[Metric, ...] = (
         reducer=total,
         label="Decisions deferred by the budget (total)",
     ),
+    Metric(None, summary="episodes", reads="policy", reducer=count, label="Episodes"),
 )
 
 
