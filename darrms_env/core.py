@@ -72,6 +72,8 @@ def clip_actions(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def check_finite(u: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     """A batch of actions of ``shape``, finite: else a ``ValueError`` naming the problem."""
+    if isinstance(u, np.ma.MaskedArray) and np.ma.is_masked(u):
+        fail("actions", "<masked array>", "an array without masked entries")
     u = np.asarray(u)
     if u.shape != shape:
         fail("actions shape", u.shape, f"{shape} (worlds, acting agents, 3)")

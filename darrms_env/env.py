@@ -61,7 +61,9 @@ class DarrmsParallelEnv(ParallelEnv):
     From the registered scenario named by ``scenario`` (built in:
     ``circle_crossing``, ``random``, ``symmetric``; add one with
     :func:`darrms_env.register_scenario`) or from
-    ``reset(options={"starts": ..., "goals": ...})``. Non-cooperative agents
+    ``reset(options={"starts": ..., "goals": ...})``. Every start and goal
+    must lie within the world extent, ``|x|, |y| <= 1e6`` m
+    (:data:`darrms_env.scenarios.base.WORLD_EXTENT_M`), or reset raises. Non-cooperative agents
     follow the registered ``noncoop_behavior`` (``straight``, ``erratic``, or
     ``external``, whose agents take actions; add one with
     :func:`darrms_env.register_noncoop_behavior`).
@@ -177,11 +179,14 @@ class DarrmsParallelEnv(ParallelEnv):
             fail("actions", actions, "a dict of agent name -> action")
         if actions.keys() != self._agent_set:
             self._raise_for_agents(actions)
+        rows = [actions[a] for a in self.agents]
         try:
-            raw = np.array([actions[a] for a in self.agents])
+            raw = np.array(rows)
             ok = raw.dtype.kind in "biuf" and raw.shape == (len(self.agents), act.ACTION_DIM)
         except (TypeError, ValueError):
             ok = False
+        # np.array reads a masked array's data under its mask: leave those to finite_array, which refuses them.
+        ok = ok and not any(isinstance(r, np.ma.MaskedArray) and np.ma.is_masked(r) for r in rows)
         if not ok or not np.isfinite(raw).all():
             # The slow path, only to say which agent's action is wrong and how.
             for a in self.agents:

@@ -319,6 +319,12 @@ def test_count_mode_counts_a_lasting_contact_once():
         ({"seed": -1}, "'seed' = -1 is not allowed; allowed: an integer >= 0"),
         ({"seed": 1.5}, "'seed' = 1.5"),
         ({"seed": 0, "options": [1, 2]}, r"'options' = \[1, 2\] is not allowed; allowed: a dict"),
+        ({"seed": "42"}, "'seed' = '42' is not allowed; allowed: an integer >= 0"),
+        ({"seed": []}, r"'seed' = \[\] is not allowed"),
+        ({"seed": True}, "'seed' = True is not allowed"),
+        ({"seed": [1, 2, 3]}, r"'seed' = \[1, 2, 3\] is not allowed"),
+        ({"seed": 0, "options": 7}, "'options' = 7 is not allowed; allowed: a dict"),
+        ({"seed": 0, "options": "starts"}, "'options' = 'starts' is not allowed; allowed: a dict"),
     ],
 )
 def test_bad_reset_arguments_raise(kwargs, fragment):
@@ -329,3 +335,86 @@ def test_bad_reset_arguments_raise(kwargs, fragment):
 def test_step_before_reset_says_so():
     with pytest.raises(RuntimeError, match="before reset"):
         darrms_env.parallel_env().step({})
+
+
+def test_numpy_integer_seeds_are_plain_seeds():
+    env = darrms_env.parallel_env()
+    for seed in (np.int64(3), np.uint8(3)):
+        for got, want in zip(env.reset(seed=seed), env.reset(seed=3), strict=True):
+            _assert_same(got, want)
+
+
+_CORNERS = np.array([[0.0, 0.0], [50.0, 0.0], [0.0, 50.0], [50.0, 50.0]])
+
+
+@pytest.mark.parametrize("scale", [1e152, 1e298])
+def test_starts_beyond_the_world_extent_are_refused(scale):
+    with pytest.raises(ValueError, match=r"options\['starts'\]\".*within the world extent \[-1e\+06, 1e\+06\] m"):
+        darrms_env.parallel_env().reset(seed=0, options={"starts": _CORNERS * scale, "goals": _CORNERS})
+    with pytest.raises(ValueError, match=r"options\['goals'\]\".*within the world extent"):
+        darrms_env.parallel_env().reset(seed=0, options={"starts": _CORNERS, "goals": _CORNERS * scale})
+
+
+def test_a_layout_at_the_world_extent_stays_finite_and_in_space():
+    from darrms_env.scenarios.base import WORLD_EXTENT_M
+
+    env = darrms_env.parallel_env()
+    starts = WORLD_EXTENT_M - _CORNERS * 100
+    obs, _ = env.reset(seed=0, options={"starts": starts, "goals": -starts})
+    for _ in range(5):
+        obs, rewards, *_ = env.step({a: np.ones(3) for a in env.agents})
+        assert all(np.isfinite(r) for r in rewards.values())
+        assert all(env.observation_space(a).contains(o) for a, o in obs.items())
+
+
+def test_generated_layouts_beyond_the_world_extent_are_refused():
+    class Far:
+        def layout(self, cfg, rng):
+            xy = _CORNERS * 1e200
+            return np.column_stack([xy, np.zeros((4, 2))]), xy
+
+        def view_extent(self, cfg):
+            return 1.0
+
+    darrms_env.register_scenario("far_away", Far())
+    try:
+        with pytest.raises(ValueError, match="scenario 'far_away' starts.*within the world extent"):
+            darrms_env.parallel_env(scenario="far_away").reset(seed=0)
+    finally:
+        darrms_env.unregister_scenario("far_away")
+
+
+@pytest.mark.parametrize(
+    ("starts", "fragment"),
+    [
+        (_CORNERS + 1j, "a real numeric array"),
+        (_CORNERS.astype(str), "a real numeric array"),
+        (np.ma.masked_array(_CORNERS, mask=np.eye(4, 2, dtype=bool)), "without masked entries"),
+    ],
+)
+def test_starts_are_never_silently_converted(starts, fragment):
+    with pytest.raises(ValueError, match=rf"(?s)options\['starts'\]\".*{fragment}"):
+        darrms_env.parallel_env().reset(seed=0, options={"starts": starts, "goals": _CORNERS + 100})
+
+
+@pytest.mark.parametrize(
+    ("action", "fragment"),
+    [
+        ([0, [1, 2], 0], "a numeric array of shape"),
+        (np.ma.masked_array([0.0, 0, 0], mask=[1, 0, 0]), "without masked entries"),
+        ("0", "numbers, not text"),
+    ],
+)
+def test_malformed_actions_name_the_agent(action, fragment):
+    env = darrms_env.parallel_env()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=rf"actions\['coop_1'\]\".*{fragment}"):
+        env.step({"coop_0": ZERO, "coop_1": action, "coop_2": ZERO})
+
+
+def test_an_unmasked_masked_array_is_an_ordinary_action():
+    env, twin = darrms_env.parallel_env(), darrms_env.parallel_env()
+    env.reset(seed=0), twin.reset(seed=0)
+    got = env.step({a: np.ma.masked_array(ZERO) for a in env.agents})
+    for part, want in zip(got, twin.step(dict.fromkeys(env.agents, ZERO)), strict=True):
+        _assert_same(part, want)

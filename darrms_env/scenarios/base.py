@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from darrms_env.checks import fail
 from darrms_env.dynamics import X, Y
 
 if TYPE_CHECKING:
@@ -21,6 +22,14 @@ if TYPE_CHECKING:
 
 # A cap on rejection-sampling draws, so an over-crowded layout fails instead of hanging.
 DRAWS_PER_AGENT = 200
+WORLD_EXTENT_M = 1.0e6
+"""Half side (m) of the square every start and goal must lie in, checked at reset.
+
+Far larger than any layout the config allows (about 1.1e5 m at most), yet small
+enough that distances, squared distances and rewards stay finite: coordinates of
+1e154 or 1e300 would square to inf and give NaN rewards and observations outside
+the observation space.
+"""
 
 
 class Scenario(Protocol):
@@ -40,6 +49,12 @@ def facing(starts_xy: np.ndarray, goals: np.ndarray, speed: float) -> np.ndarray
     heading = np.arctan2(goals[:, Y] - starts_xy[:, Y], goals[:, X] - starts_xy[:, X])
     speeds = np.full(len(starts_xy), speed)
     return np.column_stack([starts_xy, speeds, heading])
+
+
+def check_extent(name: str, points: np.ndarray) -> None:
+    """Refuse positions outside the world's extent (:data:`WORLD_EXTENT_M`), naming where they came from."""
+    if points.size and float(np.max(np.abs(points))) > WORLD_EXTENT_M:
+        fail(name, points.tolist(), f"coordinates within the world extent [-{WORLD_EXTENT_M:g}, {WORLD_EXTENT_M:g}] m")
 
 
 def min_pairwise(points: np.ndarray) -> float:

@@ -10,7 +10,7 @@ import numpy as np
 
 from darrms_env.checks import fail, finite_array
 from darrms_env.dynamics import THETA, XY, V, wrap_angle
-from darrms_env.scenarios.base import Scenario, facing, min_pairwise
+from darrms_env.scenarios.base import Scenario, check_extent, facing, min_pairwise
 
 if TYPE_CHECKING:
     from darrms_env.config import DarrmsConfig
@@ -36,7 +36,10 @@ def reset_layout(
         )
     if any(k in options for k in LAYOUT_OPTIONS):
         return from_options(cfg, options)
-    return scenario.layout(cfg, rng)
+    starts, goals = scenario.layout(cfg, rng)
+    check_extent(f"scenario {cfg.scenario!r} starts", starts[:, XY])
+    check_extent(f"scenario {cfg.scenario!r} goals", goals)
+    return starts, goals
 
 
 def from_options(cfg: DarrmsConfig, options: dict[str, Any], where: str | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -58,6 +61,8 @@ def from_options(cfg: DarrmsConfig, options: dict[str, Any], where: str | None =
     if starts.ndim != 2 or starts.shape[0] != n or starts.shape[1] not in (2, 4):
         fail(f"{name('starts')} shape", starts.shape, f"({n}, 2) or ({n}, 4)")
     goals = finite_array(name("goals"), options["goals"], (n, 2))
+    check_extent(name("starts"), starts[:, XY])
+    check_extent(name("goals"), goals)
     gap = min_pairwise(starts[:, XY])
     if gap < cfg.collision_distance:
         fail(
