@@ -174,20 +174,42 @@ def test_a_shared_noncoop_does_not_join_teammates_who_cannot_see_each_other():
         np.testing.assert_array_equal(x, y)
 
 
-def test_fallback_plans_are_flown(monkeypatch):
-    """When every solve fails, agents fly the planner's braking fallback, not goal seeking."""
+def _fail_every_solve(monkeypatch):
     from policies.planning import backends
 
     monkeypatch.setattr(backends, "status", lambda solver_stats: (False, "injected failure", 0))
+
+
+def test_fallback_plans_are_flown(monkeypatch):
+    """When every solve fails, agents fly the planner's fallback: braking and turning while the
+    non-cooperative agent is near, goal seeking once it is clear."""
+    _fail_every_solve(monkeypatch)
     env = darrms_env.parallel_env(n_coop=1, n_noncoop=1)
     layout = {"starts": [[0, 0, 10, 0], [150, 1, 10, np.pi]], "goals": [[300, 0], [-300, 1]]}
     policy = DarrmsPolicy()
-    trace = _episode(policy, env, layout, steps=60)
+    trace = _episode(policy, env, layout, steps=120)
     assert policy.accounting.fallbacks > 0 and policy.accounting.fallbacks == policy.accounting.solves
-    plan = policy.plans.plan("coop_0")
-    assert plan is not None and plan.fallback
-    accels = [darrms_env.to_physical(step["coop_0"][None], env.config)[0, 0] for step in trace[-10:]]
-    assert min(accels) < 0  # braking from the fallback, where goal seeking would hold top speed
+    accels = [darrms_env.to_physical(step["coop_0"][None], env.config)[0, 0] for step in trace]
+    assert min(accels) < 0  # braking from the fallback as the two close in
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_when_every_solve_fails_the_team_still_arrives_without_collisions(monkeypatch, seed):
+    """Issue 11 item 9: the fallback goal-seeks under the safety check instead of braking away for ever."""
+    _fail_every_solve(monkeypatch)
+    env = darrms_env.parallel_env()
+    policy = DarrmsPolicy()
+    obs, infos = env.reset(seed=seed)
+    policy.reset(env.config, seed)
+    arrived = set()
+    while env.agents:
+        live = env.agents
+        obs, _, _, trunc, infos = env.step(policy.act({a: obs[a] for a in live}, {a: infos[a] for a in live}))
+        arrived |= {a for a, i in infos.items() if i["reached_goal"]}
+        assert not any(trunc.values()), "truncated: some agent never arrived"
+    assert policy.accounting.fallbacks > 0  # every solve failed (status patched), each game fell back
+    assert arrived == set(env.possible_agents)
+    assert env.collisions == 0
 
 
 @pytest.mark.parametrize(

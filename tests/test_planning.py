@@ -181,10 +181,19 @@ def test_iteration_cap_gives_counted_fallback():
     plan = p.solve(np.array([0.0, 0.0, 10.0, 0.0]), np.array([150.0, 0.0]), obs)
     assert plan.fallback and not plan.success
     assert p.accounting.fallbacks == 1 and p.accounting.solves == 1
-    # Brakes at a_min through the shared model and turns away from the obstacle.
-    assert np.all(np.diff(plan.states[:, 2]) <= 1e-12)
+    # Brakes at a_min through the shared model and turns away from the obstacle while it is near.
+    assert plan.controls[0, 0] == BOUNDS.a_min and plan.controls[0, 1] != 0.0
     np.testing.assert_allclose(replay(plan.states[0], plan.controls, BOUNDS, DT), plan.states, atol=1e-12)
-    assert plan.controls[0, 1] != 0.0
+
+
+def test_the_fallback_goal_seeks_when_no_obstacle_is_near():
+    """Issue 11 item 9: with the obstacles clear, a failed solve still heads for the goal."""
+    p = fresh(max_iter=1)
+    far = Trajectory(np.tile([0.0, 500.0], (p.n_knots + 1, 1)), np.zeros(p.n_knots + 1))
+    plan = p.fallback(np.array([0.0, 0.0, 5.0, 0.5]), np.array([150.0, 0.0]), [far])
+    assert plan.fallback and p.accounting.fallbacks == 1
+    assert plan.controls[0, 0] > 0 and plan.controls[0, 1] < 0  # speeds up and turns toward the goal
+    assert plan.states[-1, 0] > 40.0
     assert np.isfinite(plan.cost)
 
 

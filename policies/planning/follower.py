@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from darrms_env import CONTROL_DIM, STATE_DIM, THETA, ControlBounds, DarrmsConfig
+from darrms_env import CONTROL_DIM, STATE_DIM, THETA, ControlBounds, DarrmsConfig, V, goal_seeking_controls
 from darrms_env.checks import fail, fail_type, finite_array, integer
 from policies.base import ComputeAccounting
 from policies.planning import backends
@@ -56,12 +56,13 @@ class _Shape:
 
 @dataclass(frozen=True)
 class Problem:
-    """One solve's problem: its compiled shape, start, obstacles (as NLP rows) and filled parameter vector."""
+    """One solve's problem: its compiled shape, start, obstacles (as NLP rows), filled parameter vector and goal."""
 
     shape: _Shape
     x0: np.ndarray
     obstacles: ObstacleRows
     p: np.ndarray
+    goal: np.ndarray
 
     def decision(self, states: np.ndarray, controls: np.ndarray) -> np.ndarray:
         """A trajectory as a decision vector, with the slack that makes it satisfy the safety rows."""
@@ -151,6 +152,12 @@ class FollowerPlanner:
             return self._fallback(inst, failure, failed_iters)
         return best
 
+    def fallback(
+        self, x0: np.ndarray, goal_xy: np.ndarray, obstacles: Sequence[Trajectory] = (), status: str = ""
+    ) -> Plan:
+        """The counted fallback plan without a solve: for a caller whose solve raised."""
+        return self._fallback(self.problem(x0, goal_xy, obstacles), status)
+
     def problem(self, x0: np.ndarray, goal_xy: np.ndarray, obstacles: Sequence[Trajectory] = ()) -> Problem:
         """The checked problem of one solve (its parameter vector filled by name)."""
         x0 = finite_array("x0", x0, (STATE_DIM,))
@@ -161,7 +168,7 @@ class FollowerPlanner:
         bounds = {"v_max": b.v_max, "a_min": b.a_min, "a_max": b.a_max, "omega_max": b.omega_max}
         values: dict[str, Any] = {name: bounds[name] if name in bounds else getattr(c, name) for name in SCALARS}
         values.update(x0=x0, goal=goal_xy, obs=rows.positions, r2=rows.r2, row_scale=rows.scale)
-        return Problem(sh, x0, rows, sh.layout.params.fill(values))
+        return Problem(sh, x0, rows, sh.layout.params.fill(values), goal_xy)
 
     def cost(self, inst: Problem, states: np.ndarray, controls: np.ndarray) -> float:
         """The true penalised NLP cost of a trajectory (with the slack it needs)."""
@@ -270,19 +277,29 @@ class FollowerPlanner:
         return ObstacleRows.build(pos, (self.cfg.d_safe_m + self.cfg.kappa * sig) ** 2)
 
     def _fallback(self, inst: Problem, status: str, iters: int = 0) -> Plan:
-        """Brake at a_min and turn away from the nearest obstacle, through the shared model."""
+        """Goal seeking while every obstacle keeps its distance; else brake at a_min and turn away from the
+        nearest, through the shared model.
+
+        An obstacle is too near when, at any knot until the agent could have stopped, it comes inside its
+        band (``d_safe_m + kappa*sigma``) plus the braking distance of where the agent is now. Goal seeking
+        when clear keeps agents progressing (and arriving) when every solve fails; braking for ever left
+        them all truncated.
+        """
         self.accounting.fallbacks += 1
-        obs_pos, b = inst.obstacles.positions, self.bounds
+        obs_pos, band, b, dt = inst.obstacles.positions, inst.obstacles.r, self.bounds, self.cfg.knot_dt_s
 
         def law(k: int, s: np.ndarray) -> np.ndarray:
-            omega = 0.0
             if obs_pos.shape[0]:
                 rel = obs_pos[:, k, :] - s[:2]
                 j = int(np.argmin(np.einsum("ij,ij->i", rel, rel)))
-                bearing = math.atan2(rel[j, 1], rel[j, 0]) - s[THETA]
-                bearing = (bearing + math.pi) % (2 * math.pi) - math.pi
-                omega = -b.omega_max if bearing >= 0 else b.omega_max
-            return np.array([b.a_min, omega])
+                stopping_s = s[V] / -b.a_min
+                ahead = slice(k, min(k + int(math.ceil(stopping_s / dt)) + 2, obs_pos.shape[1]))
+                gap = np.linalg.norm(obs_pos[:, ahead, :] - s[:2], axis=-1)
+                if np.any(gap < band[:, ahead] + s[V] * stopping_s / 2.0):
+                    bearing = math.atan2(rel[j, 1], rel[j, 0]) - s[THETA]
+                    bearing = (bearing + math.pi) % (2 * math.pi) - math.pi
+                    return np.array([b.a_min, -b.omega_max if bearing >= 0 else b.omega_max])
+            return goal_seeking_controls(s[None], inst.goal[None], b.v_max, b)[0]
 
         states, controls = rollout(inst.x0, law, self.cfg.n_knots, model_step(b, self.cfg.knot_dt_s))
         w = inst.decision(states, controls)
