@@ -327,6 +327,19 @@ METRICS: tuple[Metric, ...] = (
         reducer=total,
         label="Decisions deferred by the budget (total)",
     ),
+    # --- faults the team survived (issue 11) -------------------------------------------
+    Metric(
+        "prediction_failures",
+        lambda ep: ep.accounting.prediction_failures,
+        reducer=total,
+        label="Predictor faults, track restarted (total)",
+    ),
+    Metric(
+        "input_faults",
+        lambda ep: ep.accounting.input_faults,
+        reducer=total,
+        label="Non-finite inputs ignored or braked on (total)",
+    ),
 )
 
 

@@ -14,7 +14,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from darrms_env import DarrmsConfig
+from darrms_env import ControlBounds, DarrmsConfig
 
 Observations = dict[str, np.ndarray]
 Infos = dict[str, dict[str, Any]]
@@ -50,6 +50,11 @@ class ComputeAccounting:
     """Order-of-play searches run: fresh sets, and re-decisions whose bound said a search could win."""
     decision_overruns: int = 0
     """Order decisions cut by the team decision's budget; the rest was deferred to the next step."""
+    prediction_failures: int = 0
+    """Predictor faults (an exception, or a non-finite output): the track was dropped and restarted."""
+    input_faults: int = 0
+    """Non-finite inputs ignored: a perceived neighbour's slot (left out that step), or an agent's own
+    pose or goal (that agent braked)."""
 
     @property
     def data_bytes(self) -> int:
@@ -76,8 +81,18 @@ class TeamPolicy(Protocol):
 
 
 def coop_agents(observations: Observations, infos: Infos) -> list[str]:
-    """The agents a team policy acts for: the cooperative ones, in a stable order."""
-    return [a for a in observations if not infos[a]["is_noncoop"]]
+    """The agents a team policy acts for: the cooperative ones, by agent id, whatever the dicts' order."""
+    return sorted((a for a in observations if not infos[a]["is_noncoop"]), key=lambda a: infos[a]["agent_id"])
+
+
+def sound_rows(states: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """``(n,)`` which agents' own pose and goal are finite; the others must brake, never act on NaN."""
+    return np.isfinite(states).all(axis=1) & np.isfinite(goals).all(axis=1)
+
+
+def brake(bounds: ControlBounds) -> np.ndarray:
+    """The safe control ``(a_min, 0)`` of an agent that cannot trust its own state."""
+    return np.array([bounds.a_min, 0.0])
 
 
 def own_states(agents: list[str], infos: Infos) -> tuple[np.ndarray, np.ndarray]:

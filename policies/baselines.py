@@ -5,7 +5,16 @@ from __future__ import annotations
 import numpy as np
 
 from darrms_env import ControlBounds, DarrmsConfig, from_physical, goal_seeking_controls
-from policies.base import Actions, ComputeAccounting, Infos, Observations, coop_agents, own_states
+from policies.base import (
+    Actions,
+    ComputeAccounting,
+    Infos,
+    Observations,
+    brake,
+    coop_agents,
+    own_states,
+    sound_rows,
+)
 
 
 class GoalSeekingPolicy:
@@ -34,6 +43,10 @@ class GoalSeekingPolicy:
             return {}
         states, goals = own_states(agents, infos)
         u = goal_seeking_controls(states, goals, cfg.v_max, self._bounds)
+        sound = sound_rows(states, goals)
+        if not sound.all():
+            u[~sound] = brake(self._bounds)
+            self.accounting.input_faults += int((~sound).sum())
         actions = from_physical(u[:, 0], u[:, 1], np.full(len(agents), cfg.r_min), cfg)
         self.accounting.agent_steps += len(agents)
         self.accounting.perception_bytes += sum(infos[a]["perception_bytes"] for a in agents)

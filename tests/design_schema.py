@@ -67,5 +67,7 @@ RECORD_FIELDS = (
     "plans_kept",
     "order_searches",
     "decision_overruns",
+    "prediction_failures",
+    "input_faults",
 )
 """A record's fields, in order (records.jsonl's schema version 2)."""

@@ -309,3 +309,108 @@ def test_checks_keeps_and_budget_are_counted_and_deterministic():
     assert acct["check_bytes"] > 0 and acct["data_bytes"] >= acct["check_bytes"]
     tight = counts(decision_budget_solves=2)
     assert tight["decision_overruns"] > 0 and acct["decision_overruns"] == 0
+
+
+# --------------------------------------------------------------------------
+# faults the team survives (issue 11, items 8 and 10)
+# --------------------------------------------------------------------------
+def _faulty_episode(policy, fault=lambda step, obs, infos: None, seed: int = 0, **env_kwargs):
+    """A whole episode in which ``fault`` may damage the policy's inputs (copies) before each decision."""
+    env = darrms_env.parallel_env(**env_kwargs)
+    obs, infos = env.reset(seed=seed)
+    policy.reset(env.config, seed)
+    trace, step = [], 0
+    while env.agents:
+        live = env.agents
+        seen_obs = {a: obs[a].copy() for a in live}
+        seen_infos = {a: {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in infos[a].items()} for a in live}
+        fault(step, seen_obs, seen_infos)
+        actions = policy.act(seen_obs, seen_infos)
+        assert all(np.isfinite(u).all() for u in actions.values())
+        trace.append(actions)
+        obs, _, _, _, infos = env.step(actions)
+        step += 1
+    return env, trace
+
+
+def test_a_raising_predictor_restarts_its_track_and_the_episode_goes_on(monkeypatch):
+    from policies.prediction import registry
+    from policies.prediction.cv import ConstantVelocityPredictor
+
+    class Singular(ConstantVelocityPredictor):
+        """Fails every third prediction, as a filter whose covariance went singular would."""
+
+        calls = 0
+
+        def predict(self, *args, **kwargs):
+            Singular.calls += 1
+            if Singular.calls % 3 == 0:
+                raise np.linalg.LinAlgError("Singular matrix")
+            return super().predict(*args, **kwargs)
+
+    monkeypatch.setitem(registry.PREDICTORS, "singular", Singular)
+    policy = DarrmsPolicy(DarrmsParams(predictor="singular"))
+    env, _ = _faulty_episode(policy)
+    assert policy.accounting.prediction_failures > 0
+    assert env.step_count < env.config.max_steps  # the team finished rather than stalled
+
+
+def test_a_nan_neighbour_slot_is_ignored_for_the_step():
+    def nan_neighbour(step, obs, infos):
+        for info in infos.values():
+            info["neighbor_pos"][0] = np.nan
+
+    clean, damaged = DarrmsPolicy(), DarrmsPolicy()
+    _faulty_episode(clean)
+    env, _ = _faulty_episode(damaged, nan_neighbour)
+    assert damaged.accounting.input_faults > 0 and clean.accounting.input_faults == 0
+    assert env.step_count < env.config.max_steps
+
+
+@pytest.mark.parametrize("key", ["x", "theta", "goal_y"])
+@pytest.mark.parametrize("name", ["darrms", "goal_seeking"])
+def test_a_nan_in_an_agents_own_info_makes_it_brake_never_a_nan_action(name, key):
+    policy = make_policy(name)
+
+    def nan_own(step, obs, infos):
+        if "coop_1" in infos and 20 <= step < 30:
+            infos["coop_1"][key] = np.nan
+
+    env, trace = _faulty_episode(policy, nan_own)
+    cfg = env.config
+    braking = [darrms_env.to_physical(trace[s]["coop_1"][None], cfg)[0, :2] for s in range(20, 30)]
+    np.testing.assert_allclose(braking, [[cfg.a_min, 0.0]] * 10, atol=1e-9)
+    assert policy.accounting.input_faults == 10
+
+
+def test_a_raising_solve_falls_back_counted_and_the_episode_goes_on(monkeypatch):
+    from policies.planning import FollowerPlanner
+
+    def boom(self, *args, **kwargs):
+        raise RuntimeError("injected")
+
+    monkeypatch.setattr(FollowerPlanner, "solve", boom)
+    policy = DarrmsPolicy()
+    env, _ = _faulty_episode(policy)
+    assert policy.accounting.fallbacks > 0 and policy.accounting.solves == 0
+    assert env.step_count < env.config.max_steps
+
+
+@pytest.mark.parametrize("name", ["darrms", "fixed", "goal_seeking"])
+def test_the_team_is_independent_of_the_dicts_order(name):
+    """Issue 11 item 10: shuffled observation and info dicts give the same actions, step for step."""
+    rng = np.random.default_rng(0)
+
+    def shuffle(step, obs, infos):
+        order = rng.permutation(list(obs)).tolist()
+        shuffled_obs, shuffled_infos = {a: obs[a] for a in order}, {a: infos[a] for a in reversed(order)}
+        obs.clear(), infos.clear()
+        obs.update(shuffled_obs), infos.update(shuffled_infos)
+
+    _, plain = _faulty_episode(make_policy(name), n_coop=5, n_noncoop=2)
+    _, shuffled = _faulty_episode(make_policy(name), shuffle, n_coop=5, n_noncoop=2)
+    assert len(plain) == len(shuffled)
+    for x, y in zip(plain, shuffled, strict=True):
+        assert x.keys() == y.keys()
+        for a in x:
+            np.testing.assert_array_equal(x[a], y[a])

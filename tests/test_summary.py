@@ -53,6 +53,8 @@ def _record(
         "plans_kept": 0,
         "order_searches": 0,
         "decision_overruns": 0,
+        "prediction_failures": 0,
+        "input_faults": 0,
     }
 
 

@@ -20,14 +20,19 @@ class Neighbour:
     noncoop: bool
 
 
-def perceive(obs: np.ndarray, info: dict[str, Any]) -> list[Neighbour]:
-    """The agent's perceived neighbours: present slots of its observation, read from ``info["neighbor_*"]``."""
+def perceive(obs: np.ndarray, info: dict[str, Any]) -> tuple[list[Neighbour], int]:
+    """The agent's perceived neighbours: present slots of its observation, read from ``info["neighbor_*"]``.
+
+    A slot whose position or velocity is not finite is left out for the step; the count of those comes second.
+    """
     view = decode(obs)
     ids, pos, vel = info["neighbor_ids"], info["neighbor_pos"], info["neighbor_vel"]
-    return [
-        Neighbour(id=int(ids[k]), pos=pos[k], vel=vel[k], noncoop=bool(view.noncoop[k]))
-        for k in np.flatnonzero(view.present)
+    present = np.flatnonzero(view.present)
+    sound = np.isfinite(pos[present]).all(axis=1) & np.isfinite(vel[present]).all(axis=1)
+    neighbours = [
+        Neighbour(id=int(ids[k]), pos=pos[k], vel=vel[k], noncoop=bool(view.noncoop[k])) for k in present[sound]
     ]
+    return neighbours, int(len(present) - sound.sum())
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,16 @@ from __future__ import annotations
 import numpy as np
 
 from darrms_env import ControlBounds, DarrmsConfig, from_physical, goal_seeking_controls
-from policies.base import Actions, ComputeAccounting, Infos, Observations, coop_agents, own_states
+from policies.base import (
+    Actions,
+    ComputeAccounting,
+    Infos,
+    Observations,
+    brake,
+    coop_agents,
+    own_states,
+    sound_rows,
+)
 from policies.darrms.interaction import InteractionState, LinkRule, components
 from policies.darrms.params import DarrmsParams
 from policies.darrms.perception import Neighbour, Roster, perceive
@@ -93,6 +102,15 @@ class DarrmsPolicy:
             self._step += 1
             return {}
         states, goals = own_states(agents, infos)
+        sound = sound_rows(states, goals)
+        actions = {}
+        if not sound.all():  # an agent that cannot trust its own pose or goal brakes, out of the game this step
+            for a in np.array(agents)[~sound].tolist():
+                u = brake(self._bounds)
+                actions[a] = from_physical(u[0], u[1], self.radius.radius(a), cfg)
+            self.accounting.input_faults += int((~sound).sum())
+            self.accounting.agent_steps += len(actions)
+            agents, states, goals = [a for a, ok in zip(agents, sound, strict=True) if ok], states[sound], goals[sound]
         pose, goal = dict(zip(agents, states, strict=True)), dict(zip(agents, goals, strict=True))
         seen = self._observe(agents, observations, infos)
         self.tracks.update(self._step, agents, seen)
@@ -104,10 +122,12 @@ class DarrmsPolicy:
             self._replan(agents, pose, goal, seen, triggered, urgent)
         if tick:
             self._update_radii(agents, pose, seen)
-        actions = {}
         self.interaction.replan_next = self._deferred
         for a in agents:
             u = self._checked_control(a, pose[a], goal[a], seen[a])
+            if not np.isfinite(u).all():  # never hand the env a NaN
+                u = brake(self._bounds)
+                self.accounting.input_faults += 1
             actions[a] = from_physical(u[0], u[1], self.radius.radius(a), cfg)
         self.accounting.agent_steps += len(agents)
         self.accounting.interacting_agent_steps += sum(a in self.interaction.interacting for a in agents)
@@ -117,8 +137,10 @@ class DarrmsPolicy:
     # --- 1. observe ---------------------------------------------------------------
     def _observe(self, agents: list[str], observations: Observations, infos: Infos) -> Seen:
         self._roster = Roster.of(agents, infos)
-        seen = {a: perceive(observations[a], infos[a]) for a in agents}
+        seen = {}
         for a in agents:
+            seen[a], dropped = perceive(observations[a], infos[a])
+            self.accounting.input_faults += dropped
             self.radius.radius(a)
             self.accounting.perception_bytes += infos[a]["perception_bytes"]
         return seen
@@ -205,22 +227,28 @@ class DarrmsPolicy:
                 warm[i] = shifted
         p, planner, cache = self.params, self._require_planner(), self.interaction.orders
         order = cache.get(specs, context) if forced and len(forced) < len(members) else None
-        if order is not None:
-            standing = {i: plan for i, plan in warm.items() if members[i] not in forced}
-            result = repair_order(planner, specs, order, standing, leaders, warm)
-        else:
-            result = choose_order(
-                planner,
-                specs,
-                leaders,
-                warm=warm,
-                exhaustive_max=p.exhaustive_max,
-                node_cap=p.node_cap,
-                cache=cache,
-                context=context,
-                budget=budget,
-                min_gain=p.reorder_min_gain,
-            )
+        try:
+            if order is not None:
+                standing = {i: plan for i, plan in warm.items() if members[i] not in forced}
+                result = repair_order(planner, specs, order, standing, leaders, warm)
+            else:
+                result = choose_order(
+                    planner,
+                    specs,
+                    leaders,
+                    warm=warm,
+                    exhaustive_max=p.exhaustive_max,
+                    node_cap=p.node_cap,
+                    cache=cache,
+                    context=context,
+                    budget=budget,
+                    min_gain=p.reorder_min_gain,
+                )
+        except Exception as exc:  # noqa: BLE001 - a solve that raises must not end the episode
+            status = f"exception: {type(exc).__name__}: {exc}"
+            for a, spec in zip(members, specs, strict=True):
+                self.plans.store(a, planner.fallback(spec.x0, spec.goal, leaders, status), self._step)
+            return
         if result.capped and budget.exhausted:
             self._deferred.update(members)  # the search goes on next step, from the best order found
         self._count_messages(members, goal, leaders, {i: q for i, q in result.plans.items() if q is not warm.get(i)})

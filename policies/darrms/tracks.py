@@ -60,7 +60,11 @@ class Tracks:
             predictor = make_predictor(self.predictor, meas_std_m=self.meas_std_m, vel_std_m_s=self.vel_std_m_s)
             track = _Track(predictor, self.step - 1)
             self._tracks[key] = track
-        track.predictor.update(n.pos, (self.step - track.last_step) * self.dt_s, velocity_xy=n.vel)
+        try:
+            track.predictor.update(n.pos, (self.step - track.last_step) * self.dt_s, velocity_xy=n.vel)
+        except Exception:  # noqa: BLE001 - a failing filter (e.g. LinAlgError) must not end the episode
+            self._drop(key)
+            return
         track.last_step = self.step
         self.accounting.prediction_bytes += track.predictor.state_nbytes + n.pos.nbytes + n.vel.nbytes
 
@@ -71,7 +75,13 @@ class Tracks:
         if track is None or track.last_step != self.step:
             return None
         if key not in self._predictions:
-            pred = track.predictor.predict(self.n_knots, self.knot_dt_s)
+            try:
+                pred = track.predictor.predict(self.n_knots, self.knot_dt_s)
+            except Exception:  # noqa: BLE001 - see _fuse
+                pred = None
+            if pred is None or not _finite(pred.mean, pred.cov, pred.position, pred.velocity):
+                self._drop(key)
+                return None
             self.accounting.prediction_bytes += pred.nbytes
             self._predictions[key] = pred
         return self._predictions[key]
@@ -81,7 +91,20 @@ class Tracks:
         track = self._tracks.get((agent, target))
         if track is None or track.last_step != self.step:
             return None
-        return track.predictor.filtered()
+        try:
+            est = track.predictor.filtered()
+        except Exception:  # noqa: BLE001 - see _fuse
+            est = None
+        if est is None or not _finite(*est):
+            self._drop((agent, target))
+            return None
+        return est
+
+    def _drop(self, key: tuple[str, int]) -> None:
+        """Forget a track whose predictor failed (counted): the next reading starts a fresh one."""
+        self._tracks.pop(key, None)
+        self._predictions.pop(key, None)
+        self.accounting.prediction_failures += 1
 
     def leader(self, members: list[str], leader_id: int) -> Trajectory | None:
         """The leader's trajectory as the first member attending it predicts it.
@@ -94,6 +117,10 @@ class Tracks:
             if pred is not None:
                 return leader_trajectory(pred)
         return None
+
+
+def _finite(*arrays: np.ndarray) -> bool:
+    return all(bool(np.isfinite(a).all()) for a in arrays)
 
 
 def leader_trajectory(pred: Prediction) -> Trajectory:
