@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import darrms_env
 from darrms_env import INFO_KEYS, decode, from_physical, observation_table, to_physical
@@ -418,3 +422,65 @@ def test_an_unmasked_masked_array_is_an_ordinary_action():
     got = env.step({a: np.ma.masked_array(ZERO) for a in env.agents})
     for part, want in zip(got, twin.step(dict.fromkeys(env.agents, ZERO)), strict=True):
         _assert_same(part, want)
+
+
+# --------------------------------------------------------------------------
+# fuzz: every outcome is a clear refusal naming the argument, or a sound step (issue 11)
+# --------------------------------------------------------------------------
+_FLOATS = st.one_of(
+    st.floats(-2e3, 2e3), st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([1e154, -1e300, 2e6])
+)
+_ODD = st.one_of(st.none(), st.booleans(), st.text(max_size=3), st.complex_numbers(), st.just([]), st.just([1, [2]]))
+
+
+def _arrays(rows: int, cols: tuple[int, ...]):
+    shaped = st.sampled_from(cols).flatmap(
+        lambda c: st.lists(st.lists(_FLOATS, min_size=c, max_size=c), min_size=rows, max_size=rows)
+    )
+    return st.one_of(shaped.map(np.array), shaped, _ODD, st.lists(_FLOATS, max_size=5))
+
+
+_SEEDS = st.one_of(st.none(), st.integers(-3, 2**70), st.integers(0, 2**31).map(np.int64), _ODD, st.floats())
+_OPTIONS = st.one_of(
+    st.none(),
+    st.floats(0.5, 1e300).map(lambda k: {"starts": _CORNERS * k, "goals": -_CORNERS * k}),
+    _ODD,
+    st.integers(),
+    st.fixed_dictionaries({"starts": _arrays(4, (2, 4)), "goals": _arrays(4, (2,))}),
+    st.fixed_dictionaries({}, optional={"starts": _arrays(4, (2,)), "goals": _arrays(4, (2,))}),
+)
+_ACTION = st.one_of(st.lists(_FLOATS, min_size=3, max_size=3).map(np.array), _arrays(1, (3,)), _ODD)
+
+
+def _clear_refusal(exc: Exception, argument: str) -> None:
+    assert isinstance(exc, (ValueError, TypeError)), repr(exc)
+    assert argument in str(exc) and "is not allowed; allowed:" in str(exc), str(exc)
+
+
+def _assert_sound(env, obs, rewards=None):
+    for a, o in obs.items():
+        assert np.isfinite(o).all() and env.observation_space(a).contains(o), (a, o)
+    assert all(np.isfinite(r) for r in (rewards or {}).values())
+
+
+@settings(max_examples=300, deadline=None)
+@given(seed=_SEEDS, options=_OPTIONS, actions=st.lists(st.lists(_ACTION, min_size=3, max_size=3), max_size=3))
+def test_fuzzed_reset_and_step_refuse_clearly_or_step_soundly(seed, options, actions):
+    env = darrms_env.parallel_env()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            obs, _ = env.reset(seed=seed, options=options)
+    except Exception as exc:  # noqa: BLE001 - the assertion says what is allowed
+        _clear_refusal(exc, "seed" if "seed" in str(exc) else "options")
+        return
+    _assert_sound(env, obs)
+    for row in actions:
+        if not env.agents:
+            break
+        try:
+            obs, rewards, *_ = env.step(dict(zip(env.agents, row, strict=False)))  # a short row: missing agents
+        except Exception as exc:  # noqa: BLE001
+            _clear_refusal(exc, "actions")
+            continue
+        _assert_sound(env, obs, rewards)
