@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import darrms_env
 from darrms_env import INFO_KEYS, decode, from_physical, observation_table, to_physical
@@ -319,6 +323,12 @@ def test_count_mode_counts_a_lasting_contact_once():
         ({"seed": -1}, "'seed' = -1 is not allowed; allowed: an integer >= 0"),
         ({"seed": 1.5}, "'seed' = 1.5"),
         ({"seed": 0, "options": [1, 2]}, r"'options' = \[1, 2\] is not allowed; allowed: a dict"),
+        ({"seed": "42"}, "'seed' = '42' is not allowed; allowed: an integer >= 0"),
+        ({"seed": []}, r"'seed' = \[\] is not allowed"),
+        ({"seed": True}, "'seed' = True is not allowed"),
+        ({"seed": [1, 2, 3]}, r"'seed' = \[1, 2, 3\] is not allowed"),
+        ({"seed": 0, "options": 7}, "'options' = 7 is not allowed; allowed: a dict"),
+        ({"seed": 0, "options": "starts"}, "'options' = 'starts' is not allowed; allowed: a dict"),
     ],
 )
 def test_bad_reset_arguments_raise(kwargs, fragment):
@@ -329,3 +339,148 @@ def test_bad_reset_arguments_raise(kwargs, fragment):
 def test_step_before_reset_says_so():
     with pytest.raises(RuntimeError, match="before reset"):
         darrms_env.parallel_env().step({})
+
+
+def test_numpy_integer_seeds_are_plain_seeds():
+    env = darrms_env.parallel_env()
+    for seed in (np.int64(3), np.uint8(3)):
+        for got, want in zip(env.reset(seed=seed), env.reset(seed=3), strict=True):
+            _assert_same(got, want)
+
+
+_CORNERS = np.array([[0.0, 0.0], [50.0, 0.0], [0.0, 50.0], [50.0, 50.0]])
+
+
+@pytest.mark.parametrize("scale", [1e152, 1e298])
+def test_starts_beyond_the_world_extent_are_refused(scale):
+    with pytest.raises(ValueError, match=r"options\['starts'\]\".*within the world extent \[-1e\+06, 1e\+06\] m"):
+        darrms_env.parallel_env().reset(seed=0, options={"starts": _CORNERS * scale, "goals": _CORNERS})
+    with pytest.raises(ValueError, match=r"options\['goals'\]\".*within the world extent"):
+        darrms_env.parallel_env().reset(seed=0, options={"starts": _CORNERS, "goals": _CORNERS * scale})
+
+
+def test_a_layout_at_the_world_extent_stays_finite_and_in_space():
+    from darrms_env.scenarios.base import WORLD_EXTENT_M
+
+    env = darrms_env.parallel_env()
+    starts = WORLD_EXTENT_M - _CORNERS * 100
+    obs, _ = env.reset(seed=0, options={"starts": starts, "goals": -starts})
+    for _ in range(5):
+        obs, rewards, *_ = env.step({a: np.ones(3) for a in env.agents})
+        assert all(np.isfinite(r) for r in rewards.values())
+        assert all(env.observation_space(a).contains(o) for a, o in obs.items())
+
+
+def test_generated_layouts_beyond_the_world_extent_are_refused():
+    class Far:
+        def layout(self, cfg, rng):
+            xy = _CORNERS * 1e200
+            return np.column_stack([xy, np.zeros((4, 2))]), xy
+
+        def view_extent(self, cfg):
+            return 1.0
+
+    darrms_env.register_scenario("far_away", Far())
+    try:
+        with pytest.raises(ValueError, match="scenario 'far_away' starts.*within the world extent"):
+            darrms_env.parallel_env(scenario="far_away").reset(seed=0)
+    finally:
+        darrms_env.unregister_scenario("far_away")
+
+
+@pytest.mark.parametrize(
+    ("starts", "fragment"),
+    [
+        (_CORNERS + 1j, "a real numeric array"),
+        (_CORNERS.astype(str), "a real numeric array"),
+        (np.ma.masked_array(_CORNERS, mask=np.eye(4, 2, dtype=bool)), "without masked entries"),
+    ],
+)
+def test_starts_are_never_silently_converted(starts, fragment):
+    with pytest.raises(ValueError, match=rf"(?s)options\['starts'\]\".*{fragment}"):
+        darrms_env.parallel_env().reset(seed=0, options={"starts": starts, "goals": _CORNERS + 100})
+
+
+@pytest.mark.parametrize(
+    ("action", "fragment"),
+    [
+        ([0, [1, 2], 0], "a numeric array of shape"),
+        (np.ma.masked_array([0.0, 0, 0], mask=[1, 0, 0]), "without masked entries"),
+        ("0", "numbers, not text"),
+    ],
+)
+def test_malformed_actions_name_the_agent(action, fragment):
+    env = darrms_env.parallel_env()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=rf"actions\['coop_1'\]\".*{fragment}"):
+        env.step({"coop_0": ZERO, "coop_1": action, "coop_2": ZERO})
+
+
+def test_an_unmasked_masked_array_is_an_ordinary_action():
+    env, twin = darrms_env.parallel_env(), darrms_env.parallel_env()
+    env.reset(seed=0), twin.reset(seed=0)
+    got = env.step({a: np.ma.masked_array(ZERO) for a in env.agents})
+    for part, want in zip(got, twin.step(dict.fromkeys(env.agents, ZERO)), strict=True):
+        _assert_same(part, want)
+
+
+# --------------------------------------------------------------------------
+# fuzz: every outcome is a clear refusal naming the argument, or a sound step (issue 11)
+# --------------------------------------------------------------------------
+_FLOATS = st.one_of(
+    st.floats(-2e3, 2e3), st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([1e154, -1e300, 2e6])
+)
+_ODD = st.one_of(st.none(), st.booleans(), st.text(max_size=3), st.complex_numbers(), st.just([]), st.just([1, [2]]))
+
+
+def _arrays(rows: int, cols: tuple[int, ...]):
+    shaped = st.sampled_from(cols).flatmap(
+        lambda c: st.lists(st.lists(_FLOATS, min_size=c, max_size=c), min_size=rows, max_size=rows)
+    )
+    return st.one_of(shaped.map(np.array), shaped, _ODD, st.lists(_FLOATS, max_size=5))
+
+
+_SEEDS = st.one_of(st.none(), st.integers(-3, 2**70), st.integers(0, 2**31).map(np.int64), _ODD, st.floats())
+_OPTIONS = st.one_of(
+    st.none(),
+    st.floats(0.5, 1e300).map(lambda k: {"starts": _CORNERS * k, "goals": -_CORNERS * k}),
+    _ODD,
+    st.integers(),
+    st.fixed_dictionaries({"starts": _arrays(4, (2, 4)), "goals": _arrays(4, (2,))}),
+    st.fixed_dictionaries({}, optional={"starts": _arrays(4, (2,)), "goals": _arrays(4, (2,))}),
+)
+_ACTION = st.one_of(st.lists(_FLOATS, min_size=3, max_size=3).map(np.array), _arrays(1, (3,)), _ODD)
+
+
+def _clear_refusal(exc: Exception, argument: str) -> None:
+    assert isinstance(exc, (ValueError, TypeError)), repr(exc)
+    assert argument in str(exc) and "is not allowed; allowed:" in str(exc), str(exc)
+
+
+def _assert_sound(env, obs, rewards=None):
+    for a, o in obs.items():
+        assert np.isfinite(o).all() and env.observation_space(a).contains(o), (a, o)
+    assert all(np.isfinite(r) for r in (rewards or {}).values())
+
+
+@settings(max_examples=300, deadline=None)
+@given(seed=_SEEDS, options=_OPTIONS, actions=st.lists(st.lists(_ACTION, min_size=3, max_size=3), max_size=3))
+def test_fuzzed_reset_and_step_refuse_clearly_or_step_soundly(seed, options, actions):
+    env = darrms_env.parallel_env()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            obs, _ = env.reset(seed=seed, options=options)
+    except Exception as exc:  # noqa: BLE001 - the assertion says what is allowed
+        _clear_refusal(exc, "seed" if "seed" in str(exc) else "options")
+        return
+    _assert_sound(env, obs)
+    for row in actions:
+        if not env.agents:
+            break
+        try:
+            obs, rewards, *_ = env.step(dict(zip(env.agents, row, strict=False)))  # a short row: missing agents
+        except Exception as exc:  # noqa: BLE001
+            _clear_refusal(exc, "actions")
+            continue
+        _assert_sound(env, obs, rewards)
