@@ -15,7 +15,13 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+try:
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+except ImportError as e:  # an optional stack: say which extra brings it
+    raise ImportError(
+        f"darrms_env.sb3 needs Stable-Baselines3 ({e}); install it with: pip install 'darrms-env[sb3]'"
+    ) from e
 
 from darrms_env import actions as act
 from darrms_env import observation as ob

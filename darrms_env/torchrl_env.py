@@ -15,11 +15,17 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import torch
-from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Composite, Unbounded
-from torchrl.data import Categorical as DiscreteSpec
-from torchrl.envs import EnvBase
+
+try:
+    import torch
+    from tensordict import TensorDict, TensorDictBase
+    from torchrl.data import Bounded, Composite, Unbounded
+    from torchrl.data import Categorical as DiscreteSpec
+    from torchrl.envs import EnvBase
+except ImportError as e:  # an optional stack: say which extra brings it
+    raise ImportError(
+        f"darrms_env.torchrl_env needs TorchRL ({e}); install it with: pip install 'darrms-env[torchrl]'"
+    ) from e
 
 from darrms_env import observation as ob
 from darrms_env.actions import ACTION_DIM

@@ -36,3 +36,19 @@ def test_sb3_ppo_learns_a_few_steps():
     model = PPO("MlpPolicy", venv, n_steps=16, batch_size=32, n_epochs=1, seed=0, device="cpu")
     model.learn(total_timesteps=128)
     assert model.num_timesteps >= 128
+
+
+@pytest.mark.parametrize(
+    ("module", "missing", "extra"),
+    [("darrms_env.sb3", "stable_baselines3", "sb3"), ("darrms_env.torchrl_env", "torchrl", "torchrl")],
+)
+def test_an_adapter_without_its_stack_names_the_extra(monkeypatch, module, missing, extra):
+    import importlib
+    import sys
+
+    for name in [m for m in sys.modules if m == missing or m.startswith(missing + ".")]:
+        monkeypatch.setitem(sys.modules, name, None)  # as if not installed
+    monkeypatch.setitem(sys.modules, missing, None)
+    monkeypatch.delitem(sys.modules, module, raising=False)
+    with pytest.raises(ImportError, match=rf"pip install 'darrms-env\[{extra}\]'"):
+        importlib.import_module(module)
