@@ -21,6 +21,7 @@ never leaves a lock that blocks its resume.
 from __future__ import annotations
 
 import contextlib
+import csv
 import hashlib
 import json
 import math
@@ -179,6 +180,15 @@ class RecordWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def write_csv(path: Path, rows: Sequence[Mapping[str, Any]], empty_header: str) -> None:
+    """``rows`` as CSV, written atomically (``None`` as an empty cell); a header of ``empty_header`` alone if none."""
+    with atomic_file(path, newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else [empty_header])
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: "" if v is None else v for k, v in row.items()})
 
 
 def write_json(path: Path, data: Mapping[str, Any]) -> None:

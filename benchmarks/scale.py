@@ -11,14 +11,13 @@ against the baseline; nothing is computed here that the summary does not.
 
 from __future__ import annotations
 
-import csv
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from benchmarks.executors import run_benchmark
-from benchmarks.records import write_json
+from benchmarks.records import atomic_write, write_csv, write_json
 from benchmarks.summary import summarize, write_summary
 from benchmarks.tasks import EpisodeTask, PolicyOverrides, make_tasks
 from darrms_env.checks import fail, integer
@@ -217,13 +216,8 @@ def format_markdown(result: Mapping[str, Any]) -> str:
 def write_table(result: Mapping[str, Any], out: Path) -> dict[str, Path]:
     """``scale.md``, ``scale.csv`` (one row per N and policy) and ``scale.json`` in ``out``."""
     paths = {k: out / FILES[k] for k in ("md", "csv", "json")}
-    paths["md"].write_text(format_markdown(result))
-    rows = result["rows"]
-    with open(paths["csv"], "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["n_coop"])
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({k: "" if v is None else v for k, v in row.items()})
+    atomic_write(paths["md"], format_markdown(result))
+    write_csv(paths["csv"], result["rows"], "n_coop")
     write_json(paths["json"], result)
     return paths
 

@@ -41,7 +41,6 @@ summary behind.
 
 from __future__ import annotations
 
-import csv
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -51,7 +50,7 @@ import numpy as np
 from scipy import stats
 
 from benchmarks import metrics
-from benchmarks.records import TIMED_OUT, atomic_file, atomic_write, by_policy, to_json_value, write_json
+from benchmarks.records import TIMED_OUT, atomic_write, by_policy, to_json_value, write_csv, write_json
 
 PAIRED_KEYS = ("n_pairs", "baseline_mean", "mean", "ratio", "diff_mean", "diff_ci95")
 CONFIDENCE = 0.95
@@ -266,12 +265,7 @@ def write_summary(summary: Mapping[str, Any], out_dir: str | Path) -> dict[str, 
     out = Path(out_dir)
     paths = {"md": out / "summary.md", "csv": out / "summary.csv", "json": out / "summary.json"}
     atomic_write(paths["md"], format_markdown(summary))
-    rows = csv_rows(summary)
-    with atomic_file(paths["csv"], newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["policy"])
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({k: "" if v is None else v for k, v in row.items()})
+    write_csv(paths["csv"], csv_rows(summary), "policy")
     write_json(paths["json"], summary)
     return paths
 
