@@ -19,13 +19,31 @@ import numpy as np
 import darrms_env
 from benchmarks import metrics
 from benchmarks import records as rec_io
-from benchmarks.tasks import EpisodeTask, load_policy
+from benchmarks.tasks import EpisodeTask, check_weights, load_policy
 from darrms_env import DarrmsConfig
 from policies.base import ComputeAccounting
 
 
+def encounter_flags(states: np.ndarray, near_m: float = 50.0, far_m: float = 100.0) -> tuple[np.ndarray, np.ndarray]:
+    """``(near_closing, alone)``, bool ``(m,)``, of the true ``(m, 4)`` states of the living agents.
+
+    ``near_closing``: some other agent within ``near_m`` whose range rate is
+    negative; ``alone``: no other agent within ``far_m``. (A private copy of
+    ``darrms_env.risk.encounter_flags``, until that one is exported.)
+    """
+    xy = states[:, :2]
+    vel = states[:, 2:3] * np.column_stack([np.cos(states[:, 3]), np.sin(states[:, 3])])
+    rel_p = xy[None, :, :] - xy[:, None, :]
+    rel_v = vel[None, :, :] - vel[:, None, :]
+    dist = np.hypot(rel_p[..., 0], rel_p[..., 1])
+    others = ~np.eye(len(states), dtype=bool)
+    closing = (rel_p * rel_v).sum(axis=-1) < 0
+    return (others & (dist <= near_m) & closing).any(axis=-1), ~(others & (dist <= far_m)).any(axis=-1)
+
+
 class EpisodeStats:
-    """Per-step bookkeeping of the cooperative agents, from the env's infos."""
+    """Per-step bookkeeping of the cooperative agents, from the env's infos (and, for the encounter
+    split of the radius, the true states: a metric may know what no agent does)."""
 
     def __init__(self, coop: list[str], dt: float) -> None:
         self.coop, self.dt = coop, dt
@@ -36,6 +54,40 @@ class EpisodeStats:
         self.min_sep = math.inf
         self.trace_sums: list[float] = []
         self.trace_counts: list[int] = []
+        self.returns = dict.fromkeys(coop, 0.0)
+        self.near_closing_radii: list[float] = []
+        self.alone_radii: list[float] = []
+
+    def encounters(self, env: Any) -> dict[str, tuple[bool, bool]]:
+        """Each living cooperative agent's ``(near_closing, alone)`` in the true state before a step."""
+        ws = env.world_state
+        alive = np.flatnonzero(ws["alive"])
+        near, alone = encounter_flags(ws["states"][alive], metrics.NEAR_M, metrics.FAR_M)
+        names = env.world_agents
+        return {
+            names[i]: (bool(n), bool(a))
+            for i, n, a in zip(alive, near, alone, strict=True)
+            if names[i] in self._coop_set
+        }
+
+    def observe_encounters(self, before: dict[str, tuple[bool, bool]], infos: dict[str, dict[str, Any]]) -> None:
+        """File each radius chosen this step under the encounter its agent was in when choosing it."""
+        for a, (near, alone) in before.items():
+            if a in infos:
+                radius = float(infos[a]["attention_radius"])
+                if near:
+                    self.near_closing_radii.append(radius)
+                if alone:
+                    self.alone_radii.append(radius)
+
+    def add_rewards(self, rewards: dict[str, float]) -> None:
+        for a, r in rewards.items():
+            if a in self._coop_set:
+                self.returns[a] += float(r)
+
+    @property
+    def mean_return(self) -> float | None:
+        return float(np.mean(list(self.returns.values()))) if self.returns else None
 
     def observe(self, infos: dict[str, dict[str, Any]], after_step: bool) -> None:
         for a, info in infos.items():
@@ -114,6 +166,11 @@ class Episode:
         """Every radius a cooperative agent chose, one per agent-step (None if none was chosen)."""
         return np.asarray(self.stats.radii) if self.stats.radii else None
 
+    @staticmethod
+    def mean_or_none(values: list[float]) -> float | None:
+        """The mean, or ``None`` (not 0) when there is nothing to average."""
+        return float(np.mean(values)) if values else None
+
     def radius_percentile(self, q: float) -> float | None:
         return float(np.percentile(self.radii, q)) if self.radii is not None else None
 
@@ -138,6 +195,7 @@ def run_episode(
     wall0 = time.perf_counter()
     env = darrms_env.parallel_env(**task.env_overrides, render_mode=render_mode)
     policy = load_policy(task.policy, task.policy_overrides)
+    check_weights(task, policy)
     policy.reset(env.config, task.seed)
     obs, infos = env.reset(seed=task.seed, options=task.reset_options)
     stats = EpisodeStats([a for a in env.possible_agents if not infos[a]["is_noncoop"]], env.config.dt)
@@ -153,8 +211,11 @@ def run_episode(
         actions = policy.act({a: obs[a] for a in living}, {a: infos[a] for a in living})
         decision_cpu_s.append(time.process_time() - t0)
         coop_agent_steps += stats.count_coop(living)
-        obs, _rewards, _terms, _truncs, infos = env.step(actions)
+        before = stats.encounters(env)
+        obs, rewards, _terms, _truncs, infos = env.step(actions)
         stats.observe(infos, after_step=True)
+        stats.observe_encounters(before, infos)
+        stats.add_rewards(rewards)
         if trace is not None:
             trace.add(env)
         if on_step is not None:
@@ -236,4 +297,4 @@ class Trace:
         }
 
 
-__all__ = ["Episode", "EpisodeStats", "Trace", "build_record", "run_episode"]
+__all__ = ["Episode", "EpisodeStats", "Trace", "build_record", "encounter_flags", "run_episode"]

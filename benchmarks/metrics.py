@@ -42,6 +42,10 @@ if TYPE_CHECKING:
     from benchmarks.episode import Episode
 
 RADIUS_TRACE_DT_S = 1.0
+NEAR_M = 50.0
+"""A neighbour this close and closing is the risk a radius should grow for (issue 10's bar)."""
+FAR_M = 100.0
+"""No one this close: an agent alone, whose radius may shrink."""
 
 
 # --- reducers: a policy's per-episode values -> its summary value --------------------------------
@@ -214,6 +218,13 @@ METRICS: tuple[Metric, ...] = (
         label="Success rate",
         fmt=".1%",
     ),
+    Metric(
+        "mean_return",
+        lambda ep: ep.stats.mean_return,
+        reducer=mean,
+        label="Return per cooperative agent (the env's reward, mean)",
+        fmt=".2f",
+    ),
     # --- attention ---------------------------------------------------------------------------
     Metric(
         "attention_radius_mean_m",
@@ -227,6 +238,32 @@ METRICS: tuple[Metric, ...] = (
     Metric("radius_p5_m", lambda ep: ep.radius_percentile(5)),
     Metric("radius_p50_m", lambda ep: ep.radius_percentile(50)),
     Metric("radius_p95_m", lambda ep: ep.radius_percentile(95)),
+    Metric(
+        "radius_near_closing_m",
+        lambda ep: ep.mean_or_none(ep.stats.near_closing_radii),
+        reducer=mean,
+        label=f"Attention radius, a closing neighbour within {NEAR_M:g} m (m)",
+        fmt=".2f",
+    ),
+    Metric(
+        "near_closing_steps",
+        lambda ep: len(ep.stats.near_closing_radii),
+        reducer=total,
+        label=f"Agent-steps with a closing neighbour within {NEAR_M:g} m (total)",
+    ),
+    Metric(
+        "radius_alone_m",
+        lambda ep: ep.mean_or_none(ep.stats.alone_radii),
+        reducer=mean,
+        label=f"Attention radius, no one within {FAR_M:g} m (m)",
+        fmt=".2f",
+    ),
+    Metric(
+        "alone_steps",
+        lambda ep: len(ep.stats.alone_radii),
+        reducer=total,
+        label=f"Agent-steps with no one within {FAR_M:g} m (total)",
+    ),
     Metric(
         "interaction_fraction",
         lambda ep: (
@@ -380,7 +417,9 @@ def strip_timing(record: Mapping[str, Any]) -> dict[str, Any]:
 
 
 __all__ = [
+    "FAR_M",
     "METRICS",
+    "NEAR_M",
     "RADIUS_TRACE_DT_S",
     "RECORD_FIELDS",
     "TIMING_FIELDS",

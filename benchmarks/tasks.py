@@ -30,10 +30,13 @@ from benchmarks.layouts import check_layouts, layouts_sha256
 from darrms_env import DarrmsConfig, make_config
 from darrms_env.checks import fail, integer
 from policies.base import TeamPolicy
+from policies.learned import learned_path, load_mlp
 from policies.registry import POLICIES, darrms_params, make_policy
 
-SCHEMA_VERSION = 2
-"""2: ``noncoop_collisions`` and the team-decision CPU fields; ``collisions`` counts the team's only."""
+SCHEMA_VERSION = 3
+"""2: ``noncoop_collisions`` and the team-decision CPU fields; ``collisions`` counts the team's only.
+3: ``mean_return`` and the radius split by encounter (``radius_near_closing_m``, ``near_closing_steps``,
+``radius_alone_m``, ``alone_steps``)."""
 MAX_SCENARIOS = 100_000
 """More scenarios than a run can play in a day on one machine; the paper ran 500."""
 
@@ -60,11 +63,11 @@ def derive_seed(base_seed: int, scenario_index: int) -> int:
 
 # --- policies by name ------------------------------------------------------------------------
 def load_policy(name: str, sections: PolicyOverrides | None = None) -> TeamPolicy:
-    """A fresh policy: a registry name, or ``"package.module:factory"`` for a policy of your own.
+    """A fresh policy: a registry name, ``learned:PATH`` (a weights file), or ``"package.module:factory"``.
 
     ``sections`` reach registry policies; a ``module:factory`` is called without arguments.
     """
-    if ":" in name:
+    if ":" in name and learned_path(name) is None:
         factory, problem = _user_factory(name)
         if problem:
             raise ValueError(problem)
@@ -89,10 +92,17 @@ def _user_factory(name: str) -> tuple[Any, str | None]:
 
 def policy_problem(name: str) -> str | None:
     """Why ``name`` cannot be used as a policy, or ``None`` if it can."""
+    path = learned_path(name)
+    if path is not None:
+        try:
+            load_mlp(path)
+        except ValueError as e:
+            return f"policy {name!r}: {e}"
+        return None
     if ":" in name:
         return _user_factory(name)[1]
     if name not in POLICIES:
-        return f"'policy' = {name!r} is not allowed; allowed: one of the known policies {sorted(POLICIES)} or module:factory"
+        return f"'policy' = {name!r} is not allowed; allowed: one of the known policies {sorted(POLICIES)}, learned:PATH or module:factory"
     return None
 
 
@@ -112,6 +122,9 @@ class EpisodeTask:
     """A user layout (``--layouts``): the env is reset with ``options=layout`` instead of the scenario's."""
     layouts_sha256: str | None = None
     """The hash of the whole layouts file the layout came from: part of the run's identity."""
+    weights_sha256: str | None = None
+    """A ``learned:PATH`` policy's weights file hash: part of the run's identity, so a changed file is
+    another run, and checked again when the episode loads the file."""
 
     @property
     def config(self) -> DarrmsConfig:
@@ -126,6 +139,8 @@ class EpisodeTask:
             settings["policy_overrides"] = self.policy_overrides
         if self.layouts_sha256 is not None:
             settings["layouts_sha256"] = self.layouts_sha256
+        if self.weights_sha256 is not None:
+            settings["weights_sha256"] = self.weights_sha256
         return settings
 
     @property
@@ -175,11 +190,37 @@ def make_tasks(
         digest = layouts_sha256(entries)
     else:
         _check_layout(overrides, derive_seed(base_seed, 0))
+    weights = _weights_hashes(policy_names, cfg)
     return [
-        EpisodeTask(i, derive_seed(base_seed, i), p, overrides, sections, record_trace, entries[i], digest)
+        EpisodeTask(
+            i, derive_seed(base_seed, i), p, overrides, sections, record_trace, entries[i], digest, weights.get(p)
+        )
         for i in range(n_scenarios)
         for p in policy_names
     ]
+
+
+def _weights_hashes(policy_names: Sequence[str], cfg: DarrmsConfig) -> dict[str, str]:
+    """Each ``learned:PATH`` policy's file hash, once its network is checked to fit this world."""
+    hashes = {}
+    for name in policy_names:
+        path = learned_path(name)
+        if path is not None:
+            mlp = load_mlp(path)
+            mlp.check_fits(cfg, f"policy {name!r}: ")
+            hashes[name] = mlp.sha256
+    return hashes
+
+
+def check_weights(task: EpisodeTask, policy: TeamPolicy) -> None:
+    """Refuse to play a ``learned:PATH`` task whose weights file changed since the run was planned."""
+    found = getattr(getattr(policy, "mlp", None), "sha256", None)
+    if task.weights_sha256 is not None and found != task.weights_sha256:
+        fail(
+            f"{task.policy}: weights_sha256",
+            found,
+            f"{task.weights_sha256}, the file's hash when the run started (the file changed; start a new run)",
+        )
 
 
 def _check_run(cfg: DarrmsConfig, policy_names: Sequence[str], n_scenarios: int) -> None:
@@ -231,6 +272,7 @@ __all__ = [
     "PolicyOverrides",
     "derive_seed",
     "env_version",
+    "check_weights",
     "load_policy",
     "make_tasks",
     "planner_version",

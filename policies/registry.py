@@ -2,7 +2,9 @@
 
 Adding a policy is one row of :data:`POLICIES`: a name and a factory that
 takes the team's :class:`DarrmsParams` (built from the run's ``--set``
-sections) and returns a fresh :class:`~policies.base.TeamPolicy`.
+sections) and returns a fresh :class:`~policies.base.TeamPolicy`. A name
+``learned:PATH`` is a :class:`~policies.learned.LearnedPolicy` loading the
+weights file at ``PATH``; it takes no ``--set`` section.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from darrms_env import checks
 from policies.base import TeamPolicy
 from policies.baselines import GoalSeekingPolicy
 from policies.darrms import DarrmsParams, DarrmsPolicy, FixedRadiusPolicy, FullAttentionPolicy
+from policies.learned import LearnedPolicy, learned_path
 from policies.planning import PlannerConfig
 from policies.radius import RadiusWeights
 
@@ -57,9 +60,13 @@ def make_policy(name: str, sections: Sections | None = None) -> TeamPolicy:
     """A fresh policy; unknown names raise ``ValueError`` listing the known ones.
 
     ``sections`` overrides parameter sets by section (see :data:`PARAM_SETS`);
-    a policy without parameters (``goal_seeking``) ignores them, so one
-    ``--set`` serves every policy of a paired run.
+    a policy without parameters (``goal_seeking``, ``learned:PATH``) ignores
+    them, so one ``--set`` serves every policy of a paired run.
     """
+    path = learned_path(name)
+    if path is not None:
+        darrms_params(sections)  # a bad section is refused for every policy alike
+        return LearnedPolicy.from_file(path, name)
     if name not in POLICIES:
-        checks.fail("policy", name, f"one of the known policies {sorted(POLICIES)}")
+        checks.fail("policy", name, f"one of the known policies {sorted(POLICIES)} or learned:PATH")
     return POLICIES[name](darrms_params(sections))

@@ -41,10 +41,15 @@ RECORD_FIELDS = (
     "collisions",
     "noncoop_collisions",
     "success",
+    "mean_return",
     "attention_radius_mean_m",
     "radius_p5_m",
     "radius_p50_m",
     "radius_p95_m",
+    "radius_near_closing_m",
+    "near_closing_steps",
+    "radius_alone_m",
+    "alone_steps",
     "interaction_fraction",
     "data_kBps",
     "perception_kBps",
@@ -70,4 +75,4 @@ RECORD_FIELDS = (
     "prediction_failures",
     "input_faults",
 )
-"""A record's fields, in order (records.jsonl's schema version 2)."""
+"""A record's fields, in order (records.jsonl's schema version 3)."""
