@@ -218,17 +218,21 @@ def _read_layers(arrays: dict[str, np.ndarray], path: Path) -> Layers:
 
 
 # --- from torch and SB3 ---------------------------------------------------------------------------
-def layers_from_torch(module: Any) -> tuple[Layers, str | None]:
+def layers_from_torch(module: Any, *, hidden: bool = False) -> tuple[Layers, str | None]:
     """``(layers, activation)`` of a torch ``Sequential`` (or module) of ``Linear`` and ``Tanh``/``ReLU``.
 
-    Layers and activations must alternate, one kind of activation throughout,
-    the last layer linear; ``Identity``/``Flatten`` are skipped. An empty
+    Layers and activations alternate, one kind of activation throughout, in
+    the order the submodules were registered (a ``Sequential``'s forward
+    order). A whole network ends with a ``Linear``; with ``hidden=True`` the
+    module is the hidden part of an actor (SB3's ``policy_net``) and ends with
+    its activation instead. ``Identity``/``Flatten`` are skipped; an empty
     module gives ``([], None)``.
     """
     import torch.nn as nn
 
     kinds = {nn.Tanh: "tanh", nn.ReLU: "relu"}
-    leaves = [m for m in module.modules() if not list(m.children())] if list(module.children()) else [module]
+    containers = (nn.Sequential, nn.ModuleList, nn.ModuleDict)
+    leaves = [m for m in module.modules() if not list(m.children()) and not isinstance(m, containers)]
     layers: Layers = []
     activation: str | None = None
     pending = False  # a Linear waiting for its activation
@@ -236,7 +240,7 @@ def layers_from_torch(module: Any) -> tuple[Layers, str | None]:
         if isinstance(m, (nn.Identity, nn.Flatten)):
             continue
         if isinstance(m, nn.Linear):
-            if pending and layers:
+            if pending:
                 checks.fail("module", type(m).__name__, "Linear layers separated by one Tanh or ReLU each")
             w = m.weight.detach().cpu().double().numpy()
             b = m.bias.detach().cpu().double().numpy() if m.bias is not None else np.zeros(w.shape[0])
@@ -249,6 +253,9 @@ def layers_from_torch(module: Any) -> tuple[Layers, str | None]:
             activation, pending = name, False
         else:
             checks.fail("module", type(m).__name__, "only Linear, Tanh, ReLU, Identity and Flatten layers")
+    if layers and pending == hidden:
+        end = "its activation (hidden=True)" if hidden else "a Linear layer (the output)"
+        checks.fail("module", type(module).__name__, f"a module that ends with {end}")
     return layers, activation
 
 
@@ -266,12 +273,10 @@ def export_sb3_ppo(model: Any, path: str | Path, env_overrides: Mapping[str, Any
         checks.fail_type("model", type(policy).__name__, "an SB3 PPO model (an ActorCriticPolicy)")
     if not isinstance(policy.pi_features_extractor, FlattenExtractor) or policy.squash_output:
         checks.fail("model", type(policy.pi_features_extractor).__name__, "a FlattenExtractor and no squashed output")
-    hidden, activation = layers_from_torch(policy.mlp_extractor.policy_net)
+    hidden, activation = layers_from_torch(policy.mlp_extractor.policy_net, hidden=True)
     head, head_act = layers_from_torch(policy.action_net)
     if len(head) != 1 or head_act is not None:
         checks.fail("model.policy.action_net", policy.action_net, "one Linear layer")
-    if hidden and activation is None:
-        checks.fail("model.policy.mlp_extractor.policy_net", hidden, "Linear layers each followed by Tanh or ReLU")
     import stable_baselines3
 
     meta = {
