@@ -59,6 +59,9 @@ class DarrmsConfig(ParamSet):
     k_neighbors: int | None = _param(
         None, "slots", "neighbour slots K; None means min(n_agents - 1, 16)", 0, 1024, optional=True, kind="int"
     )
+    goal_clip_m: float = _param(
+        500.0, "m", "goal distance in the observation is clipped here (its direction never is)", 1.0, 1e6
+    )
     pos_noise_std: float = _param(0.5, "m", "Gaussian noise on perceived neighbour positions", 0.0, 100.0)
     vel_noise_std: float = _param(0.5, "m/s", "Gaussian noise on perceived neighbour velocities", 0.0, 100.0)
     # --- scenarios -----------------------------------------------------------
@@ -105,6 +108,28 @@ class DarrmsConfig(ParamSet):
     collision_penalty: float = _param(10.0, "-", "penalty on a collision", 0.0, 1e6)
     time_penalty: float = _param(0.01, "1/step", "penalty per step alive", 0.0, 1e6)
     attention_cost: float = _param(0.01, "1/step", "penalty per step at r_att = R_max; scales as (r/R_max)^2", 0.0, 1e6)
+    attended_cost: float = _param(
+        0.0, "1/agent/step", "penalty per neighbour slot filled this step (what perception really processed)", 0.0, 1e6
+    )
+    threat_penalty: float = _param(
+        0.0,
+        "1/agent/step",
+        "penalty per sensed agent on a conflict course (true state) left outside r_att: makes seeing pay when it matters",
+        0.0,
+        1e6,
+    )
+    threat_horizon_s: float = _param(4.0, "s", "look-ahead of the conflict test of threat_penalty", 0.0, 600.0)
+    threat_distance_m: float = _param(
+        10.0, "m", "closest approach under constant velocities that makes a conflict (threat_penalty)", 0.0, 10_000.0
+    )
+    near_miss_penalty: float = _param(
+        0.0,
+        "1/step",
+        "penalty per step at contact, falling linearly to 0 at near_miss_distance_m (true state)",
+        0.0,
+        1e6,
+    )
+    near_miss_distance_m: float = _param(10.0, "m", "separation at which the near-miss penalty starts", 1e-6, 10_000.0)
     # --- rendering -----------------------------------------------------------
     render_fps: int = _param(30, "Hz", "frame rate of 'human' rendering", 1, 1000)
     render_size: int = _param(600, "px", "side of the square render window", 64, 4096)

@@ -259,8 +259,10 @@ class BatchedCore:
         else:
             progress_m = self.goal_dist[at] - goal_dist
             self.goal_dist[at] = goal_dist
-        reward = step_rewards(cfg, progress_m, reached, prox.collided, radii)
         p = self._perceive(worlds, ids, after, goals, radii)
+        reward = step_rewards(
+            cfg, progress_m, reached, prox.collided, radii, after, prox.min_separation, p.num_attended
+        )
         done = reached | prox.collided if cfg.collision_mode == "terminate" else reached
         truncated = self.steps[worlds] >= cfg.max_steps
         if done.any():

@@ -4,8 +4,17 @@ Per agent and step, with the weights of :class:`~darrms_env.DarrmsConfig`::
 
     w_progress * progress_m + goal_bonus * reached - collision_penalty * collided
     - time_penalty - attention_cost * (r_att / r_max) ** 2
+    - attended_cost * slots_filled
+    - threat_penalty * unattended_threats - near_miss_penalty * near_miss_depth
 
 The terms are summed in that order: the order is part of every seeded record.
+The last three are off by default (weight 0, not even computed). They exist
+because with the first five alone a learner's radius only shrinks: the
+attention cost is dense and immediate while seeing pays only through rare
+collisions. ``threat_penalty`` charges, every step, each sensed agent on a
+conflict course (from the true state, :mod:`darrms_env.risk`) that lies
+outside ``r_att``, so attending pays exactly when it matters; ``attended_cost``
+prices what perception really processed instead of the radius.
 """
 
 from __future__ import annotations
@@ -13,6 +22,8 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
+
+from darrms_env import risk
 
 if TYPE_CHECKING:
     from darrms_env.config import DarrmsConfig
@@ -24,13 +35,23 @@ def rewards(
     reached: np.ndarray,
     collided: np.ndarray,
     radius_m: np.ndarray,
+    states: np.ndarray,
+    min_separation: np.ndarray,
+    num_attended: np.ndarray,
 ) -> np.ndarray:
-    """Rewards of agents given their progress, arrival, collision and attention radius, elementwise.
+    """Rewards of ``(G, m)`` living agents (worlds first) given this step's outcome and true states ``(G, m, 4)``.
 
-    Any shape (the core passes ``(G, m)``: worlds by living agents); rows of
-    scripted agents are computed alike and dropped by the caller.
+    Rows of scripted agents are computed alike and dropped by the caller.
     """
     shared = (
         cfg.w_progress * progress_m + cfg.goal_bonus * reached - cfg.collision_penalty * collided - cfg.time_penalty
     )
-    return shared - cfg.attention_cost * (radius_m / cfg.r_max) ** 2
+    out = shared - cfg.attention_cost * (radius_m / cfg.r_max) ** 2
+    if cfg.attended_cost > 0:
+        out = out - cfg.attended_cost * num_attended
+    if cfg.threat_penalty > 0:
+        threats = risk.unattended_threats(states, radius_m, cfg.r_obs, cfg.threat_horizon_s, cfg.threat_distance_m)
+        out = out - cfg.threat_penalty * threats
+    if cfg.near_miss_penalty > 0:
+        out = out - cfg.near_miss_penalty * risk.near_miss_depth(min_separation, cfg.near_miss_distance_m)
+    return out
