@@ -5,7 +5,7 @@ Public API (``policies`` and user code use only these names)::
     import darrms_env
     env = darrms_env.parallel_env(n_coop=3, n_noncoop=1)        # native ParallelEnv
     aec = darrms_env.env()                                       # AEC form
-    from darrms_env import darrms_v0                             # versioned module
+    from darrms_env import darrms_v1                             # versioned module
 
 Extension points are registries: :func:`register_scenario` adds a layout and
 :func:`register_noncoop_behavior` a non-cooperative behaviour; the config's
@@ -53,9 +53,10 @@ from darrms_env.observation import (
     perception_bytes,
 )
 from darrms_env.rendering import PALETTE, Palette, RenderFrame
+from darrms_env.risk import encounter_flags, near_miss_depth, unattended_threats
 from darrms_env.scenarios import Scenario, get_scenario, register_scenario, scenario_names, unregister_scenario
 
-__version__ = f"0.1.0+{source_fingerprint(Path(__file__).parent)}"
+__version__ = f"0.2.0+{source_fingerprint(Path(__file__).parent)}"
 """The release plus a fingerprint of this package's source: records carry it, and ``--resume`` refuses a changed simulator."""
 
 
@@ -94,6 +95,9 @@ __all__ = [
     "casadi_math",
     "casadi_step_function",
     "decode",
+    "encounter_flags",
+    "near_miss_depth",
+    "unattended_threats",
     "env",
     "from_physical",
     "get_noncoop_behavior",

@@ -1,4 +1,4 @@
-"""Versioned entry point, as PettingZoo environments ship: ``from darrms_env import darrms_v0``."""
+"""Versioned entry point, as PettingZoo environments ship: ``from darrms_env import darrms_v1``."""
 
 from darrms_env.factories import env, parallel_env, raw_env
 

@@ -82,7 +82,7 @@ class DarrmsParallelEnv(ParallelEnv):
     * v0: initial release.
     """
 
-    metadata = {"render_modes": list(RENDER_MODES), "name": "darrms_v0", "is_parallelizable": True, "render_fps": 30}
+    metadata = {"render_modes": list(RENDER_MODES), "name": "darrms_v1", "is_parallelizable": True, "render_fps": 30}
 
     def __init__(self, config: DarrmsConfig | None = None, render_mode: str | None = None, **overrides: Any) -> None:
         self.config = cfg = make_config(config, **overrides)

@@ -25,7 +25,7 @@ from darrms_env.config import DarrmsConfig
 from darrms_env.dynamics import THETA, XY, V
 from darrms_env.proximity import KDTREE_MIN_AGENTS
 
-GOAL_BOUND_M = 1.0e4  # goal offsets are clipped here so the Box stays finite
+GOAL_BOUND_M = 1.0e4  # world coordinates of the state() space are bounded here so the Box stays finite
 
 
 class Field(NamedTuple):
@@ -38,8 +38,9 @@ EGO_FIELDS = (
     Field("speed", "m/s", "own speed v"),
     Field("cos_heading", "-", "cos of own heading theta (world frame)"),
     Field("sin_heading", "-", "sin of own heading theta (world frame)"),
-    Field("goal_dx", "m", "goal offset along own heading (ego frame x)"),
-    Field("goal_dy", "m", "goal offset to the left (ego frame y)"),
+    Field("goal_distance", "m", "distance to the goal, clipped at goal_clip_m"),
+    Field("goal_cos", "-", "cos of the goal's bearing from own heading (ego frame; 1 at the goal)"),
+    Field("goal_sin", "-", "sin of the goal's bearing, positive to the left"),
     Field("attention_radius", "m", "current attention radius r_att"),
     Field("sensor_range", "m", "fixed sensor range r_obs"),
 )
@@ -65,8 +66,9 @@ def obs_dim(cfg: DarrmsConfig) -> int:
 def _bounds(cfg: DarrmsConfig) -> tuple[np.ndarray, np.ndarray]:
     pos = cfg.r_obs + 6 * cfg.pos_noise_std + 1.0
     vel = 2 * cfg.v_max + 6 * cfg.vel_noise_std + 1.0
-    ego_lo = [0.0, -1.0, -1.0, -GOAL_BOUND_M, -GOAL_BOUND_M, cfg.r_min, 0.0]
-    ego_hi = [cfg.v_max, 1.0, 1.0, GOAL_BOUND_M, GOAL_BOUND_M, cfg.r_max, cfg.r_obs]
+    # Bounds a normalising wrapper can use as they are: no field spans orders of magnitude more than it takes.
+    ego_lo = [0.0, -1.0, -1.0, 0.0, -1.0, -1.0, cfg.r_min, 0.0]
+    ego_hi = [cfg.v_max, 1.0, 1.0, cfg.goal_clip_m, 1.0, 1.0, cfg.r_max, cfg.r_obs]
     slot_lo = [0.0, -pos, -pos, -vel, -vel, 0.0, 0.0]
     slot_hi = [1.0, pos, pos, vel, vel, pos * np.sqrt(2), 1.0]
     low = np.array(ego_lo + slot_lo * cfg.k_slots, dtype=np.float32)
@@ -146,9 +148,15 @@ def perceive(
     rot[..., 0, 1], rot[..., 1, 0] = -s, s
     obs[..., 0] = states[..., V]
     obs[..., 1], obs[..., 2] = c, s
-    obs[..., 3:5] = ((goals - states[..., XY])[..., None, :] @ rot)[..., 0, :]
-    obs[..., 5] = radii
-    obs[..., 6] = cfg.r_obs
+    goal_ego = ((goals - states[..., XY])[..., None, :] @ rot)[..., 0, :]
+    goal_dist = np.hypot(goal_ego[..., 0], goal_ego[..., 1])
+    obs[..., 3] = goal_dist
+    # The bearing as a unit vector; at the goal itself (distance 0) it reads straight ahead.
+    safe = np.where(goal_dist > 0, goal_dist, 1.0)
+    obs[..., 4] = np.where(goal_dist > 0, goal_ego[..., 0] / safe, 1.0)
+    obs[..., 5] = goal_ego[..., 1] / safe
+    obs[..., 6] = radii
+    obs[..., 7] = cfg.r_obs
     neighbor_ids = np.full((g, m, k), -1, dtype=np.int64)
     neighbor_kin = np.zeros((g, m, k, 4))
     if k == 0 or m < 2:
@@ -207,7 +215,8 @@ class DecodedObservation:
 
     speed: np.ndarray
     heading: np.ndarray  # rad, world frame
-    goal_ego: np.ndarray  # (..., 2) m
+    goal_distance: np.ndarray  # m, clipped at goal_clip_m
+    goal_bearing: np.ndarray  # rad, ego frame, positive to the left
     attention_radius: np.ndarray
     sensor_range: np.ndarray
     present: np.ndarray  # (..., K) bool
@@ -226,9 +235,10 @@ def decode(obs: np.ndarray) -> DecodedObservation:
     return DecodedObservation(
         speed=obs[..., 0],
         heading=np.arctan2(obs[..., 2], obs[..., 1]),
-        goal_ego=obs[..., 3:5],
-        attention_radius=obs[..., 5],
-        sensor_range=obs[..., 6],
+        goal_distance=obs[..., 3],
+        goal_bearing=np.arctan2(obs[..., 5], obs[..., 4]),
+        attention_radius=obs[..., 6],
+        sensor_range=obs[..., 7],
         present=slots[..., 0] > 0.5,
         rel_pos=slots[..., 1:3],
         rel_vel=slots[..., 3:5],

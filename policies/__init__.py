@@ -9,4 +9,4 @@ from pathlib import Path
 
 from darrms_env import source_fingerprint
 
-__version__ = f"0.1.0+{source_fingerprint(Path(__file__).parent)}"
+__version__ = f"0.2.0+{source_fingerprint(Path(__file__).parent)}"

@@ -17,7 +17,7 @@ from pettingzoo.test import (
 from pettingzoo.test.state_test import state_test
 
 import darrms_env
-from darrms_env import darrms_v0
+from darrms_env import darrms_v1
 
 SMALL = {"max_steps": 200}
 
@@ -54,7 +54,7 @@ def test_render():
 
 
 def test_max_cycles():
-    max_cycles_test(darrms_v0)
+    max_cycles_test(darrms_v1)
 
 
 def test_state():

@@ -164,7 +164,8 @@ def test_neighbours_are_in_ego_frame_nearest_first_with_noise():
     np.testing.assert_allclose(v.rel_pos[2], [-60, 0], atol=1e-5)
     np.testing.assert_allclose(v.rel_vel[2], [3, 0], atol=1e-5)  # noncoop closing from behind
     assert v.noncoop.tolist() == [False, False, True]
-    np.testing.assert_allclose(v.goal_ego, [900, 0], atol=1e-3)
+    np.testing.assert_allclose(v.goal_distance, 500, atol=1e-3)  # 900 m away, clipped at goal_clip_m
+    np.testing.assert_allclose(v.goal_bearing, 0.0, atol=1e-6)
     noisy = darrms_env.parallel_env(n_coop=3, n_noncoop=1)
     obs_n, _ = noisy.reset(seed=0, options={"starts": starts, "goals": [[0, 900], [900, 0], [-900, 0], [0, 900]]})
     err = decode(obs_n["coop_0"]).rel_pos - v.rel_pos
@@ -253,11 +254,11 @@ def test_observation_table_is_generated_from_the_space():
     table = observation_table(cfg)
     space = darrms_env.parallel_env().observation_space("coop_0")
     assert f"Total size {space.shape[0]}" in table
-    assert f"| 5 | attention_radius | {cfg.r_min:g} | {cfg.r_max:g} |" in table
+    assert f"| 6 | attention_radius | {cfg.r_min:g} | {cfg.r_max:g} |" in table
 
 
 def test_decode_refuses_a_wrong_length():
-    with pytest.raises(ValueError, match=r"'observation last dimension' = 9 is not allowed; allowed: 7 \+ 7 \* K"):
+    with pytest.raises(ValueError, match=r"'observation last dimension' = 9 is not allowed; allowed: 8 \+ 7 \* K"):
         decode(np.zeros(9))
 
 
@@ -484,3 +485,14 @@ def test_fuzzed_reset_and_step_refuse_clearly_or_step_soundly(seed, options, act
             _clear_refusal(exc, "actions")
             continue
         _assert_sound(env, obs, rewards)
+
+
+def test_goal_is_a_clipped_distance_and_a_bearing_that_normalising_keeps():
+    env = darrms_env.parallel_env(n_coop=1, n_noncoop=0, goal_clip_m=400.0)
+    obs, _ = env.reset(seed=0, options={"starts": [[0, 0, 0, 0]], "goals": [[0, 300]]})
+    v = decode(obs["coop_0"])
+    np.testing.assert_allclose(v.goal_distance, 300, atol=1e-3)
+    np.testing.assert_allclose(v.goal_bearing, np.pi / 2, atol=1e-6)  # heading +x, goal at +y: to the left
+    space = env.observation_space("coop_0")
+    scaled = (obs["coop_0"] - space.low) / (space.high - space.low)  # what a normalising wrapper computes
+    assert 0.7 < scaled[3] < 0.8 and scaled[5] == 1.0

@@ -192,11 +192,11 @@ def test_sigkill_of_the_main_process_leaves_no_worker_alive(tmp_path):
 # --- item 16: the env's code is part of a run's identity -----------------------------------------
 def test_env_version_fingerprints_the_env_source_and_resume_refuses_changed_code(tmp_path, monkeypatch):
     version = env_version()
-    assert version.startswith("0.1.0+") and len(version.split("+")[1]) == 12
+    assert version.startswith("0.2.0+") and len(version.split("+")[1]) == 12
     tasks = make_tasks(["goal_seeking"], 1)
     assert run_identity(tasks)["env_version"] == version
     run_benchmark(tasks, tmp_path, progress=False)
-    monkeypatch.setattr("benchmarks.tasks.env_version", lambda: "0.1.0+changedcode0")
+    monkeypatch.setattr("benchmarks.tasks.env_version", lambda: "0.2.0+changedcode0")
     with pytest.raises(rec_io.RunDirError, match="env_version"):
         run_benchmark(tasks, tmp_path, resume=True, progress=False)
 
@@ -207,7 +207,7 @@ def test_the_fingerprint_changes_with_any_env_source_file(tmp_path):
     import darrms_env
 
     package = Path(darrms_env.__file__).parent
-    assert env_version() == darrms_env.__version__ == f"0.1.0+{darrms_env.source_fingerprint(package)}"
+    assert env_version() == darrms_env.__version__ == f"0.2.0+{darrms_env.source_fingerprint(package)}"
     copy = tmp_path / "darrms_env"
     shutil.copytree(package, copy, ignore=shutil.ignore_patterns("__pycache__"))
     same = darrms_env.source_fingerprint(copy)

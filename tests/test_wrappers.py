@@ -31,7 +31,7 @@ def test_torchrl_pettingzoo_wrapper_rolls_out():
     assert env.group_map == {"coop": ["coop_0", "coop_1", "coop_2"]}  # one group: shared spaces
     td = env.rollout(20)
     assert td.batch_size[0] == 20
-    assert td["next", "coop", "observation"].shape == (20, 3, 28)
+    assert td["next", "coop", "observation"].shape == (20, 3, 29)
     # Infos become specs: fixed numeric keys, including the per-slot neighbour ids.
     assert td["next", "coop", "info", "neighbor_ids"].shape == (20, 3, 3)
     assert (td["next", "coop", "info", "perception_bytes"] >= darrms_env.EGO_DIM * 4).all()
