@@ -1,5 +1,9 @@
-"""Versioned entry point, as PettingZoo environments ship: ``from darrms_env import darrms_v0``."""
+"""The retired first version: importing it says what replaced it, as PettingZoo's deprecated envs do."""
 
-from darrms_env.factories import env, parallel_env, raw_env
+from pettingzoo.utils.deprecated_module import DeprecatedEnv
 
-__all__ = ["env", "parallel_env", "raw_env"]
+raise DeprecatedEnv(
+    "darrms_v0 is replaced by darrms_v1 (darrms-env 0.2): the observation's goal offset became a distance "
+    "clipped at goal_clip_m plus a bearing (cos, sin), so the ego block has 8 fields, and actions for agents "
+    "that have left are ignored and counted in the info instead of refused. Use: from darrms_env import darrms_v1"
+)
