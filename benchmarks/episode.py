@@ -24,23 +24,6 @@ from darrms_env import DarrmsConfig
 from policies.base import ComputeAccounting
 
 
-def encounter_flags(states: np.ndarray, near_m: float = 50.0, far_m: float = 100.0) -> tuple[np.ndarray, np.ndarray]:
-    """``(near_closing, alone)``, bool ``(m,)``, of the true ``(m, 4)`` states of the living agents.
-
-    ``near_closing``: some other agent within ``near_m`` whose range rate is
-    negative; ``alone``: no other agent within ``far_m``. (A private copy of
-    ``darrms_env.risk.encounter_flags``, until that one is exported.)
-    """
-    xy = states[:, :2]
-    vel = states[:, 2:3] * np.column_stack([np.cos(states[:, 3]), np.sin(states[:, 3])])
-    rel_p = xy[None, :, :] - xy[:, None, :]
-    rel_v = vel[None, :, :] - vel[:, None, :]
-    dist = np.hypot(rel_p[..., 0], rel_p[..., 1])
-    others = ~np.eye(len(states), dtype=bool)
-    closing = (rel_p * rel_v).sum(axis=-1) < 0
-    return (others & (dist <= near_m) & closing).any(axis=-1), ~(others & (dist <= far_m)).any(axis=-1)
-
-
 class EpisodeStats:
     """Per-step bookkeeping of the cooperative agents, from the env's infos (and, for the encounter
     split of the radius, the true states: a metric may know what no agent does)."""
@@ -62,7 +45,7 @@ class EpisodeStats:
         """Each living cooperative agent's ``(near_closing, alone)`` in the true state before a step."""
         ws = env.world_state
         alive = np.flatnonzero(ws["alive"])
-        near, alone = encounter_flags(ws["states"][alive], metrics.NEAR_M, metrics.FAR_M)
+        near, alone = darrms_env.encounter_flags(ws["states"][alive], metrics.NEAR_M, metrics.FAR_M)
         names = env.world_agents
         return {
             names[i]: (bool(n), bool(a))
@@ -297,4 +280,4 @@ class Trace:
         }
 
 
-__all__ = ["Episode", "EpisodeStats", "Trace", "build_record", "encounter_flags", "run_episode"]
+__all__ = ["Episode", "EpisodeStats", "Trace", "build_record", "run_episode"]

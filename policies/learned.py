@@ -7,7 +7,7 @@ loading one cannot run code (``np.load(path, allow_pickle=False)``):
   ``torch.nn.Linear``; the activation follows every layer but the last;
 - ``meta``: a JSON string with ``activation`` (``"tanh"`` or ``"relu"``),
   ``obs_dim``, ``act_dim`` (3), ``env`` (the world overrides it was trained
-  with), ``trained_by`` and any free notes;
+  with), ``trained_by``, ``env_version`` and any free notes;
 - optionally ``obs_offset`` and ``obs_scale`` ``(obs_dim,)``: the input is
   ``(obs - obs_offset) * obs_scale``, for a policy trained behind a
   normalising wrapper.
@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+import darrms_env
 from darrms_env import ACTION_DIM, EGO_DIM, SLOT_DIM, ControlBounds, DarrmsConfig, checks, from_physical
 from policies.base import Actions, ComputeAccounting, Infos, Observations, coop_agents
 
@@ -120,7 +121,7 @@ def save_mlp(
         arrays[f"b{i}"] = np.asarray(b, dtype=np.float32)
     if not layers:
         checks.fail("layers", list(layers), "at least one (W, b) pair")
-    full = {"env": {}, "trained_by": "", **dict(meta)}
+    full = {"env": {}, "trained_by": "", "env_version": darrms_env.__version__, **dict(meta)}
     full.update(activation=activation, obs_dim=int(np.shape(layers[0][0])[1]), act_dim=int(np.shape(layers[-1][0])[0]))
     try:
         arrays["meta"] = np.array(json.dumps(full, sort_keys=True, allow_nan=False))

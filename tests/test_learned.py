@@ -260,3 +260,15 @@ def test_sb3_ppo_export_matches_torch_deterministic_actions(tmp_path):
         np.testing.assert_allclose(act, model.predict(obs[a], deterministic=True)[0], atol=1e-5)
     with pytest.raises(TypeError, match="ActorCriticPolicy"):
         export_sb3_ppo(object(), tmp_path / "x.npz")
+
+
+def test_evaluate_learned_prints_the_learners_table(tiny, tmp_path):
+    import benchmarks
+
+    table = benchmarks.evaluate_learned(tiny, scenarios=1, policies=("goal_seeking",), overrides={"max_steps": 60})
+    lines = table.strip().splitlines()
+    assert len(lines) == 4 and "Reach rate" in lines[0] and "closing within 50 m" in lines[0]
+    assert lines[2].startswith("| `goal_seeking` |") and lines[3].startswith(f"| `learned:{tiny}` |")
+    kept = tmp_path / "kept"
+    benchmarks.evaluate_learned(tiny, scenarios=1, policies=("goal_seeking",), overrides={"max_steps": 60}, out=kept)
+    assert (kept / "records.jsonl").exists()

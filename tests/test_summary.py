@@ -37,7 +37,12 @@ def _record(
         "collisions": collisions,
         "noncoop_collisions": noncoop_collisions,
         "success": len(arrived) == len(ttg) and collisions == 0,
+        "mean_return": 30.0 - collisions,
         "attention_radius_mean_m": radius,
+        "radius_near_closing_m": radius if i % 4 else None,  # no closing encounter: no value, not 0
+        "near_closing_steps": 10 if i % 4 else 0,
+        "radius_alone_m": radius / 2,
+        "alone_steps": 100,
         "interaction_fraction": 0.25,
         "data_kBps": data,
         "solves": solves,
