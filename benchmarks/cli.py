@@ -176,7 +176,8 @@ def _add_run_parser(sub: argparse._SubParsersAction) -> None:
         "--policies",
         type=_policy_names,
         default="fixed,darrms",
-        help="comma-separated policies, baseline first (default fixed,darrms)",
+        help="comma-separated policies, baseline first (default fixed,darrms); learned:PATH is a saved policy "
+        "(policies.learned), package.module:factory one of your own",
     )
     _add_world_options(run, None)
     _add_execution_options(run)
