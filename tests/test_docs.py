@@ -30,11 +30,7 @@ README = ROOT / "README.md"
 BLOCK_TIMEOUT_S = 180
 OPTIONAL_STACKS = ("torch", "stable_baselines3", "supersuit", "torchrl", "ray", "benchmarl", "vmas", "mpe2")
 """Modules a block may need without importing them by name (``base_class="stable_baselines3"``)."""
-KNOWN_BROKEN: dict[str, str] = {
-    "class Parked:": "needs `import numpy as np` and `import darrms_env` of its own",
-    "# policies/registry.py": "a file excerpt (`{..., ...}`), not a program",
-    "# benchmarks/metrics.py, in METRICS": "a file excerpt: `Metric` and `mean` are not imported, the row is not added",
-}
+KNOWN_BROKEN: dict[str, str] = {}
 """Blocks that do not run as written yet, by first line, and why: strict xfails, so a fixed README fails
 here until its entry is removed (the fixes are in the lead's hands: only the lead edits README.md)."""
 
