@@ -99,6 +99,12 @@ class DarrmsConfig(ParamSet):
     collision_mode: str = _param(
         "terminate", "-", "'terminate': both agents leave; 'count': only counted", choices=COLLISION_MODES
     )
+    strict_actions: bool = _param(
+        False,
+        "-",
+        "True: an action for an agent that has left raises; False: it is ignored and counted in the info "
+        "key ignored_actions",
+    )
     # --- reward --------------------------------------------------------------
     w_progress: float = _param(0.1, "1/m", "reward per metre of progress toward the goal", 0.0, 1e6)
     goal_bonus: float = _param(10.0, "-", "reward on reaching the goal", 0.0, 1e6)

@@ -52,6 +52,7 @@ INFO_KEYS = (
     "collided",
     "reached_goal",
     "action_clipped",
+    "ignored_actions",
     "neighbor_ids",
     "neighbor_pos",
     "neighbor_vel",
@@ -299,7 +300,8 @@ class BatchedCore:
         """The groups' acting agents as ``(B, n_acting, ...)`` arrays: :data:`STEP_KEYS`, then :data:`INFO_KEYS`.
 
         ``active`` marks the agents that took part (alive when the step began);
-        every other row is zero. ``clipped`` ``(B, n_acting)`` fills ``action_clipped``.
+        every other row is zero. ``clipped`` ``(B, n_acting)`` fills ``action_clipped``;
+        ``ignored_actions`` stays 0, since dense actions have a row for every agent by design.
         """
         b, n_act, k = self.batch_size, self.n_acting, self.config.k_slots
         out = {

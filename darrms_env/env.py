@@ -44,8 +44,12 @@ class DarrmsParallelEnv(ParallelEnv):
     ## Action Space
     ``Box(-1, 1, (3,), float32)`` rescaled to ``(a, omega, r_att)``; see
     :mod:`darrms_env.actions`. Values outside the box are clipped and the info
-    key ``action_clipped`` says so; NaN, inf, wrong shapes and unknown agents
-    raise ``ValueError``.
+    key ``action_clipped`` says so; NaN, inf, wrong shapes, unknown agents and
+    a living agent without an action raise ``ValueError``. Actions for agents
+    that have already left (in ``possible_agents``, not in ``agents``), as
+    TorchRL and RLlib send, are ignored: the info key ``ignored_actions``
+    counts them and :attr:`ignored_agents` names them; ``strict_actions=True``
+    raises instead.
 
     ## Observation Space
     A flat float32 ``Box``: an ego block and ``K`` neighbour slots, nearest
@@ -111,6 +115,8 @@ class DarrmsParallelEnv(ParallelEnv):
         self.state_space = _state_space(cfg)
         self.agents: list[str] = []
         self._agent_set: set[str] = set()
+        self.ignored_agents: tuple[str, ...] = ()
+        """The departed agents whose actions the last step ignored (the info's ``ignored_actions`` counts them)."""
         self._renderer: Any = None
         self._perception: ob.Perception | None = None
         self._perceived_ids = np.empty(0, dtype=np.int64)
@@ -139,6 +145,7 @@ class DarrmsParallelEnv(ParallelEnv):
         if self.render_mode is not None:
             self._trails = np.repeat(self._core.states[:, :, XY], max(cfg.trail_length, 1), axis=0)
         self._set_agents(list(self.possible_agents))
+        self.ignored_agents = ()
         obs, infos = self._package(self.agents, group, np.zeros(len(self.agents), dtype=bool))
         if self.render_mode == "human":
             self.render()
@@ -149,9 +156,10 @@ class DarrmsParallelEnv(ParallelEnv):
     ) -> tuple[dict[str, np.ndarray], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict[str, Any]]]:
         if not self._core.seeded(0):
             raise RuntimeError("step() called before reset(); call env.reset(seed=...) first")
+        if not isinstance(actions, dict):
+            fail("actions", actions, "a dict of agent name -> action")
+        actions = self._living_actions(actions)
         if not self.agents:
-            if actions:
-                self._raise_for_agents(actions)
             # SuperSuit's black_death steps a finished env once more with no actions.
             return {}, {}, {}, {}, {}
         u, clipped = self._validate(actions)
@@ -173,12 +181,22 @@ class DarrmsParallelEnv(ParallelEnv):
         return obs, rewards, terms, truncs, infos
 
     # --- the phases of a step ---------------------------------------------------------
+    def _living_actions(self, actions: dict[str, Any]) -> dict[str, Any]:
+        """The living agents' actions: departed agents' ones dropped (and named in :attr:`ignored_agents`).
+
+        Unknown names, a living agent without an action and, with ``strict_actions``, a departed agent raise.
+        """
+        if actions.keys() == self._agent_set:
+            self.ignored_agents = ()
+            return actions
+        departed = tuple(a for a in actions if a not in self._agent_set and a in self.action_spaces)
+        if self.config.strict_actions or len(departed) + len(self._agent_set) != len(actions):
+            self._raise_for_agents(actions)
+        self.ignored_agents = departed
+        return {a: u for a, u in actions.items() if a in self._agent_set}
+
     def _validate(self, actions: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         """Stack the living agents' actions, raising on anything malformed, clipping the rest."""
-        if not isinstance(actions, dict):
-            fail("actions", actions, "a dict of agent name -> action")
-        if actions.keys() != self._agent_set:
-            self._raise_for_agents(actions)
         rows = [actions[a] for a in self.agents]
         try:
             raw = np.array(rows)
@@ -197,7 +215,12 @@ class DarrmsParallelEnv(ParallelEnv):
     def _raise_for_agents(self, actions: dict[str, Any]) -> None:
         for a in actions:
             if a not in self._agent_set:
-                why = "is done and has left the world" if a in self.possible_agents else "is unknown"
+                if a in self.action_spaces:
+                    why = "is done and has left the world; strict_actions=False would ignore it"
+                    if not self.config.strict_actions:
+                        continue
+                else:
+                    why = "is unknown"
                 fail("actions agent", a, f"one of the living agents {self.agents} ({a!r} {why})")
         missing = [a for a in self.agents if a not in actions]
         fail("actions agents", list(actions), f"an action for every agent in env.agents; missing {missing}")
@@ -237,6 +260,7 @@ class DarrmsParallelEnv(ParallelEnv):
         kin = p.neighbor_kin[0]
         rows = p.obs[0]
         step = int(core.steps[0])
+        ignored = len(self.ignored_agents)
         world = world.tolist()
         obs, infos = {}, {}
         for i, a in enumerate(agents):
@@ -259,6 +283,7 @@ class DarrmsParallelEnv(ParallelEnv):
                 "collided": f[1],
                 "reached_goal": f[2],
                 "action_clipped": f[3],
+                "ignored_actions": ignored,
                 "neighbor_ids": ids[i],
                 "neighbor_pos": kin[i, :, :2],
                 "neighbor_vel": kin[i, :, 2:],

@@ -216,8 +216,8 @@ def test_truncation_at_max_steps():
     _, _, _, trunc, _ = env.step({a: ZERO for a in env.agents})
     assert all(trunc.values()) and env.agents == []
     assert env.step({}) == ({}, {}, {}, {}, {})  # what SuperSuit's black_death does at the end
-    with pytest.raises(ValueError, match="'actions agent' = 'coop_0'.*'coop_0' is done"):
-        env.step({"coop_0": ZERO})
+    assert env.step({"coop_0": ZERO}) == ({}, {}, {}, {}, {})  # a departed agent's action: ignored
+    assert env.ignored_agents == ("coop_0",)
 
 
 def test_attention_cost_grows_with_radius():
