@@ -1,11 +1,19 @@
-"""A small world whose agents leave early and one by one, for tests that must get past departures.
+"""A small world whose agents leave early and one by one, even under uniform random actions.
 
-Goals lie about 60 m away but count as reached within 50 m, so even uniform
-random actions bring agents home at different steps well before
-``max_steps``; whoever is left is truncated at ``max_steps``.
+Goals lie 50 to 70 m away but count as reached within 50 m, agents start
+facing their goals at 8 m/s, and a zero action keeps their speed (braking
+and acceleration bounds are symmetric). So random actions bring agents home
+one after another in a few steps; whoever is left at ``max_steps`` is
+truncated. Episodes end both ways: everyone home, or the time limit.
 """
 
 from __future__ import annotations
 
-ARRIVALS = {"scenario_radius": 30.0, "goal_tolerance": 50.0, "max_steps": 200}
+ARRIVALS = {
+    "scenario_radius": 30.0,
+    "goal_tolerance": 50.0,
+    "start_speed": 8.0,
+    "a_min": -3.0,
+    "max_steps": 16,
+}
 """Config overrides of the world (3 cooperative agents and 1 scripted non-cooperative one, as by default)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from arrivals import ARRIVALS
 
 import darrms_env
 
@@ -35,3 +36,39 @@ def test_torchrl_pettingzoo_wrapper_rolls_out():
     # Infos become specs: fixed numeric keys, including the per-slot neighbour ids.
     assert td["next", "coop", "info", "neighbor_ids"].shape == (20, 3, 3)
     assert (td["next", "coop", "info", "perception_bytes"] >= darrms_env.EGO_DIM * 4).all()
+
+
+def _torchrl_rollout(done_on_any: bool, steps: int):
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("torchrl")
+    from torchrl.envs.libs.pettingzoo import PettingZooWrapper
+
+    torch.manual_seed(0)  # the random policy draws from torch's generator
+    env = PettingZooWrapper(
+        darrms_env.parallel_env(**ARRIVALS), use_mask=True, done_on_any=done_on_any, categorical_actions=False, seed=0
+    )
+    td = env.rollout(steps, break_when_any_done=False)  # auto-resets: several whole episodes
+    done = td["next", "coop", "done"].squeeze(-1).numpy()  # (T, 3)
+    root = td["next", "done"].squeeze(-1).numpy()  # (T,)
+    return td, done, root
+
+
+def test_torchrl_wrapper_agents_leave_one_by_one_with_done_on_any_false():
+    td, done, root = _torchrl_rollout(False, 100)
+    ends = np.flatnonzero(root)
+    assert len(ends) >= 4 and np.array_equal(root, done.all(axis=1))  # an episode ends when the last agent leaves
+    # Departures before the end: someone done, the episode running; its later actions were ignored and counted.
+    assert (done.any(axis=1) & ~root).sum() >= 10
+    ignored = td["next", "coop", "info", "ignored_actions"].numpy()  # (T, 3); departed agents' infos are stale
+    mask = td["next", "coop", "mask"].numpy()
+    # Each step TorchRL sends every agent's action: the ones of agents gone by the step before are ignored,
+    # and every agent still there says how many.
+    t, i = np.nonzero(mask[:-1] & ~root[:-1, None])
+    assert np.array_equal(ignored[t + 1, i], (~mask[:-1]).sum(axis=1)[t]) and ignored[t + 1, i].max() >= 1
+
+
+def test_torchrl_wrapper_resets_at_the_first_departure_with_done_on_any_true():
+    _, done, root = _torchrl_rollout(True, 100)
+    assert np.array_equal(root, done.any(axis=1))  # the whole episode ends at the first departure
+    # ... while the agents still in the world keep done False: GAE must OR in the root done.
+    assert (root & ~done.all(axis=1)).sum() >= 3
