@@ -7,7 +7,10 @@ that has left its world is a sub-env whose observation is zeros, reward 0
 and ``done`` False until its world ends; when the world ends every one of its
 sub-envs is ``done`` at once, with ``terminal_observation`` and
 ``TimeLimit.truncated`` in its info, and the world resets (autoreset).
-Seeding: world ``b`` of ``seed(s)`` is a single env reset with seed ``s + b``.
+Seeding: world ``b`` of ``seed(s)`` (as ``PPO(..., seed=s)`` calls) is a
+single env reset with seed ``s + b``, as SB3's ``DummyVecEnv`` seeds its
+sub-envs; unseeded worlds draw fresh OS entropy each. :class:`SuperSuitSeeding`
+gives SuperSuit's vector env the same seeding.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from typing import Any
 import numpy as np
 
 try:
-    from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvWrapper
 except ImportError as e:  # an optional stack: say which extra brings it
     raise ImportError(
         f"darrms_env.sb3 needs Stable-Baselines3 ({e}); install it with: pip install 'darrms-env[sb3]'"
@@ -25,6 +28,7 @@ except ImportError as e:  # an optional stack: say which extra brings it
 
 from darrms_env import actions as act
 from darrms_env import observation as ob
+from darrms_env.checks import fail
 from darrms_env.config import DarrmsConfig, make_config
 from darrms_env.core import BatchedCore, check_finite, clip_actions
 
@@ -36,6 +40,7 @@ class DarrmsVecEnv(VecEnv):
         cfg = self.config = make_config(config, **overrides)
         self.core = BatchedCore(cfg, num_worlds)
         self.n = self.core.n_acting
+        self.render_mode = None  # read by VecEnv.__init__; this adapter does not render
         super().__init__(num_worlds * self.n, ob.observation_space(cfg), act.action_space())
         self._seeds: list[int | None] = [None] * num_worlds
         self._actions: np.ndarray | None = None
@@ -103,3 +108,41 @@ class DarrmsVecEnv(VecEnv):
         if indices is None:
             return list(range(self.num_envs))
         return [indices] if isinstance(indices, int) else list(indices)
+
+
+class SuperSuitSeeding(VecEnvWrapper):
+    """SuperSuit's SB3 vector env, seeded as SB3 seeds: after ``seed(s)``, world ``i`` plays seed ``s + i``.
+
+    ``concat_vec_envs_v1(..., base_class="stable_baselines3")`` forwards ``seed`` to a vector env that has
+    none, so ``PPO(..., seed=s)`` raises, and its ``reset()`` drops the seed. This wrapper keeps the seed
+    for the next ``reset()`` and hands it to SuperSuit's ``ConcatVecEnv.reset(seed=s)``, which seeds copy
+    ``i`` with ``s + i``; later episodes continue each world's streams. It needs ``num_cpus=0`` (or 1):
+    with processes SuperSuit seeds copy ``j`` of process ``p`` with ``s + p + j``, so worlds would repeat.
+    """
+
+    def __init__(self, venv: VecEnv) -> None:
+        inner = getattr(venv, "venv", None)
+        if type(inner).__name__ != "ConcatVecEnv":
+            fail(
+                "venv",
+                venv,
+                "supersuit.concat_vec_envs_v1(..., num_cpus=0, base_class='stable_baselines3'); with num_cpus >= 2 "
+                "SuperSuit seeds copy j of process p with s + p + j and worlds repeat (for several cores use "
+                "darrms_env.sb3.DarrmsVecEnv)",
+            )
+        super().__init__(venv)
+        self._seed: int | None = None
+
+    def seed(self, seed: int | None = None) -> list[int | None]:
+        self._seed = seed
+        worlds = self.venv.venv.vec_envs
+        return [None if seed is None else seed + i for i, w in enumerate(worlds) for _ in range(w.num_envs)]
+
+    def reset(self) -> np.ndarray:
+        obs, infos = self.venv.venv.reset(seed=self._seed)
+        self._seed = None
+        self.reset_infos = self.venv.reset_infos = infos
+        return obs
+
+    def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+        return self.venv.step_wait()

@@ -1,8 +1,8 @@
 """A small world whose agents leave early and one by one, even under uniform random actions.
 
-Goals lie 50 to 70 m away but count as reached within 50 m, agents start
-facing their goals at 8 m/s, and a zero action keeps their speed (braking
-and acceleration bounds are symmetric). So random actions bring agents home
+Goals lie 50 to 70 m away but count as reached within 50 m, and agents
+start facing their goals at 8 m/s, which uniform random actions keep on
+average (braking and acceleration bounds are symmetric). So agents get home
 one after another in a few steps; whoever is left at ``max_steps`` is
 truncated. Episodes end both ways: everyone home, or the time limit.
 """

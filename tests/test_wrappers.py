@@ -72,3 +72,47 @@ def test_torchrl_wrapper_resets_at_the_first_departure_with_done_on_any_true():
     assert np.array_equal(root, done.any(axis=1))  # the whole episode ends at the first departure
     # ... while the agents still in the world keep done False: GAE must OR in the root done.
     assert (root & ~done.all(axis=1)).sum() >= 3
+
+
+def _sb3_ppo_counts(venv, agents_per_world: int) -> tuple[int, int]:
+    """A short PPO run; (sub-env steps of agents that had left, world ends) it went through."""
+    torch = pytest.importorskip("torch")
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    torch.set_num_threads(1)
+
+    class Count(BaseCallback):
+        departed = ends = 0
+
+        def _on_step(self) -> bool:
+            # A living agent's observation is never all zeros (its ego block holds r_obs): zeros are departed agents.
+            gone = ~self.locals["new_obs"].any(axis=1)
+            dones = self.locals["dones"]
+            Count.departed += int((gone & ~dones).sum())
+            Count.ends += int(dones.sum()) // agents_per_world
+            return True
+
+    model = PPO("MlpPolicy", venv, n_steps=32, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    model.learn(total_timesteps=32 * venv.num_envs * 2, callback=Count())
+    assert model.num_timesteps >= 64 * venv.num_envs
+    return Count.departed, Count.ends
+
+
+def test_sb3_ppo_on_supersuit_learns_past_departures_and_world_ends():
+    ss = pytest.importorskip("supersuit")
+    pytest.importorskip("stable_baselines3")
+    from darrms_env.sb3 import SuperSuitSeeding
+
+    env = ss.black_death_v3(darrms_env.parallel_env(**ARRIVALS))
+    venv = ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(env), 2, num_cpus=0, base_class="stable_baselines3")
+    departed, ends = _sb3_ppo_counts(SuperSuitSeeding(venv), 3)
+    assert departed >= 10 and ends >= 4
+
+
+def test_sb3_ppo_on_darrms_vec_env_learns_past_departures_and_world_ends():
+    pytest.importorskip("stable_baselines3")
+    from darrms_env.sb3 import DarrmsVecEnv
+
+    departed, ends = _sb3_ppo_counts(DarrmsVecEnv(num_worlds=2, **ARRIVALS), 3)
+    assert departed >= 10 and ends >= 4
