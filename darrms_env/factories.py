@@ -6,9 +6,28 @@ from typing import Any
 
 from pettingzoo import AECEnv
 from pettingzoo.utils import wrappers
-from pettingzoo.utils.conversions import parallel_to_aec
+from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
+from darrms_env.checks import fail
 from darrms_env.env import DarrmsParallelEnv
+
+
+class _AecEnv(parallel_to_aec_wrapper):
+    """PettingZoo's AEC form of the parallel env, saying why a done agent's action is refused.
+
+    The AEC API steps a done agent with ``None`` (``env.last()`` reports it done); PettingZoo's
+    converter refuses anything else with a bare ``AssertionError``.
+    """
+
+    def step(self, action: Any) -> None:
+        agent = self.agent_selection
+        if action is not None and (self.terminations[agent] or self.truncations[agent]):
+            fail(
+                f"action of {agent!r}",
+                action,
+                "None: the agent is done and has left the world (env.last() says so); the AEC API steps it with None",
+            )
+        super().step(action)
 
 
 def parallel_env(**kwargs: Any) -> DarrmsParallelEnv:
@@ -17,8 +36,8 @@ def parallel_env(**kwargs: Any) -> DarrmsParallelEnv:
 
 
 def raw_env(**kwargs: Any) -> AECEnv:
-    """The AEC form, unwrapped."""
-    return parallel_to_aec(parallel_env(**kwargs))
+    """The AEC form, as ``pettingzoo.utils.parallel_to_aec`` builds it (with its order enforcing)."""
+    return wrappers.OrderEnforcingWrapper(_AecEnv(parallel_env(**kwargs)))
 
 
 def env(**kwargs: Any) -> AECEnv:

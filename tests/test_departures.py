@@ -108,3 +108,18 @@ def test_aec_form_plays_whole_episodes_past_departures():
             env.step(None if term or trunc else rng.uniform(-1, 1, 3).astype(np.float32))
             steps += 1
         assert dead_steps == 3 and steps > 3 and not env.agents
+
+
+def test_aec_form_refuses_an_action_for_a_done_agent_clearly():
+    env = darrms_env.env(**ARRIVALS)
+    env.reset(seed=2)
+    rng = np.random.default_rng(0)
+    for agent in env.agent_iter():
+        _, _, term, trunc, _ = env.last()
+        if term or trunc:
+            with pytest.raises(ValueError, match=f"action of '{agent}'.*None: the agent is done"):
+                env.step(np.zeros(3, dtype=np.float32))
+            break
+        env.step(rng.uniform(-1, 1, 3).astype(np.float32))
+    else:
+        raise AssertionError("no agent left")
