@@ -260,11 +260,21 @@ def layers_from_torch(module: Any, *, hidden: bool = False) -> tuple[Layers, str
     return layers, activation
 
 
-def export_sb3_ppo(model: Any, path: str | Path, env_overrides: Mapping[str, Any] | None = None, **notes: Any) -> Path:
+def export_sb3_ppo(
+    model: Any,
+    path: str | Path,
+    env_overrides: Mapping[str, Any] | None = None,
+    *,
+    obs_offset: np.ndarray | None = None,
+    obs_scale: np.ndarray | None = None,
+    **notes: Any,
+) -> Path:
     """Save an SB3 PPO model's deterministic actor (``mlp_extractor.policy_net``, then ``action_net``).
 
     The features extractor must be a plain flatten (the default for a flat
     ``Box`` observation); ``env_overrides`` are recorded as ``meta['env']``.
+    A model trained behind a fixed observation scaling passes it as
+    ``obs_offset``/``obs_scale`` (input ``(obs - offset) * scale``).
     """
     from stable_baselines3.common.policies import ActorCriticPolicy
     from stable_baselines3.common.torch_layers import FlattenExtractor
@@ -285,7 +295,9 @@ def export_sb3_ppo(model: Any, path: str | Path, env_overrides: Mapping[str, Any
         "trained_by": f"stable-baselines3 {stable_baselines3.__version__} {type(model).__name__}",
         **notes,
     }
-    return save_mlp(path, hidden + head, activation=activation or "tanh", meta=meta)
+    return save_mlp(
+        path, hidden + head, activation=activation or "tanh", meta=meta, obs_offset=obs_offset, obs_scale=obs_scale
+    )
 
 
 # --- the team policy ----------------------------------------------------------------------------
