@@ -3,12 +3,12 @@
 RLlib's new API stack (RLModule, Learner, EnvRunner) with its
 ``ParallelPettingZooEnv`` wrapper; sampling runs in the driver
 (``num_env_runners=0``) so it fits 2 cores. The observation is divided by a
-fixed per-feature scale before RLlib sees it, and that scale is folded into the
-first layer when the actor (encoder + pi head, a plain Tanh MLP whose first
-three outputs are the Gaussian mean) is saved as weights. Run::
+fixed per-feature scale before RLlib sees it; the actor (actor encoder + pi
+head, a plain Tanh MLP whose first three outputs are the Gaussian mean) is
+saved as weights with that scale. Run::
 
     pip install 'darrms-env[rllib]'
-    python examples/rllib_ppo.py --seed 0 --minutes 8 --out results/learned/rllib_ppo.npz
+    python examples/rllib_ppo.py --seed 0 --minutes 7 --out results/learned/rllib_ppo.npz
 """
 
 from __future__ import annotations
@@ -29,12 +29,12 @@ from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
 from ray.rllib.utils.metrics import ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME
 from ray.tune.registry import register_env
-from torch import nn
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from policy_io import act, evaluate, fold_input_scale, input_scale, print_table, save_policy  # noqa: E402
+from training import check_export, input_scale, report, save_actor  # noqa: E402
 
 import darrms_env  # noqa: E402
+from policies.learned import layers_from_torch, load_mlp  # noqa: E402
 
 REWARD: dict[str, Any] = {}
 """Reward options passed to the world as overrides (empty: the env's documented defaults)."""
@@ -46,18 +46,18 @@ HIDDEN = [64, 64]
 
 
 class ScaledPettingZooEnv(ParallelPettingZooEnv):
-    """RLlib's wrapper with observations divided by a fixed scale (so the saved MLP needs no normaliser)."""
+    """RLlib's wrapper with observations multiplied by a fixed scale (saved as the file's ``obs_scale``)."""
 
     def __init__(self, env_config: dict[str, Any]) -> None:
         overrides = dict(env_config)
         self._scale = input_scale(overrides).astype(np.float32)
         super().__init__(darrms_env.parallel_env(**overrides))
         box = next(iter(self.observation_space.values()))
-        scaled = gym.spaces.Box(box.low / self._scale, box.high / self._scale, dtype=np.float32)
+        scaled = gym.spaces.Box(box.low * self._scale, box.high * self._scale, dtype=np.float32)
         self.observation_space = gym.spaces.Dict(dict.fromkeys(self.observation_space, scaled))
 
     def _scaled(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return {a: o / self._scale for a, o in obs.items()}
+        return {a: o * self._scale for a, o in obs.items()}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = super().reset(seed=seed, options=options)
@@ -68,36 +68,31 @@ class ScaledPettingZooEnv(ParallelPettingZooEnv):
         return self._scaled(obs), rew, term, trunc, info
 
 
-def exported_layers(module: Any) -> tuple[list[tuple[np.ndarray, np.ndarray]], str]:
-    """The actor path of RLlib's default PPO module (actor encoder, then pi head) as Linear layers."""
-    linears = [
-        m for part in (module.encoder.actor_encoder, module.pi) for m in part.modules() if isinstance(m, nn.Linear)
-    ]
-    acts = {type(m) for part in (module.encoder.actor_encoder, module.pi) for m in part.modules()}
-    activation = "relu" if nn.ReLU in acts else "tanh"
-    return [(m.weight.detach().cpu().numpy(), m.bias.detach().cpu().numpy()) for m in linears], activation
+def exported_layers(module: Any) -> tuple[list[tuple[np.ndarray, np.ndarray]], str | None]:
+    """The actor path of RLlib's default PPO module: its actor encoder, then the pi head."""
+    hidden, activation = layers_from_torch(module.encoder.actor_encoder, hidden=True)
+    head, _ = layers_from_torch(module.pi)
+    return hidden + head, activation
 
 
-def check_export(module: Any, layers: list, activation: str, scale: np.ndarray, overrides: dict, seed: int) -> None:
-    """The saved MLP must give the module's own Gaussian mean: fail loudly if RLlib's layout ever differs."""
-    env = darrms_env.parallel_env(**overrides)
-    obs, _ = env.reset(seed=seed)
-    raw = np.stack([obs[a] for a in env.agents])
+def module_mean(module: Any, obs: np.ndarray) -> np.ndarray:
+    """The module's own Gaussian mean for scaled observations (the first half of its distribution inputs)."""
     with torch.no_grad():
-        inputs = module.forward_inference({"obs": torch.as_tensor(raw / scale, dtype=torch.float32)})
-    want = np.clip(inputs["action_dist_inputs"][:, : darrms_env.ACTION_DIM].numpy(), -1.0, 1.0)
-    got = act(fold_input_scale(layers, scale), activation, raw)
-    if not np.allclose(got, want, atol=1e-4):
-        raise RuntimeError(f"exported actor differs from RLlib's module by {np.abs(got - want).max():.3g}")
+        out = module.forward_inference({"obs": torch.as_tensor(obs, dtype=torch.float32)})
+    return out["action_dist_inputs"][:, : darrms_env.ACTION_DIM].numpy()
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--minutes", type=float, default=8.0, help="training wall-time budget")
+    p.add_argument(
+        "--minutes", type=float, default=7.0, help="training wall-time budget (the closing table adds about a minute)"
+    )
     p.add_argument("--frames", type=int, default=None, help="training budget in env steps (overrides --minutes)")
     p.add_argument("--batch", type=int, default=4000, help="env steps per PPO iteration")
-    p.add_argument("--eval-episodes", type=int, default=20)
+    p.add_argument("--eval-scenarios", type=int, default=20, help="paired scenarios of the closing table")
+    p.add_argument("--eval-seed", type=int, default=1000, help="first scenario seed of the closing table")
+    p.add_argument("--compare", default="fixed,darrms", help="scripted policies beside the learned one")
     p.add_argument("--out", default="results/learned/rllib_ppo.npz")
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
@@ -153,13 +148,18 @@ def main(argv: list[str] | None = None) -> int:
     module = algo.get_module(POLICY)
     layers, activation = exported_layers(module)
     scale = input_scale(overrides)
-    check_export(module, layers, activation, scale, overrides, args.seed)
-    meta = {"algo": "ppo", "stack": "rllib", "seed": args.seed, "env_steps": steps, "overrides": overrides}
-    path = save_policy(args.out, fold_input_scale(layers, scale), activation, meta)
+    path = save_actor(
+        args.out, layers, activation or "tanh", scale, overrides,
+        trained_by=f"examples/rllib_ppo.py (RLlib {ray.__version__} PPO)", seed=args.seed, env_steps=steps,
+    )  # fmt: skip
+    single = darrms_env.parallel_env(**overrides)
+    obs, _ = single.reset(seed=args.seed)
+    raw = np.stack([obs[a] for a in single.agents])
+    check_export(load_mlp(path), raw, module_mean(module, raw * scale))
     algo.stop()
     ray.shutdown()
     print(f"saved {path} after {steps} env steps ({len(agents)} agents) in {train_s:.0f} s", flush=True)
-    print_table(evaluate(path, overrides, episodes=args.eval_episodes), "RLlib PPO")
+    report(path, overrides, args.eval_scenarios, args.eval_seed, args.compare.split(",") if args.compare else [])
     return 0
 
 

@@ -13,7 +13,7 @@ space (the env clips samples into the box), so the saved MLP's first three
 outputs are the deterministic action. Run::
 
     pip install 'darrms-env[torchrl]'
-    python examples/torchrl_mappo.py --seed 0 --minutes 8 --out results/learned/torchrl_mappo.npz
+    python examples/torchrl_mappo.py --seed 0 --minutes 7 --out results/learned/torchrl_mappo.npz
 """
 
 from __future__ import annotations
@@ -37,9 +37,10 @@ except ImportError:  # torchrl < 0.11
     from torchrl.collectors import SyncDataCollector as Collector
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from policy_io import evaluate, fold_input_scale, input_scale, print_table, save_policy  # noqa: E402
+from training import check_export, input_scale, report, save_actor  # noqa: E402
 
 from darrms_env.torchrl_env import DarrmsTorchEnv  # noqa: E402
+from policies.learned import layers_from_torch, load_mlp  # noqa: E402
 
 REWARD: dict[str, Any] = {}
 """Reward options passed to the world as overrides (empty: the env's documented defaults)."""
@@ -51,14 +52,14 @@ HIDDEN, DEPTH = 64, 2
 
 
 class Scale(nn.Module):
-    """Divides the observation by a fixed per-feature scale (folded into the first layer when saving)."""
+    """Multiplies the observation by a fixed per-feature scale (saved as the file's ``obs_scale``)."""
 
     def __init__(self, scale: np.ndarray) -> None:
         super().__init__()
         self.register_buffer("scale", torch.as_tensor(scale, dtype=torch.float32))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x / self.scale
+        return x * self.scale
 
 
 def build(env: DarrmsTorchEnv, scale: np.ndarray) -> tuple[ProbabilisticActor, TensorDictModule, MultiAgentMLP]:
@@ -104,30 +105,31 @@ def build(env: DarrmsTorchEnv, scale: np.ndarray) -> tuple[ProbabilisticActor, T
     return actor, critic, actor_mlp
 
 
-def exported_layers(actor_mlp: MultiAgentMLP, scale: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The shared actor as a plain ``MLP`` (its parameters are one set, ``share_params=True``), scale folded in."""
+def exported_layers(actor_mlp: MultiAgentMLP) -> tuple[list[tuple[np.ndarray, np.ndarray]], str | None]:
+    """The shared actor as a plain ``MLP`` (``share_params=True`` keeps one parameter set) and its layers."""
     plain = MLP(
-        in_features=actor_mlp.n_agent_inputs, out_features=actor_mlp.n_agent_outputs, depth=DEPTH, num_cells=HIDDEN,
+        in_features=actor_mlp.n_agent_inputs,
+        out_features=actor_mlp.n_agent_outputs,
+        depth=DEPTH,
+        num_cells=HIDDEN,
         activation_class=nn.Tanh,
-    )  # fmt: skip
+    )
     plain.load_state_dict(dict(actor_mlp.params.flatten_keys(".").items()))
-    try:
-        from policies.learned import layers_from_torch
-    except ImportError:
-        layers = [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in plain if isinstance(m, nn.Linear)]
-    else:
-        layers, _ = layers_from_torch(plain)
-    return fold_input_scale(layers, scale)
+    return layers_from_torch(plain)
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--minutes", type=float, default=8.0, help="training wall-time budget")
+    p.add_argument(
+        "--minutes", type=float, default=7.0, help="training wall-time budget (the closing table adds about a minute)"
+    )
     p.add_argument("--frames", type=int, default=None, help="training budget in world-steps (overrides --minutes)")
     p.add_argument("--worlds", type=int, default=16, help="worlds stepped together")
     p.add_argument("--steps-per-batch", type=int, default=200, help="steps per world per PPO batch")
-    p.add_argument("--eval-episodes", type=int, default=20)
+    p.add_argument("--eval-scenarios", type=int, default=20, help="paired scenarios of the closing table")
+    p.add_argument("--eval-seed", type=int, default=1000, help="first scenario seed of the closing table")
+    p.add_argument("--compare", default="fixed,darrms", help="scripted policies beside the learned one")
     p.add_argument("--out", default="results/learned/torchrl_mappo.npz")
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
@@ -191,10 +193,17 @@ def main(argv: list[str] | None = None) -> int:
     collector.shutdown()
     train_s = time.perf_counter() - start
 
-    meta = {"algo": "mappo", "stack": "torchrl", "seed": args.seed, "frames": frames, "overrides": overrides}
-    path = save_policy(args.out, exported_layers(actor_mlp, scale), "tanh", meta)
+    layers, activation = exported_layers(actor_mlp)
+    path = save_actor(
+        args.out, layers, activation or "tanh", scale, overrides,
+        trained_by="examples/torchrl_mappo.py (TorchRL MAPPO)", seed=args.seed, frames=frames,
+    )  # fmt: skip
+    with torch.no_grad():
+        td = actor(env.reset())
+    obs, loc = (td[GROUP, key].numpy() for key in ("observation", "loc"))
+    check_export(load_mlp(path), obs.reshape(-1, obs.shape[-1]), loc.reshape(-1, loc.shape[-1]))
     print(f"saved {path} after {frames} world-steps in {train_s:.0f} s", flush=True)
-    print_table(evaluate(path, overrides, episodes=args.eval_episodes), "TorchRL MAPPO")
+    report(path, overrides, args.eval_scenarios, args.eval_seed, args.compare.split(",") if args.compare else [])
     return 0
 
 

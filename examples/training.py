@@ -1,0 +1,59 @@
+"""What both training examples share: the fixed input scale, saving the actor, and the closing table.
+
+The examples train on observations multiplied by a fixed per-feature scale (one
+over the Box bound, the bound capped at twice R_max so the goal distance keeps
+its resolution) and save it as the file's ``obs_scale``, so the weights run on
+the raw observation. The table is :func:`benchmarks.evaluate_learned`: the
+paired benchmark, the same as ``darrms-bench run --policies fixed,darrms,learned:PATH``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import darrms_env
+from benchmarks import evaluate_learned
+from policies.learned import MLP, save_mlp
+
+Layers = list[tuple[np.ndarray, np.ndarray]]
+
+
+def input_scale(overrides: dict[str, Any]) -> np.ndarray:
+    """Per-feature factor on the observation: 1 / its Box bound, the bound capped at 2 * R_max and at least 1."""
+    env = darrms_env.parallel_env(**overrides)
+    space = env.observation_space(env.possible_agents[0])
+    bound = np.maximum(np.abs(space.low), np.abs(space.high)).astype(np.float64)
+    return 1.0 / np.clip(bound, 1.0, 2.0 * env.config.r_max)
+
+
+def save_actor(
+    path: str | Path, layers: Layers, activation: str, scale: np.ndarray, overrides: dict[str, Any], **notes: Any
+) -> Path:
+    """The actor as a weights-only ``.npz`` (:mod:`policies.learned`), checked by loading it back.
+
+    Only the first ``ACTION_DIM`` outputs are kept: the Gaussian mean (the rest parametrise its scale).
+    """
+    w, b = layers[-1]
+    layers = [*layers[:-1], (w[: darrms_env.ACTION_DIM], b[: darrms_env.ACTION_DIM])]
+    meta = {"env": dict(overrides), **notes}
+    return save_mlp(path, layers, activation=activation, meta=meta, obs_scale=scale)
+
+
+def check_export(mlp: MLP, raw_obs: np.ndarray, want: np.ndarray) -> None:
+    """The saved file must reproduce the trained actor's Gaussian mean: fail loudly if a stack's layout differs."""
+    got = mlp(raw_obs)
+    if not np.allclose(got, np.clip(want, -1.0, 1.0), atol=1e-4):
+        raise RuntimeError(f"the exported actor differs from the trained one by {np.abs(got - want).max():.3g}")
+
+
+def report(path: Path, overrides: dict[str, Any], scenarios: int, seed: int, compare: Sequence[str]) -> None:
+    """Print the paired benchmark of the saved policy beside ``compare`` on ``scenarios`` scenarios."""
+    start = time.perf_counter()
+    table = evaluate_learned(path, scenarios=scenarios, seed=seed, overrides=overrides, policies=tuple(compare))
+    print(f"\npaired benchmark, {scenarios} scenarios from seed {seed} ({time.perf_counter() - start:.0f} s):")
+    print(table, flush=True)
