@@ -53,3 +53,9 @@ def test_rllib_ppo_tiny_budget(tmp_path):
     path, stdout = _run("rllib_ppo.py", ("torch", "ray.rllib"), tmp_path, "--frames", "500")
     _check(path, stdout, "RLlib")
     assert "iter   0" in stdout  # RLlib trained at least one iteration
+
+
+def test_sb3_ppo_tiny_budget(tmp_path):
+    flags = ("--timesteps", "2000", "--worlds", "2")
+    path, stdout = _run("sb3_ppo.py", ("torch", "stable_baselines3"), tmp_path, *flags)
+    _check(path, stdout, "SB3 PPO")

@@ -243,7 +243,7 @@ def test_a_hanging_episode_times_out_on_ray_too(tmp_path):
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         records = run_benchmark(
-            make_tasks([HANGING], 2), tmp_path, workers=2, backend="ray", progress=False, episode_timeout_s=8
+            make_tasks([HANGING], 2), tmp_path, workers=2, backend="ray", progress=False, episode_timeout_s=20
         )
     finally:
         ray.shutdown()
