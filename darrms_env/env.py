@@ -83,6 +83,12 @@ class DarrmsParallelEnv(ParallelEnv):
     ``max_steps``; ``render_mode`` is ``None``, ``"human"`` or ``"rgb_array"``.
 
     ## Version History
+    * v1 (darrms-env 0.2): the goal is observed as a distance clipped at
+      ``goal_clip_m`` plus a bearing (cos, sin), so bounds survive normalising
+      wrappers (the ego block has 8 fields); actions for departed agents are
+      ignored and counted (``ignored_actions``) instead of refused; reward
+      options ``threat_penalty``, ``near_miss_penalty``, ``attended_cost``
+      (off by default).
     * v0: initial release.
     """
 
