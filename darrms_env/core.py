@@ -131,6 +131,7 @@ class BatchedCore:
         self._drivers: list[Any] = [None] * b
         self._worlds = np.arange(b)
         self._all_ids = np.broadcast_to(np.arange(n), (b, n))  # every agent of every world alive
+        self._scripted_which = self.scripted_ids - cfg.n_coop
 
     # --- reset --------------------------------------------------------------------
     def seeded(self, world: int) -> bool:
@@ -221,16 +222,18 @@ class BatchedCore:
             if running is None
             else np.flatnonzero(running & self.alive[:, sid].any(axis=1)).tolist()
         )
+        everyone = slice(n_coop, None)
         for w in worlds:
-            alive = self.alive[w]
-            scripted = sid[alive[sid]]
-            controls[w, scripted] = self._drivers[w].controls(
-                scripted - n_coop,
-                self.states[w, scripted],
-                self.goals[w, scripted],
-                int(self.steps[w]),
-                self.states[w, :n_coop][alive[:n_coop]],
-            )
+            if running is None:  # every agent alive: slices (copied, as the gathers below are), no masks
+                scripted = everyone
+                args = (self._scripted_which.copy(), self.states[w, everyone].copy(), self.goals[w, everyone].copy())
+                coop = self.states[w, :n_coop].copy()
+            else:
+                alive = self.alive[w]
+                scripted = sid[alive[sid]]
+                args = (scripted - n_coop, self.states[w, scripted], self.goals[w, scripted])
+                coop = self.states[w, :n_coop][alive[:n_coop]]
+            controls[w, scripted] = self._drivers[w].controls(*args, int(self.steps[w]), coop)
 
     def _step_group(self, worlds: np.ndarray, ids: np.ndarray | None, controls: np.ndarray) -> Group:
         """Integrate, collide, arrive, reward, perceive and end ``G`` worlds of ``m`` living agents.
@@ -249,7 +252,12 @@ class BatchedCore:
             before, goals, radii = self.states[at], self.goals[at], self.radii[at]
             after = dynamics_step(before, controls[at], self.bounds, cfg.dt)
             self.states[at] = after
-        self.steps[worlds] += 1
+        if full:
+            self.steps += 1
+            steps = self.steps
+        else:
+            self.steps[worlds] += 1
+            steps = self.steps[worlds]
         prox = proximity.check(before[..., XY], after[..., XY], cfg.collision_distance, cfg.v_max * cfg.dt)
         self._count_contacts(worlds, ids, prox.pairs)
         goal_dist = np.hypot(goals[..., X] - after[..., X], goals[..., Y] - after[..., Y])
@@ -265,7 +273,7 @@ class BatchedCore:
             cfg, progress_m, reached, prox.collided, radii, after, prox.min_separation, p.num_attended
         )
         done = reached | prox.collided if cfg.collision_mode == "terminate" else reached
-        truncated = self.steps[worlds] >= cfg.max_steps
+        truncated = steps >= cfg.max_steps
         if done.any():
             g, i = np.nonzero(done)
             self.alive[worlds[g], ids[g, i]] = False
@@ -275,6 +283,8 @@ class BatchedCore:
 
     def _count_contacts(self, worlds: np.ndarray, ids: np.ndarray, pairs: np.ndarray) -> None:
         """Count each contact once, when it starts (in 'count' mode a contact can last steps)."""
+        if not len(pairs) and not self._touching.any():  # the common case: nobody touches, nobody did
+            return
         rows = set(pairs[:, 0].tolist()) | set(np.flatnonzero(self._touching[worlds]).tolist())
         for g in sorted(rows):
             w = int(worlds[g])

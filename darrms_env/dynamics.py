@@ -95,7 +95,9 @@ def step(states: np.ndarray, controls: np.ndarray, bounds: ControlBounds, dt_s: 
     nxt = rk4(s, saturate(s, controls.T, bounds, dt_s), dt_s)
     # RK4 gives v exactly, but float rounding can leave it a hair outside.
     np.minimum(np.maximum(nxt[V], 0.0, out=nxt[V]), bounds.v_max, out=nxt[V])
-    nxt[THETA] = wrap_angle(nxt[THETA])
+    th = nxt[THETA]
+    if not ((th > -np.pi) & (th <= np.pi)).all():  # most steps no heading leaves (-pi, pi]: skip the wrap
+        nxt[THETA] = wrap_angle(th)
     return nxt.T.copy()
 
 

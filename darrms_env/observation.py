@@ -103,9 +103,10 @@ def _nearest_within(positions: np.ndarray, limits: np.ndarray, k: int, r_obs: fl
         d = np.hypot(diff[..., 0], diff[..., 1])
         diag = np.arange(m)
         d[:, diag, diag] = np.inf
-        d[d > limits[..., None]] = np.inf
-        idx = np.argsort(d, axis=2, kind="stable")[..., : min(k, m - 1)]
-        return idx, d[np.arange(g)[:, None, None], diag[None, :, None], idx]
+        np.copyto(d, np.inf, where=d > limits[..., None])
+        kk = min(k, m - 1)
+        # The sorted distances are the gathered ones: a sort is cheaper than a three-index gather.
+        return np.argsort(d, axis=2, kind="stable")[..., :kk], np.sort(d, axis=2)[..., :kk]
     kq = min(k + 1, m)
     idx = np.empty((g, m, kq - 1), dtype=np.int64)
     dist = np.empty((g, m, kq - 1))
@@ -152,8 +153,9 @@ def perceive(
     goal_dist = np.hypot(goal_ego[..., 0], goal_ego[..., 1])
     obs[..., 3] = goal_dist
     # The bearing as a unit vector; at the goal itself (distance 0) it reads straight ahead.
-    safe = np.where(goal_dist > 0, goal_dist, 1.0)
-    obs[..., 4] = np.where(goal_dist > 0, goal_ego[..., 0] / safe, 1.0)
+    away = goal_dist > 0
+    safe = np.where(away, goal_dist, 1.0)
+    obs[..., 4] = np.where(away, goal_ego[..., 0] / safe, 1.0)
     obs[..., 5] = goal_ego[..., 1] / safe
     obs[..., 6] = radii
     obs[..., 7] = cfg.r_obs
@@ -170,8 +172,9 @@ def perceive(
     kin[..., :2] = states[..., XY]
     kin[..., 2] = states[..., V] * c
     kin[..., 3] = states[..., V] * s
-    rows = np.arange(g)[:, None, None]
-    rel = kin[rows, idx] - kin[:, :, None, :]  # (G, m, kk, 4) world frame
+    # Gathers through flat indices into the (G * m) rows: one index array instead of two broadcast ones.
+    flat = idx if g == 1 else idx + (m * np.arange(g))[:, None, None]
+    rel = kin.reshape(g * m, 4)[flat] - kin[:, :, None, :]  # (G, m, kk, 4) world frame
     if cfg.pos_noise_std > 0 or cfg.vel_noise_std > 0:
         # standard_normal draws the very numbers normal(size=...) would, straight into the stack.
         noise = np.empty((g, m, kk, 4))
@@ -182,11 +185,11 @@ def perceive(
     slots[..., 0] = 1.0
     slots[..., 1:5] = (rel.reshape(g, m, 2 * kk, 2) @ rot).reshape(g, m, kk, 4)
     slots[..., 5] = np.hypot(slots[..., 1], slots[..., 2])
-    slots[..., 6] = noncoop[rows, idx]
+    slots[..., 6] = noncoop.reshape(g * m)[flat]
     slots *= present[..., None]
     obs[..., EGO_DIM : EGO_DIM + kk * SLOT_DIM] = slots.reshape(g, m, kk * SLOT_DIM)
     _clip_into(obs, low, high)
-    neighbor_ids[..., :kk] = np.where(present, world_ids[rows, idx], -1)
+    neighbor_ids[..., :kk] = np.where(present, np.take(world_ids, flat), -1)
     # The same noisy reading in the world frame, for policies that plan there: no rotation back.
     neighbor_kin[..., :kk, :] = (kin[:, :, None, :] + rel) * present[..., None]
     return Perception(obs, neighbor_ids, present.sum(axis=2), neighbor_kin)
