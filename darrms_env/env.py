@@ -256,18 +256,30 @@ class DarrmsParallelEnv(ParallelEnv):
         flags[:, 2] = group.reached[0, :n]
         flags[:, 3] = clipped
         flags = flags.tolist()
-        ids = p.neighbor_ids[0]
-        kin = p.neighbor_kin[0]
-        rows = p.obs[0]
+        kin = p.neighbor_kin[0, :n]
         step = int(core.steps[0])
         ignored = len(self.ignored_agents)
-        world = world.tolist()
-        obs, infos = {}, {}
-        for i, a in enumerate(agents):
-            (x, y, v, th), (gx, gy), f = pose[i], goal[i], flags[i]
-            obs[a] = rows[i]
+        # list() makes the per-agent row views in C: indexing each row in Python costs more at large N.
+        rows = list(p.obs[0, :n])
+        obs = dict(zip(agents, rows, strict=True))
+        infos = {}
+        for a, aid, (x, y, v, th), (gx, gy), r, na, nb, sp, f, nid, npos, nvel in zip(
+            agents,
+            world.tolist(),
+            pose,
+            goal,
+            radius,
+            attended,
+            nbytes,
+            sep,
+            flags,
+            list(p.neighbor_ids[0, :n]),
+            list(kin[..., :2]),
+            list(kin[..., 2:]),
+            strict=True,
+        ):
             infos[a] = {
-                "agent_id": world[i],
+                "agent_id": aid,
                 "is_noncoop": f[0],
                 "step": step,
                 "x": x,
@@ -276,17 +288,17 @@ class DarrmsParallelEnv(ParallelEnv):
                 "theta": th,
                 "goal_x": gx,
                 "goal_y": gy,
-                "attention_radius": radius[i],
-                "num_attended": attended[i],
-                "perception_bytes": nbytes[i],
-                "min_separation": sep[i],
+                "attention_radius": r,
+                "num_attended": na,
+                "perception_bytes": nb,
+                "min_separation": sp,
                 "collided": f[1],
                 "reached_goal": f[2],
                 "action_clipped": f[3],
                 "ignored_actions": ignored,
-                "neighbor_ids": ids[i],
-                "neighbor_pos": kin[i, :, :2],
-                "neighbor_vel": kin[i, :, 2:],
+                "neighbor_ids": nid,
+                "neighbor_pos": npos,
+                "neighbor_vel": nvel,
             }
         return obs, infos
 
