@@ -29,14 +29,20 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from training import input_scale, report  # noqa: E402
 
-REWARD: dict[str, Any] = {"threat_penalty": 0.1, "near_miss_penalty": 0.1}
+REWARD: dict[str, Any] = {
+    "threat_penalty": 0.3,
+    "threat_distance_m": 20.0,
+    "threat_horizon_s": 5.0,
+    "near_miss_penalty": 0.1,
+    "collision_penalty": 30.0,
+}
 """Reward options passed to the world as overrides (``{}``: the env's documented defaults)."""
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--timesteps", type=int, default=1_000_000, help="training budget in agent-steps")
+    p.add_argument("--timesteps", type=int, default=4_000_000, help="training budget in agent-steps")
     p.add_argument("--worlds", type=int, default=16, help="worlds stepped together (x 3 agents)")
     p.add_argument("--reward", type=json.loads, default=REWARD, help="world overrides to train with, as JSON")
     p.add_argument("--eval-scenarios", type=int, default=20, help="paired scenarios of the closing table")
