@@ -31,12 +31,12 @@ from ray.rllib.utils.metrics import ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LI
 from ray.tune.registry import register_env
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from training import check_export, input_scale, report, save_actor  # noqa: E402
+from training import LEARNABLE_REWARD, check_export, input_scale, report, save_actor  # noqa: E402
 
 import darrms_env  # noqa: E402
 from policies.learned import layers_from_torch, load_mlp  # noqa: E402
 
-REWARD: dict[str, Any] = {}
+REWARD: dict[str, Any] = LEARNABLE_REWARD
 """Reward options passed to the world as overrides (empty: the env's documented defaults)."""
 ENV: dict[str, Any] = {"max_steps": 400}
 """Other world settings for training and evaluation: a crossing takes about 300 steps."""

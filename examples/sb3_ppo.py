@@ -27,15 +27,9 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from training import input_scale, report  # noqa: E402
+from training import LEARNABLE_REWARD, input_scale, report  # noqa: E402
 
-REWARD: dict[str, Any] = {
-    "threat_penalty": 0.3,
-    "threat_distance_m": 20.0,
-    "threat_horizon_s": 5.0,
-    "near_miss_penalty": 0.1,
-    "collision_penalty": 30.0,
-}
+REWARD: dict[str, Any] = LEARNABLE_REWARD
 """Reward options passed to the world as overrides (``{}``: the env's documented defaults)."""
 
 

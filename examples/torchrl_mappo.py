@@ -37,12 +37,12 @@ except ImportError:  # torchrl < 0.11
     from torchrl.collectors import SyncDataCollector as Collector
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from training import check_export, input_scale, report, save_actor  # noqa: E402
+from training import LEARNABLE_REWARD, check_export, input_scale, report, save_actor  # noqa: E402
 
 from darrms_env.torchrl_env import DarrmsTorchEnv  # noqa: E402
 from policies.learned import layers_from_torch, load_mlp  # noqa: E402
 
-REWARD: dict[str, Any] = {}
+REWARD: dict[str, Any] = LEARNABLE_REWARD
 """Reward options passed to the world as overrides (empty: the env's documented defaults)."""
 ENV: dict[str, Any] = {"max_steps": 400}
 """Other world settings for training and evaluation: a crossing takes about 300 steps."""

@@ -22,6 +22,16 @@ from policies.learned import MLP, save_mlp
 
 Layers = list[tuple[np.ndarray, np.ndarray]]
 
+LEARNABLE_REWARD: dict[str, Any] = {
+    "threat_penalty": 0.3,
+    "threat_distance_m": 20.0,
+    "threat_horizon_s": 5.0,
+    "near_miss_penalty": 0.1,
+    "collision_penalty": 30.0,
+}
+"""The reward options the examples train with: the README's experiment found that ``threat_penalty`` makes the
+radius grow with risk, and this setting was the safest of those that did (``{}`` is the env's default reward)."""
+
 
 def input_scale(overrides: dict[str, Any]) -> np.ndarray:
     """Per-feature factor on the observation: 1 / its Box bound, the bound capped at 2 * R_max and at least 1."""
