@@ -85,6 +85,7 @@ def _supersuit(num_cpus: int = 0):
 
 
 def test_supersuit_seeding_wrapper_gives_distinct_worlds_and_takes_ppo_seed():
+    pytest.importorskip("stable_baselines3")  # before the imports below, which need it
     from stable_baselines3 import PPO
 
     from darrms_env.sb3 import SuperSuitSeeding
@@ -103,6 +104,7 @@ def test_supersuit_seeding_wrapper_gives_distinct_worlds_and_takes_ppo_seed():
 
 
 def test_supersuit_seeding_wrapper_refuses_process_splits_whose_worlds_repeat():
+    pytest.importorskip("stable_baselines3")
     from darrms_env.sb3 import SuperSuitSeeding
 
     venv = _supersuit(num_cpus=2)
