@@ -147,6 +147,26 @@ def _kbps(amount: Callable[[Episode], float]) -> Callable[[Episode], float | Non
     return lambda ep: ep.per_agent_second(amount(ep), 1000.0)
 
 
+def _encounter_metrics(situation: str, name: str, label: str) -> tuple[Metric, Metric]:
+    """The team's mean radius in one encounter situation, and the agent-steps behind it (None when there are none)."""
+    radii = f"{situation}_radii"
+    return (
+        Metric(
+            name,
+            lambda ep: ep.mean_or_none(getattr(ep.stats, radii)),
+            reducer=mean,
+            label=f"Attention radius, {label} (m)",
+            fmt=".2f",
+        ),
+        Metric(
+            f"{situation}_steps",
+            lambda ep: len(getattr(ep.stats, radii)),
+            reducer=total,
+            label=f"Agent-steps with {label} (total)",
+        ),
+    )
+
+
 METRICS: tuple[Metric, ...] = (
     # --- what was played ---------------------------------------------------------------------
     Metric("schema_version", lambda ep: SCHEMA_VERSION),
@@ -238,32 +258,8 @@ METRICS: tuple[Metric, ...] = (
     Metric("radius_p5_m", lambda ep: ep.radius_percentile(5)),
     Metric("radius_p50_m", lambda ep: ep.radius_percentile(50)),
     Metric("radius_p95_m", lambda ep: ep.radius_percentile(95)),
-    Metric(
-        "radius_near_closing_m",
-        lambda ep: ep.mean_or_none(ep.stats.near_closing_radii),
-        reducer=mean,
-        label=f"Attention radius, a closing neighbour within {NEAR_M:g} m (m)",
-        fmt=".2f",
-    ),
-    Metric(
-        "near_closing_steps",
-        lambda ep: len(ep.stats.near_closing_radii),
-        reducer=total,
-        label=f"Agent-steps with a closing neighbour within {NEAR_M:g} m (total)",
-    ),
-    Metric(
-        "radius_alone_m",
-        lambda ep: ep.mean_or_none(ep.stats.alone_radii),
-        reducer=mean,
-        label=f"Attention radius, no one within {FAR_M:g} m (m)",
-        fmt=".2f",
-    ),
-    Metric(
-        "alone_steps",
-        lambda ep: len(ep.stats.alone_radii),
-        reducer=total,
-        label=f"Agent-steps with no one within {FAR_M:g} m (total)",
-    ),
+    *_encounter_metrics("near_closing", "radius_near_closing_m", f"a closing neighbour within {NEAR_M:g} m"),
+    *_encounter_metrics("alone", "radius_alone_m", f"no one within {FAR_M:g} m"),
     Metric(
         "interaction_fraction",
         lambda ep: (

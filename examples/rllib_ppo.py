@@ -13,7 +13,6 @@ saved as weights with that scale. Run::
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -31,7 +30,7 @@ from ray.rllib.utils.metrics import ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LI
 from ray.tune.registry import register_env
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from training import LEARNABLE_REWARD, check_export, input_scale, report, save_actor  # noqa: E402
+from training import LEARNABLE_REWARD, check_export, input_scale, parser, report, save_actor  # noqa: E402
 
 import darrms_env  # noqa: E402
 from policies.learned import layers_from_torch, load_mlp  # noqa: E402
@@ -83,18 +82,12 @@ def module_mean(module: Any, obs: np.ndarray) -> np.ndarray:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--seed", type=int, default=0)
+    p = parser(__doc__, "results/learned/rllib_ppo.npz")
     p.add_argument(
         "--minutes", type=float, default=7.0, help="training wall-time budget (the closing table adds about a minute)"
     )
     p.add_argument("--frames", type=int, default=None, help="training budget in env steps (overrides --minutes)")
     p.add_argument("--batch", type=int, default=4000, help="env steps per PPO iteration")
-    p.add_argument("--eval-scenarios", type=int, default=20, help="paired scenarios of the closing table")
-    p.add_argument("--eval-seed", type=int, default=1000, help="first scenario seed of the closing table")
-    p.add_argument("--compare", default="fixed,darrms", help="scripted policies beside the learned one")
-    p.add_argument("--out", default="results/learned/rllib_ppo.npz")
-    p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
 
     torch.set_num_threads(args.threads)
@@ -159,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     algo.stop()
     ray.shutdown()
     print(f"saved {path} after {steps} env steps ({len(agents)} agents) in {train_s:.0f} s", flush=True)
-    report(path, overrides, args.eval_scenarios, args.eval_seed, args.compare.split(",") if args.compare else [])
+    report(path, overrides, args)
     return 0
 
 

@@ -17,7 +17,6 @@ the radius shrinks.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -27,22 +26,17 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from training import LEARNABLE_REWARD, input_scale, report  # noqa: E402
+from training import LEARNABLE_REWARD, input_scale, parser, report  # noqa: E402
 
 REWARD: dict[str, Any] = LEARNABLE_REWARD
 """Reward options passed to the world as overrides (``{}``: the env's documented defaults)."""
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--seed", type=int, default=0)
+    p = parser(__doc__, "results/learned/sb3_ppo.npz")
     p.add_argument("--timesteps", type=int, default=4_000_000, help="training budget in agent-steps")
     p.add_argument("--worlds", type=int, default=16, help="worlds stepped together (x 3 agents)")
     p.add_argument("--reward", type=json.loads, default=REWARD, help="world overrides to train with, as JSON")
-    p.add_argument("--eval-scenarios", type=int, default=20, help="paired scenarios of the closing table")
-    p.add_argument("--eval-seed", type=int, default=1000, help="first scenario seed of the closing table")
-    p.add_argument("--compare", default="fixed,darrms", help="scripted policies beside the learned one")
-    p.add_argument("--out", default="results/learned/sb3_ppo.npz")
     args = p.parse_args(argv)
 
     import torch
@@ -69,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
                     info["terminal_observation"] = info["terminal_observation"] * self.scale
             return obs * self.scale, rewards, dones, infos
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads)
     scale = input_scale(args.reward)
     venv = VecNormalize(Scaled(DarrmsVecEnv(num_worlds=args.worlds, **args.reward), scale), norm_obs=False)
     model = PPO("MlpPolicy", venv, n_steps=256, batch_size=2048, n_epochs=5, ent_coef=0.005, seed=args.seed)
@@ -86,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
         timesteps=model.num_timesteps,
     )
     print(f"saved {path} after {model.num_timesteps} agent-steps in {train_s:.0f} s", flush=True)
-    report(path, args.reward, args.eval_scenarios, args.eval_seed, args.compare.split(",") if args.compare else [])
+    report(path, args.reward, args)
     return 0
 
 

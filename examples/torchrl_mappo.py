@@ -18,7 +18,6 @@ outputs are the deterministic action. Run::
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -37,7 +36,7 @@ except ImportError:  # torchrl < 0.11
     from torchrl.collectors import SyncDataCollector as Collector
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from training import LEARNABLE_REWARD, check_export, input_scale, report, save_actor  # noqa: E402
+from training import LEARNABLE_REWARD, check_export, input_scale, parser, report, save_actor  # noqa: E402
 
 from darrms_env.torchrl_env import DarrmsTorchEnv  # noqa: E402
 from policies.learned import layers_from_torch, load_mlp  # noqa: E402
@@ -119,19 +118,13 @@ def exported_layers(actor_mlp: MultiAgentMLP) -> tuple[list[tuple[np.ndarray, np
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--seed", type=int, default=0)
+    p = parser(__doc__, "results/learned/torchrl_mappo.npz")
     p.add_argument(
         "--minutes", type=float, default=7.0, help="training wall-time budget (the closing table adds about a minute)"
     )
     p.add_argument("--frames", type=int, default=None, help="training budget in world-steps (overrides --minutes)")
     p.add_argument("--worlds", type=int, default=16, help="worlds stepped together")
     p.add_argument("--steps-per-batch", type=int, default=200, help="steps per world per PPO batch")
-    p.add_argument("--eval-scenarios", type=int, default=20, help="paired scenarios of the closing table")
-    p.add_argument("--eval-seed", type=int, default=1000, help="first scenario seed of the closing table")
-    p.add_argument("--compare", default="fixed,darrms", help="scripted policies beside the learned one")
-    p.add_argument("--out", default="results/learned/torchrl_mappo.npz")
-    p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
 
     torch.set_num_threads(args.threads)
@@ -203,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     obs, loc = (td[GROUP, key].numpy() for key in ("observation", "loc"))
     check_export(load_mlp(path), obs.reshape(-1, obs.shape[-1]), loc.reshape(-1, loc.shape[-1]))
     print(f"saved {path} after {frames} world-steps in {train_s:.0f} s", flush=True)
-    report(path, overrides, args.eval_scenarios, args.eval_seed, args.compare.split(",") if args.compare else [])
+    report(path, overrides, args)
     return 0
 
 

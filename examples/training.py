@@ -9,6 +9,7 @@ paired benchmark, the same as ``darrms-bench run --policies fixed,darrms,learned
 
 from __future__ import annotations
 
+import argparse
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -61,9 +62,27 @@ def check_export(mlp: MLP, raw_obs: np.ndarray, want: np.ndarray) -> None:
         raise RuntimeError(f"the exported actor differs from the trained one by {np.abs(got - want).max():.3g}")
 
 
-def report(path: Path, overrides: dict[str, Any], scenarios: int, seed: int, compare: Sequence[str]) -> None:
-    """Print the paired benchmark of the saved policy beside ``compare`` on ``scenarios`` scenarios."""
+def parser(doc: str, out: str) -> argparse.ArgumentParser:
+    """The flags every example takes: seed, threads, where to save, and the closing table's scenarios."""
+    p = argparse.ArgumentParser(description=doc.split("\n")[0])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.add_argument("--out", default=out, help="where the weights-only .npz goes")
+    p.add_argument("--eval-scenarios", type=int, default=20, help="paired scenarios of the closing table")
+    p.add_argument("--eval-seed", type=int, default=1000, help="first scenario seed of the closing table")
+    p.add_argument("--compare", default="fixed,darrms", help="scripted policies beside the learned one")
+    return p
+
+
+def report(path: Path, overrides: dict[str, Any], args: argparse.Namespace) -> None:
+    """Print the paired benchmark of the saved policy beside ``args.compare`` on ``args.eval_scenarios`` scenarios."""
+    compare: Sequence[str] = args.compare.split(",") if args.compare else []
     start = time.perf_counter()
-    table = evaluate_learned(path, scenarios=scenarios, seed=seed, overrides=overrides, policies=tuple(compare))
-    print(f"\npaired benchmark, {scenarios} scenarios from seed {seed} ({time.perf_counter() - start:.0f} s):")
+    table = evaluate_learned(
+        path, scenarios=args.eval_scenarios, seed=args.eval_seed, overrides=overrides, policies=tuple(compare)
+    )
+    print(
+        f"\npaired benchmark, {args.eval_scenarios} scenarios from seed {args.eval_seed} "
+        f"({time.perf_counter() - start:.0f} s):"
+    )
     print(table, flush=True)
