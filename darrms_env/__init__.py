@@ -49,6 +49,7 @@ from darrms_env.observation import (
     SLOT_DIM,
     DecodedObservation,
     decode,
+    obs_dim,
     observation_table,
     perception_bytes,
 )
@@ -108,6 +109,7 @@ __all__ = [
     "make_config",
     "noncoop_behavior_names",
     "scenario_names",
+    "obs_dim",
     "observation_table",
     "parallel_env",
     "parameter_table",

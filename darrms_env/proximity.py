@@ -29,7 +29,7 @@ class Proximity(NamedTuple):
     pairs: np.ndarray  # (p, 3) colliding (world row g, i, j), i < j, ordered by g then i then j
 
 
-def _closest_approach(r0: np.ndarray, r1: np.ndarray) -> np.ndarray:
+def closest_approach(r0: np.ndarray, r1: np.ndarray) -> np.ndarray:
     """Minimum norm of ``r0 + t (r1 - r0)`` for t in [0, 1], over the last axis."""
     dr = r1 - r0
     den = (dr * dr).sum(axis=-1)
@@ -48,7 +48,7 @@ def check(old_xy: np.ndarray, new_xy: np.ndarray, collision_distance: float, max
         return Proximity(np.full((g, m), np.inf), np.zeros((g, m), dtype=bool), _NO_PAIRS)
     if m >= KDTREE_MIN_AGENTS:
         return _tree_check(old_xy, new_xy, collision_distance, max_step_m)
-    d = _closest_approach(old_xy[:, None, :, :] - old_xy[:, :, None, :], new_xy[:, None, :, :] - new_xy[:, :, None, :])
+    d = closest_approach(old_xy[:, None, :, :] - old_xy[:, :, None, :], new_xy[:, None, :, :] - new_xy[:, :, None, :])
     diag = np.arange(m)
     d[:, diag, diag] = np.inf
     min_sep = d.min(axis=2)
@@ -80,7 +80,7 @@ def _tree_check(old_xy: np.ndarray, new_xy: np.ndarray, collision_distance: floa
         j = np.concatenate(lists).astype(np.int64)
         other = i != j
         i, j = i[other], j[other]
-        d = _closest_approach(old[j] - old[i], new[j] - new[i])
+        d = closest_approach(old[j] - old[i], new[j] - new[i])
         np.minimum.at(min_sep[w], i, d)
         hit = (d < collision_distance) & (i < j)
         if hit.any():

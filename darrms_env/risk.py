@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from darrms_env.dynamics import THETA, XY, V
+from darrms_env.proximity import closest_approach
 
 
 def _relative(states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -49,12 +50,7 @@ def unattended_threats(
     the sensor range ``r_obs`` count: a larger radius could have seen them.
     """
     rel_p, rel_v = _relative(states)
-    vv = (rel_v * rel_v).sum(axis=-1)
-    t = -(rel_p * rel_v).sum(axis=-1)
-    np.divide(t, vv, out=t, where=vv > 0)
-    t = np.clip(np.where(vv > 0, t, 0.0), 0.0, horizon_s)
-    closest = rel_p + t[..., None] * rel_v
-    miss = np.hypot(closest[..., 0], closest[..., 1])
+    miss = closest_approach(rel_p, rel_p + horizon_s * rel_v)
     dist = np.hypot(rel_p[..., 0], rel_p[..., 1])
     limit = np.minimum(radii, r_obs)[..., None]
     outside = (dist > limit) & (dist <= r_obs) & _others(states.shape[-2])

@@ -31,8 +31,8 @@ from typing import Any
 import numpy as np
 
 import darrms_env
-from darrms_env import ACTION_DIM, EGO_DIM, SLOT_DIM, ControlBounds, DarrmsConfig, checks, from_physical
-from policies.base import Actions, ComputeAccounting, Infos, Observations, coop_agents
+from darrms_env import ACTION_DIM, ControlBounds, DarrmsConfig, checks, from_physical
+from policies.base import Actions, ComputeAccounting, Infos, Observations, brake, coop_agents
 
 PREFIX = "learned:"
 """A policy name ``learned:PATH`` loads the weights file at ``PATH``."""
@@ -44,11 +44,6 @@ _FORMAT = "an .npz of arrays W0, b0, W1, b1, ... and a JSON string 'meta', as wr
 def learned_path(name: str) -> str | None:
     """The weights path a ``learned:PATH`` policy name holds, or ``None`` for any other name."""
     return name[len(PREFIX) :] if name.startswith(PREFIX) else None
-
-
-def obs_dim_of(cfg: DarrmsConfig) -> int:
-    """The length of one agent's observation in a world built from ``cfg``."""
-    return EGO_DIM + cfg.k_slots * SLOT_DIM
 
 
 @dataclass(frozen=True)
@@ -88,7 +83,7 @@ class MLP:
 
     def check_fits(self, cfg: DarrmsConfig, where: str = "") -> None:
         """Refuse a world whose observation length differs from the one the network was trained on."""
-        expected = obs_dim_of(cfg)
+        expected = darrms_env.obs_dim(cfg)
         if self.obs_dim != expected:
             checks.fail(
                 f"{where}obs_dim",
@@ -339,7 +334,7 @@ class LearnedPolicy:
         actions = np.clip(outputs[-1], -1.0, 1.0).astype(np.float32)
         if not sound.all():
             cfg = self._cfg
-            actions[~sound] = from_physical(self._bounds.a_min, 0.0, cfg.r_max, cfg)
+            actions[~sound] = from_physical(*brake(self._bounds), cfg.r_max, cfg)
             self.accounting.input_faults += int((~sound).sum())
         self.accounting.agent_steps += len(agents)
         self.accounting.perception_bytes += sum(infos[a]["perception_bytes"] for a in agents)
@@ -355,6 +350,5 @@ __all__ = [
     "layers_from_torch",
     "learned_path",
     "load_mlp",
-    "obs_dim_of",
     "save_mlp",
 ]

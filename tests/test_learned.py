@@ -11,11 +11,11 @@ import pytest
 import darrms_env
 from benchmarks import cli
 from benchmarks.tasks import make_tasks
-from darrms_env import make_config
-from policies.learned import LearnedPolicy, layers_from_torch, load_mlp, obs_dim_of, save_mlp
+from darrms_env import make_config, obs_dim
+from policies.learned import LearnedPolicy, layers_from_torch, load_mlp, save_mlp
 from policies.registry import make_policy
 
-D = obs_dim_of(make_config())
+D = obs_dim(make_config())
 
 
 def _layers(seed=0, obs_dim=D, hidden=8):
@@ -174,7 +174,7 @@ def test_bad_file_or_wrong_world_exits_2_before_any_episode(tiny, tmp_path, caps
     argv = ["run", "--scenarios", "1", "--policies", f"fixed,learned:{tiny}", "--n-coop", "5", "--out", str(out)]
     assert cli.main(argv) == 2
     err = capsys.readouterr().err
-    assert "obs_dim" in err and f"{obs_dim_of(make_config(n_coop=5))}" in err
+    assert "obs_dim" in err and f"{obs_dim(make_config(n_coop=5))}" in err
     assert not (out / "records.jsonl").exists()
 
 
