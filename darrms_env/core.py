@@ -25,12 +25,11 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from darrms_env import actions as act
+from darrms_env import dynamics, kernels, proximity
 from darrms_env import observation as ob
-from darrms_env import proximity
 from darrms_env.checks import fail, integer
 from darrms_env.config import DarrmsConfig
 from darrms_env.dynamics import CONTROL_DIM, THETA, XY, ControlBounds, V, X, Y
-from darrms_env.dynamics import step as dynamics_step
 from darrms_env.noncoop import get_noncoop_behavior
 from darrms_env.rewards import rewards as step_rewards
 from darrms_env.scenarios import get_scenario, reset_layout
@@ -62,6 +61,12 @@ STEP_KEYS = ("obs", "reward", "terminated", "truncated", "active")
 """The per-agent arrays of :meth:`BatchedCore.dense`, before the info keys."""
 STREAMS = 3
 """Seeded streams per world: scenario, sensor noise, non-cooperative behaviour (in that spawn order)."""
+# The kernels every step runs: the compiled twins (darrms_env.kernels) or the numpy reference.
+dynamics_step, proximity_check, perceive = (
+    (kernels.advance, kernels.check, kernels.perceive)
+    if kernels.ENABLED
+    else (dynamics.step, proximity.check, ob.perceive)
+)
 
 
 def clip_actions(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -174,7 +179,7 @@ class BatchedCore:
         for w in worlds.tolist():
             self._contacts[w] = set()
         xy = self.states[worlds][..., XY]
-        sep = proximity.check(xy, xy, cfg.collision_distance, 0.0).min_separation
+        sep = proximity_check(xy, xy, cfg.collision_distance, 0.0).min_separation
         ids = np.broadcast_to(np.arange(self.n_agents), (len(worlds), self.n_agents))
         p = self._perceive(worlds, ids, self.states[worlds], self.goals[worlds], self.radii[worlds])
         none = np.zeros(ids.shape, dtype=bool)
@@ -258,7 +263,7 @@ class BatchedCore:
         else:
             self.steps[worlds] += 1
             steps = self.steps[worlds]
-        prox = proximity.check(before[..., XY], after[..., XY], cfg.collision_distance, cfg.v_max * cfg.dt)
+        prox = proximity_check(before[..., XY], after[..., XY], cfg.collision_distance, cfg.v_max * cfg.dt)
         self._count_contacts(worlds, ids, prox.pairs)
         goal_dist = np.hypot(goals[..., X] - after[..., X], goals[..., Y] - after[..., Y])
         reached = goal_dist <= cfg.goal_tolerance
@@ -303,7 +308,7 @@ class BatchedCore:
         self, worlds: np.ndarray, ids: np.ndarray, states: np.ndarray, goals: np.ndarray, radii: np.ndarray
     ) -> ob.Perception:
         rngs = [self._rngs[w][1] for w in worlds.tolist()]
-        return ob.perceive(self.config, states, goals, radii, self.noncoop_mask[ids], ids, rngs)
+        return perceive(self.config, states, goals, radii, self.noncoop_mask[ids], ids, rngs)
 
     # --- dense views ------------------------------------------------------------------
     def dense(

@@ -17,9 +17,8 @@ bound holds at every stage, which a clamp-after-Euler step would break.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from types import SimpleNamespace
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -42,7 +41,7 @@ def rhs(state: Any, control: Any, m: Any = NUMPY_MATH) -> Any:
     numpy ``(4, n)`` array holding ``n`` agents as columns.
     """
     v, th = state[V], state[THETA]
-    return m.vstack([v * m.cos(th), v * m.sin(th), control[0], control[1]])
+    return m.vstack((v * m.cos(th), v * m.sin(th), control[0], control[1]))
 
 
 def rk4(state: Any, control: Any, dt_s: float, m: Any = NUMPY_MATH) -> Any:
@@ -60,12 +59,11 @@ def saturate(state: Any, control: Any, bounds: ControlBounds, dt_s: float, m: An
     a = m.fmin(m.fmax(control[0], bounds.a_min), bounds.a_max)
     a = m.fmin(m.fmax(a, -v / dt_s), (bounds.v_max - v) / dt_s)
     w = m.fmin(m.fmax(control[1], -bounds.omega_max), bounds.omega_max)
-    return m.vstack([a, w])
+    return m.vstack((a, w))
 
 
-@dataclass(frozen=True, slots=True)
-class ControlBounds:
-    """The bounds the dynamics enforce, lifted from the config."""
+class ControlBounds(NamedTuple):
+    """The bounds the dynamics enforce, lifted from the config (a tuple, so compiled kernels take it)."""
 
     a_min: float
     a_max: float

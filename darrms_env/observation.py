@@ -63,7 +63,7 @@ def obs_dim(cfg: DarrmsConfig) -> int:
 
 
 @lru_cache(maxsize=64)
-def _bounds(cfg: DarrmsConfig) -> tuple[np.ndarray, np.ndarray]:
+def bounds(cfg: DarrmsConfig) -> tuple[np.ndarray, np.ndarray]:
     pos = cfg.r_obs + 6 * cfg.pos_noise_std + 1.0
     vel = 2 * cfg.v_max + 6 * cfg.vel_noise_std + 1.0
     # Bounds a normalising wrapper can use as they are: no field spans orders of magnitude more than it takes.
@@ -78,7 +78,7 @@ def _bounds(cfg: DarrmsConfig) -> tuple[np.ndarray, np.ndarray]:
 
 
 def observation_space(cfg: DarrmsConfig) -> spaces.Box:
-    low, high = _bounds(cfg)
+    low, high = bounds(cfg)
     return spaces.Box(low=low, high=high, dtype=np.float32)
 
 
@@ -140,7 +140,7 @@ def perceive(
     would draw alone, so a world's numbers never depend on its batch.
     """
     g, m, k = states.shape[0], states.shape[1], cfg.k_slots
-    low, high = _bounds(cfg)
+    low, high = bounds(cfg)
     obs = np.zeros((g, m, obs_dim(cfg)), dtype=np.float32)
     c, s = np.cos(states[..., THETA]), np.sin(states[..., THETA])
     # Row-vector rotation into each agent's frame: [dx, dy] @ rot = [c dx + s dy, -s dx + c dy].
@@ -180,7 +180,7 @@ def perceive(
         noise = np.empty((g, m, kk, 4))
         for w, r in enumerate(rngs):
             r.standard_normal(out=noise[w])
-        rel += noise * _noise_scale(cfg)
+        rel += noise * noise_scale(cfg)
     slots = np.empty((g, m, kk, SLOT_DIM))
     slots[..., 0] = 1.0
     slots[..., 1:5] = (rel.reshape(g, m, 2 * kk, 2) @ rot).reshape(g, m, kk, 4)
@@ -201,7 +201,7 @@ def _clip_into(x: np.ndarray, low: np.ndarray, high: np.ndarray) -> None:
 
 
 @lru_cache(maxsize=64)
-def _noise_scale(cfg: DarrmsConfig) -> np.ndarray:
+def noise_scale(cfg: DarrmsConfig) -> np.ndarray:
     scale = np.array([cfg.pos_noise_std] * 2 + [cfg.vel_noise_std] * 2)
     scale.flags.writeable = False
     return scale
@@ -253,7 +253,7 @@ def decode(obs: np.ndarray) -> DecodedObservation:
 def observation_table(cfg: DarrmsConfig | None = None) -> str:
     """The Markdown table of the observation layout, generated from the space itself."""
     cfg = cfg or DarrmsConfig()
-    low, high = _bounds(cfg)
+    low, high = bounds(cfg)
     rows = ["| index | name | min | max | unit | meaning |", "|---|---|---|---|---|---|"]
     for i, f in enumerate(EGO_FIELDS):
         rows.append(f"| {i} | {f.name} | {low[i]:g} | {high[i]:g} | {f.unit} | {f.meaning} |")

@@ -58,7 +58,7 @@ class DarrmsTorchEnv(EnvBase):
 
     def _make_specs(self) -> None:
         b, d = self.batch_size[0], ob.obs_dim(self.config)
-        low, high = (torch.as_tensor(x) for x in ob._bounds(self.config))
+        low, high = (torch.as_tensor(x) for x in ob.bounds(self.config))
         obs, act, rew, done = {}, {}, {}, {}
         for group, agents in self.group_map.items():
             n = len(agents)
