@@ -25,7 +25,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from darrms_env import actions as act
-from darrms_env import dynamics, kernels, proximity
+from darrms_env import kernels
 from darrms_env import observation as ob
 from darrms_env.checks import fail, integer
 from darrms_env.config import DarrmsConfig
@@ -61,12 +61,6 @@ STEP_KEYS = ("obs", "reward", "terminated", "truncated", "active")
 """The per-agent arrays of :meth:`BatchedCore.dense`, before the info keys."""
 STREAMS = 3
 """Seeded streams per world: scenario, sensor noise, non-cooperative behaviour (in that spawn order)."""
-# The kernels every step runs: the compiled twins (darrms_env.kernels) or the numpy reference.
-dynamics_step, proximity_check, perceive = (
-    (kernels.advance, kernels.check, kernels.perceive)
-    if kernels.ENABLED
-    else (dynamics.step, proximity.check, ob.perceive)
-)
 
 
 def clip_actions(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -136,6 +130,7 @@ class BatchedCore:
         self._drivers: list[Any] = [None] * b
         self._worlds = np.arange(b)
         self._all_ids = np.broadcast_to(np.arange(n), (b, n))  # every agent of every world alive
+        self._all_noncoop = self.noncoop_mask[self._all_ids]
         self._scripted_which = self.scripted_ids - cfg.n_coop
 
     # --- reset --------------------------------------------------------------------
@@ -179,7 +174,7 @@ class BatchedCore:
         for w in worlds.tolist():
             self._contacts[w] = set()
         xy = self.states[worlds][..., XY]
-        sep = proximity_check(xy, xy, cfg.collision_distance, 0.0).min_separation
+        sep = kernels.proximity_check(xy, xy, cfg.collision_distance, 0.0).min_separation
         ids = np.broadcast_to(np.arange(self.n_agents), (len(worlds), self.n_agents))
         p = self._perceive(worlds, ids, self.states[worlds], self.goals[worlds], self.radii[worlds])
         none = np.zeros(ids.shape, dtype=bool)
@@ -249,34 +244,26 @@ class BatchedCore:
         full = ids is None
         if full:
             ids = self._all_ids
-            before, goals, radii = self.states, self.goals, self.radii
-            after = dynamics_step(before, controls, self.bounds, cfg.dt)
-            self.states = after
+            before, goals, radii, prev_dist = self.states, self.goals, self.radii, self.goal_dist
         else:
             at = (worlds[:, None], ids)
-            before, goals, radii = self.states[at], self.goals[at], self.radii[at]
-            after = dynamics_step(before, controls[at], self.bounds, cfg.dt)
-            self.states[at] = after
+            before, goals, radii, prev_dist = self.states[at], self.goals[at], self.radii[at], self.goal_dist[at]
+            controls = controls[at]
+        rngs = [self._rngs[w][1] for w in worlds.tolist()]
+        noncoop = self._all_noncoop if full else self.noncoop_mask[ids]
+        moved = kernels.world_step(cfg, before, controls, goals, radii, prev_dist, noncoop, ids, rngs)
+        after, prox, goal_dist, base, p = moved
         if full:
+            self.states, self.goal_dist = after, goal_dist
             self.steps += 1
             steps = self.steps
         else:
+            self.states[at], self.goal_dist[at] = after, goal_dist
             self.steps[worlds] += 1
             steps = self.steps[worlds]
-        prox = proximity_check(before[..., XY], after[..., XY], cfg.collision_distance, cfg.v_max * cfg.dt)
         self._count_contacts(worlds, ids, prox.pairs)
-        goal_dist = np.hypot(goals[..., X] - after[..., X], goals[..., Y] - after[..., Y])
         reached = goal_dist <= cfg.goal_tolerance
-        if full:
-            progress_m = self.goal_dist - goal_dist
-            self.goal_dist = goal_dist
-        else:
-            progress_m = self.goal_dist[at] - goal_dist
-            self.goal_dist[at] = goal_dist
-        p = self._perceive(worlds, ids, after, goals, radii)
-        reward = step_rewards(
-            cfg, progress_m, reached, prox.collided, radii, after, prox.min_separation, p.num_attended
-        )
+        reward = step_rewards(cfg, base, radii, after, prox.min_separation, p.num_attended)
         done = reached | prox.collided if cfg.collision_mode == "terminate" else reached
         truncated = steps >= cfg.max_steps
         if done.any():
@@ -308,7 +295,7 @@ class BatchedCore:
         self, worlds: np.ndarray, ids: np.ndarray, states: np.ndarray, goals: np.ndarray, radii: np.ndarray
     ) -> ob.Perception:
         rngs = [self._rngs[w][1] for w in worlds.tolist()]
-        return perceive(self.config, states, goals, radii, self.noncoop_mask[ids], ids, rngs)
+        return kernels.perceive(self.config, states, goals, radii, self.noncoop_mask[ids], ids, rngs)
 
     # --- dense views ------------------------------------------------------------------
     def dense(

@@ -26,66 +26,35 @@ compiles for a few seconds.
 
 from __future__ import annotations
 
-import os
-import types
-from collections.abc import Callable, Sequence
-from typing import Any
+from collections.abc import Sequence
+from functools import lru_cache
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from darrms_env import dynamics, observation, proximity
-from darrms_env.config import DarrmsConfig
+from darrms_env import dynamics, observation, proximity, rewards
+from darrms_env.compiled import ENABLED, jit
+from darrms_env.dynamics import XY, ControlBounds, X, Y
+from darrms_env.rewards import BaseWeights
 
-try:
-    import numba
-    from numba.experimental import jitclass
-except ImportError:  # pragma: no cover - numba is a dependency; the numpy kernels are the fallback
-    numba = None
-
-ENABLED = numba is not None and os.environ.get("DARRMS_ENV_NUMBA", "1") != "0"
-"""Whether the core steps with the compiled twins (else with the numpy kernels)."""
-
-
-def _jit(fn: Callable[..., Any], **globals_: Any) -> Any:
-    """``fn`` compiled by numba, with some of its globals replaced (its callees, compiled too)."""
-    source = types.FunctionType(fn.__code__, {**fn.__globals__, **globals_}, fn.__name__, fn.__defaults__)
-    return numba.njit(cache=True)(source)
-
+if TYPE_CHECKING:
+    from darrms_env.config import DarrmsConfig
 
 _EGO, _SLOT = observation.EGO_DIM, observation.SLOT_DIM
 _V, _THETA = dynamics.V, dynamics.THETA
 
 if ENABLED:  # numba compiles each kernel at its first call (or loads it from its disk cache)
+    import numba
 
-    @jitclass([])
-    class _CompiledMath:
-        """The math namespace of dynamics.rhs/rk4/saturate: numpy's, compiled."""
+    from darrms_env.compiled import CompiledMath
 
-        def __init__(self) -> None:
-            pass
-
-        def cos(self, x):  # noqa: ANN001, ANN202 - numba types these
-            return np.cos(x)
-
-        def sin(self, x):  # noqa: ANN001, ANN202
-            return np.sin(x)
-
-        def fmin(self, a, b):  # noqa: ANN001, ANN202
-            return np.minimum(a, b)
-
-        def fmax(self, a, b):  # noqa: ANN001, ANN202
-            return np.maximum(a, b)
-
-        def vstack(self, xs):  # noqa: ANN001, ANN202
-            return np.vstack(xs)
-
-    _rhs = _jit(dynamics.rhs)
-    _rk4 = _jit(dynamics.rk4, rhs=_rhs)
-    _saturate = _jit(dynamics.saturate)
+    _rhs = jit(dynamics.rhs)
+    _rk4 = jit(dynamics.rk4, rhs=_rhs)
+    _saturate = jit(dynamics.saturate)
 
     @numba.njit(cache=True)
-    def _advance(states, controls, bounds, dt_s):  # noqa: ANN001, ANN202
-        m = _CompiledMath()
+    def _advance(states, controls, bounds, dt_s):
+        m = CompiledMath()
         s = np.ascontiguousarray(states.T)
         nxt = _rk4(s, _saturate(s, np.ascontiguousarray(controls.T), bounds, dt_s, m), dt_s, m)
         for i in range(nxt.shape[1]):  # as dynamics.step: v clamped, heading wrapped into (-pi, pi]
@@ -97,7 +66,7 @@ if ENABLED:  # numba compiles each kernel at its first call (or loads it from it
         return np.ascontiguousarray(nxt.T)
 
     @numba.njit(cache=True)
-    def _check(old, new, collision_distance):  # noqa: ANN001, ANN202
+    def _check(old, new, collision_distance):
         g, m = new.shape[0], new.shape[1]
         min_sep = np.full((g, m), np.inf)
         hit = np.zeros((g, m, m), dtype=np.bool_)
@@ -132,7 +101,7 @@ if ENABLED:  # numba compiles each kernel at its first call (or loads it from it
         return min_sep, collided, pairs
 
     @numba.njit(cache=True)
-    def _perceive(states, goals, radii, noncoop, world_ids, noise, scale, k, r_obs, low, high):  # noqa: ANN001, ANN202
+    def _perceive(states, goals, radii, noncoop, world_ids, noise, scale, k, r_obs, low, high):
         g, m = states.shape[0], states.shape[1]
         kk = noise.shape[2]
         obs = np.zeros((g, m, _EGO + k * _SLOT), dtype=np.float32)
@@ -199,25 +168,48 @@ if ENABLED:  # numba compiles each kernel at its first call (or loads it from it
                     row[f] = min(max(row[f], low[f]), high[f])
         return obs, neighbor_ids, num, neighbor_kin
 
+    _base_reward = jit(rewards.base_reward)
+
+    @numba.njit(cache=True)
+    def _world_step(before, controls, goals, radii, prev_dist, noncoop, world_ids, noise, p, k, low, high, scale):
+        g, m = before.shape[0], before.shape[1]
+        bounds, dt_s, cd, r_obs = ControlBounds(p[0], p[1], p[2], p[3]), p[4], p[5], p[6]
+        weights = BaseWeights(p[7], p[8], p[9], p[10], p[11], p[12])
+        after = _advance(before.reshape(-1, 4), controls.reshape(-1, 2), bounds, dt_s).reshape(g, m, 4)
+        min_sep, collided, pairs = _check(before, after, cd)
+        goal_dist = np.empty((g, m))
+        base = np.empty((g, m))
+        for w in range(g):
+            for i in range(m):
+                d = np.hypot(goals[w, i, 0] - after[w, i, 0], goals[w, i, 1] - after[w, i, 1])
+                goal_dist[w, i] = d
+                base[w, i] = _base_reward(prev_dist[w, i] - d, d <= p[13], collided[w, i], radii[w, i], weights)
+        obs, neighbor_ids, num, kin = _perceive(
+            after, goals, radii, noncoop, world_ids, noise, scale, k, r_obs, low, high
+        )
+        return after, min_sep, collided, pairs, goal_dist, base, obs, neighbor_ids, num, kin
+
 
 # --- the twins, with the numpy kernels' signatures -----------------------------------------------
 
 
-def advance(states: np.ndarray, controls: np.ndarray, bounds: dynamics.ControlBounds, dt_s: float) -> np.ndarray:
+def compiled_step(states: np.ndarray, controls: np.ndarray, bounds: dynamics.ControlBounds, dt_s: float) -> np.ndarray:
     """:func:`darrms_env.dynamics.step` for states ``(..., 4)`` and controls ``(..., 2)``."""
     shape = states.shape
     out = _advance(states.reshape(-1, 4), controls.reshape(-1, 2), bounds, dt_s)
     return out.reshape(shape)
 
 
-def check(old_xy: np.ndarray, new_xy: np.ndarray, collision_distance: float, max_step_m: float) -> proximity.Proximity:
+def compiled_check(
+    old_xy: np.ndarray, new_xy: np.ndarray, collision_distance: float, max_step_m: float
+) -> proximity.Proximity:
     """:func:`darrms_env.proximity.check`: compiled for dense worlds, the KD-tree kernel for large ones."""
     if new_xy.shape[1] >= proximity.KDTREE_MIN_AGENTS:
         return proximity.check(old_xy, new_xy, collision_distance, max_step_m)
     return proximity.Proximity(*_check(old_xy, new_xy, collision_distance))
 
 
-def perceive(
+def compiled_perceive(
     cfg: DarrmsConfig,
     states: np.ndarray,
     goals: np.ndarray,
@@ -230,26 +222,87 @@ def perceive(
     g, m = states.shape[:2]
     if m >= proximity.KDTREE_MIN_AGENTS:
         return observation.perceive(cfg, states, goals, radii, noncoop, world_ids, rngs)
-    kk = min(cfg.k_slots, m - 1) if m >= 2 else 0
-    if kk and (cfg.pos_noise_std > 0 or cfg.vel_noise_std > 0):
-        noise = np.empty((g, m, kk, 4))  # the draws observation.perceive makes, world by world
-        for w, r in enumerate(rngs):
-            r.standard_normal(out=noise[w])
-    else:
-        noise = np.empty((g, m, kk, 0))
     low, high = observation.bounds(cfg)
+    noise, scale = _noise(cfg, rngs, g, m)
     return observation.Perception(
-        *_perceive(
-            states,
-            goals,
-            radii,
-            noncoop,
-            world_ids,
-            noise,
-            observation.noise_scale(cfg),
-            cfg.k_slots,
-            cfg.r_obs,
-            low,
-            high,
-        )
+        *_perceive(states, goals, radii, noncoop, world_ids, noise, scale, cfg.k_slots, cfg.r_obs, low, high)
     )
+
+
+def _noise(cfg: DarrmsConfig, rngs: Sequence[np.random.Generator], g: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """The sensor noise :func:`darrms_env.observation.perceive` draws, world by world, and its scale.
+
+    ``(G, m, kk, 4)``, or ``(G, m, kk, 0)`` when the sensors are exact (nothing is drawn).
+    """
+    kk = min(cfg.k_slots, m - 1) if m >= 2 else 0
+    if not (kk and (cfg.pos_noise_std > 0 or cfg.vel_noise_std > 0)):
+        return np.empty((g, m, kk, 0)), observation.noise_scale(cfg)
+    noise = np.empty((g, m, kk, 4))
+    for w, r in enumerate(rngs):
+        r.standard_normal(out=noise[w])
+    return noise, observation.noise_scale(cfg)
+
+
+class Moved(NamedTuple):
+    """One step of ``G`` worlds' ``m`` living agents, before the optional rewards and the ends (:func:`world_step`)."""
+
+    after: np.ndarray  # (G, m, 4) states
+    proximity: proximity.Proximity
+    goal_dist: np.ndarray  # (G, m) m
+    base_reward: np.ndarray  # (G, m) rewards.base_reward
+    perception: observation.Perception
+
+
+def world_step(
+    cfg: DarrmsConfig,
+    before: np.ndarray,
+    controls: np.ndarray,
+    goals: np.ndarray,
+    radii: np.ndarray,
+    prev_dist: np.ndarray,
+    noncoop: np.ndarray,
+    world_ids: np.ndarray,
+    rngs: Sequence[np.random.Generator],
+) -> Moved:
+    """Integrate, collide, arrive, reward and perceive: one compiled call for dense worlds.
+
+    ``prev_dist`` ``(G, m)`` are the goal distances before the step (progress is
+    their decrease). Large worlds, or numba off, run the same kernels one by one.
+    """
+    g, m = before.shape[:2]
+    if not ENABLED or m >= proximity.KDTREE_MIN_AGENTS:
+        after = dynamics_step(before, controls, dynamics.ControlBounds.from_config(cfg), cfg.dt)
+        prox = proximity_check(before[..., XY], after[..., XY], cfg.collision_distance, cfg.v_max * cfg.dt)
+        goal_dist = np.hypot(goals[..., X] - after[..., X], goals[..., Y] - after[..., Y])
+        base = rewards.base_reward(
+            prev_dist - goal_dist,
+            goal_dist <= cfg.goal_tolerance,
+            prox.collided,
+            radii,
+            rewards.BaseWeights.from_config(cfg),
+        )
+        return Moved(after, prox, goal_dist, base, perceive(cfg, after, goals, radii, noncoop, world_ids, rngs))
+    params, low, high = _packed(cfg)
+    noise, scale = _noise(cfg, rngs, g, m)
+    out = _world_step(
+        before, controls, goals, radii, prev_dist, noncoop, world_ids, noise, params, cfg.k_slots, low, high, scale
+    )
+    return Moved(out[0], proximity.Proximity(*out[1:4]), out[4], out[5], observation.Perception(*out[6:]))
+
+
+@lru_cache(maxsize=64)
+def _packed(cfg: DarrmsConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The compiled step's scalars in one array (one argument to pass, not fourteen), and the observation bounds."""
+    params = np.array(
+        [*dynamics.ControlBounds.from_config(cfg), cfg.dt, cfg.collision_distance, cfg.r_obs]
+        + [*rewards.BaseWeights.from_config(cfg), cfg.goal_tolerance]
+    )
+    return (params, *observation.bounds(cfg))
+
+
+# The kernels on their own, compiled where numba is on (else the numpy reference).
+dynamics_step, proximity_check, perceive = (
+    (compiled_step, compiled_check, compiled_perceive)
+    if ENABLED
+    else (dynamics.step, proximity.check, observation.perceive)
+)

@@ -19,7 +19,7 @@ prices what perception really processed instead of the radius.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -29,24 +29,43 @@ if TYPE_CHECKING:
     from darrms_env.config import DarrmsConfig
 
 
+class BaseWeights(NamedTuple):
+    """The weights of the five default terms (a tuple, so the compiled step takes them)."""
+
+    w_progress: float
+    goal_bonus: float
+    collision_penalty: float
+    time_penalty: float
+    attention_cost: float
+    r_max: float
+
+    @classmethod
+    def from_config(cls, cfg: DarrmsConfig) -> BaseWeights:
+        return cls(
+            cfg.w_progress, cfg.goal_bonus, cfg.collision_penalty, cfg.time_penalty, cfg.attention_cost, cfg.r_max
+        )
+
+
+def base_reward(progress_m: Any, reached: Any, collided: Any, radius_m: Any, w: BaseWeights) -> Any:
+    """The five default terms, for numpy arrays or (compiled, :mod:`darrms_env.kernels`) one agent's scalars."""
+    shared = w.w_progress * progress_m + w.goal_bonus * reached - w.collision_penalty * collided - w.time_penalty
+    return shared - w.attention_cost * (radius_m / w.r_max) ** 2
+
+
 def rewards(
     cfg: DarrmsConfig,
-    progress_m: np.ndarray,
-    reached: np.ndarray,
-    collided: np.ndarray,
+    base: np.ndarray,
     radius_m: np.ndarray,
     states: np.ndarray,
     min_separation: np.ndarray,
     num_attended: np.ndarray,
 ) -> np.ndarray:
-    """Rewards of ``(G, m)`` living agents (worlds first) given this step's outcome and true states ``(G, m, 4)``.
+    """Rewards of ``(G, m)`` living agents (worlds first): :func:`base_reward` plus the optional terms.
 
-    Rows of scripted agents are computed alike and dropped by the caller.
+    ``states`` ``(G, m, 4)`` are the true states after the step. Rows of
+    scripted agents are computed alike and dropped by the caller.
     """
-    shared = (
-        cfg.w_progress * progress_m + cfg.goal_bonus * reached - cfg.collision_penalty * collided - cfg.time_penalty
-    )
-    out = shared - cfg.attention_cost * (radius_m / cfg.r_max) ** 2
+    out = base
     if cfg.attended_cost > 0:
         out = out - cfg.attended_cost * num_attended
     if cfg.threat_penalty > 0:

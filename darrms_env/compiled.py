@@ -1,0 +1,62 @@
+"""numba, when it is there: the switch, the compiler of single-source functions, and their math namespace.
+
+The world's rules are written once against a math namespace (numpy's, or
+CasADi's for the planner: :mod:`~darrms_env.dynamics`,
+:mod:`~darrms_env.control`). :func:`jit` compiles those very functions with
+:class:`CompiledMath` as the namespace, so a compiled kernel never restates
+a rule. This module imports nothing of the package, so any module can use it.
+"""
+
+from __future__ import annotations
+
+import os
+import types
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+try:
+    import numba
+    from numba.experimental import jitclass
+except ImportError:  # pragma: no cover - numba is a dependency; the numpy kernels are the fallback
+    numba = None
+
+ENABLED = numba is not None and os.environ.get("DARRMS_ENV_NUMBA", "1") != "0"
+"""Whether the world steps with compiled kernels; ``DARRMS_ENV_NUMBA=0`` selects the numpy reference."""
+
+
+def jit(fn: Callable[..., Any], **globals_: Any) -> Any:
+    """``fn`` compiled, with some of its globals replaced by compiled callees.
+
+    Not cached on its own: it is compiled into the cached kernels that call it,
+    whose signatures then never hold :class:`CompiledMath` (a cache index that
+    pickles a jitclass breaks once the class moves).
+    """
+    source = types.FunctionType(fn.__code__, {**fn.__globals__, **globals_}, fn.__name__, fn.__defaults__)
+    return numba.njit(source)
+
+
+if ENABLED:
+
+    @jitclass([])
+    class CompiledMath:
+        """numpy's math, compiled: the namespace :func:`jit` gives the dynamics (:data:`~darrms_env.dynamics.NUMPY_MATH`)."""
+
+        def __init__(self) -> None:
+            pass
+
+        def cos(self, x):
+            return np.cos(x)
+
+        def sin(self, x):
+            return np.sin(x)
+
+        def fmin(self, a, b):
+            return np.minimum(a, b)
+
+        def fmax(self, a, b):
+            return np.maximum(a, b)
+
+        def vstack(self, xs):
+            return np.vstack(xs)
