@@ -49,6 +49,13 @@ def _scales(cfg: DarrmsConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return up, down, offset
 
 
+def clip_actions(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised actions ``(..., 3)`` as float64 clipped into ``[-1, 1]``, and which ones were outside."""
+    u = np.array(u, dtype=np.float64)
+    clipped = (np.abs(u) > 1.0).any(axis=-1)
+    return np.minimum(np.maximum(u, -1.0, out=u), 1.0, out=u), clipped
+
+
 def from_physical(accel: np.ndarray, omega: np.ndarray, radius_m: np.ndarray, cfg: DarrmsConfig) -> np.ndarray:
     """Inverse of :func:`to_physical`, clipped into the action box (float32)."""
     accel = np.asarray(accel, dtype=np.float64)

@@ -63,13 +63,6 @@ STREAMS = 3
 """Seeded streams per world: scenario, sensor noise, non-cooperative behaviour (in that spawn order)."""
 
 
-def clip_actions(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Normalised actions ``(..., 3)`` as float64 clipped into ``[-1, 1]``, and which ones were outside."""
-    u = np.array(u, dtype=np.float64)
-    clipped = (np.abs(u) > 1.0).any(axis=-1)
-    return np.minimum(np.maximum(u, -1.0, out=u), 1.0, out=u), clipped
-
-
 def check_finite(u: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     """A batch of actions of ``shape``, finite: else a ``ValueError`` naming the problem."""
     if isinstance(u, np.ma.MaskedArray) and np.ma.is_masked(u):
@@ -127,6 +120,7 @@ class BatchedCore:
         self._contacts: list[set[tuple[int, int]]] = [set() for _ in range(b)]
         self._touching = np.zeros(b, dtype=bool)  # worlds with a lasting contact to follow
         self._rngs: list[list[np.random.Generator] | None] = [None] * b
+        self._noise_rngs: list[np.random.Generator | None] = [None] * b  # each world's sensor-noise stream
         self._drivers: list[Any] = [None] * b
         self._worlds = np.arange(b)
         self._all_ids = np.broadcast_to(np.arange(n), (b, n))  # every agent of every world alive
@@ -158,7 +152,7 @@ class BatchedCore:
                 seed = None if seed is None else integer("seed", seed, 0)
                 # Independent streams, so that e.g. sensor noise never shifts the scenario.
                 self._rngs[w] = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(STREAMS)]
-            scenario_rng, _, noncoop_rng = self._rngs[w]
+            scenario_rng, self._noise_rngs[w], noncoop_rng = self._rngs[w]
             starts, goals = reset_layout(self.scenario, cfg, scenario_rng, options)
             self.states[w] = starts
             self.goals[w] = goals
@@ -195,13 +189,14 @@ class BatchedCore:
         cfg = self.config
         n_act = self.n_acting
         phys = act.to_physical(u, cfg)
-        acting_alive = self.alive[:, :n_act]
-        self.radii[:, :n_act] = np.where(acting_alive, phys[..., act.RADIUS], self.radii[:, :n_act])
         controls = np.zeros((self.batch_size, self.n_agents, CONTROL_DIM))
         controls[:, :n_act] = phys[..., :CONTROL_DIM]
         if self.alive.all():  # the common case: one full group
+            self.radii[:, :n_act] = phys[..., act.RADIUS]
             self._script(controls, None)
             return [self._step_group(self._worlds, None, controls)]
+        acting_alive = self.alive[:, :n_act]
+        self.radii[:, :n_act] = np.where(acting_alive, phys[..., act.RADIUS], self.radii[:, :n_act])
         running = acting_alive.any(axis=1)
         self._script(controls, running)
         counts = self.alive.sum(axis=1)
@@ -249,7 +244,7 @@ class BatchedCore:
             at = (worlds[:, None], ids)
             before, goals, radii, prev_dist = self.states[at], self.goals[at], self.radii[at], self.goal_dist[at]
             controls = controls[at]
-        rngs = [self._rngs[w][1] for w in worlds.tolist()]
+        rngs = self._noise_rngs if full else [self._noise_rngs[w] for w in worlds.tolist()]
         noncoop = self._all_noncoop if full else self.noncoop_mask[ids]
         moved = kernels.world_step(cfg, before, controls, goals, radii, prev_dist, noncoop, ids, rngs)
         after, prox, goal_dist, base, p = moved
@@ -294,7 +289,7 @@ class BatchedCore:
     def _perceive(
         self, worlds: np.ndarray, ids: np.ndarray, states: np.ndarray, goals: np.ndarray, radii: np.ndarray
     ) -> ob.Perception:
-        rngs = [self._rngs[w][1] for w in worlds.tolist()]
+        rngs = [self._noise_rngs[w] for w in worlds.tolist()]
         return kernels.perceive(self.config, states, goals, radii, self.noncoop_mask[ids], ids, rngs)
 
     # --- dense views ------------------------------------------------------------------

@@ -17,10 +17,11 @@ from gymnasium import logger, spaces
 from pettingzoo import ParallelEnv
 
 from darrms_env import actions as act
+from darrms_env import kernels
 from darrms_env import observation as ob
 from darrms_env.checks import fail, finite_array
 from darrms_env.config import DarrmsConfig, make_config
-from darrms_env.core import INFO_KEYS, BatchedCore, Group, clip_actions
+from darrms_env.core import INFO_KEYS, BatchedCore, Group
 from darrms_env.dynamics import THETA, XY, V, X, Y
 from darrms_env.noncoop import noncoop_behavior_names
 from darrms_env.rendering import RENDER_MODES, Renderer, RenderFrame
@@ -211,12 +212,14 @@ class DarrmsParallelEnv(ParallelEnv):
             ok = False
         # np.array reads a masked array's data under its mask: leave those to finite_array, which refuses them.
         ok = ok and not any(isinstance(r, np.ma.MaskedArray) and np.ma.is_masked(r) for r in rows)
-        if not ok or not np.isfinite(raw).all():
-            # The slow path, only to say which agent's action is wrong and how.
-            for a in self.agents:
-                finite_array(f"actions[{a!r}]", actions[a], (act.ACTION_DIM,))
-            raise AssertionError("unreachable: some action was malformed")
-        return clip_actions(raw)
+        if ok:
+            u, clipped, finite = kernels.clip_actions(raw)
+            if finite:
+                return u, clipped
+        # The slow path, only to say which agent's action is wrong and how.
+        for a in self.agents:
+            finite_array(f"actions[{a!r}]", actions[a], (act.ACTION_DIM,))
+        raise AssertionError("unreachable: some action was malformed")
 
     def _raise_for_agents(self, actions: dict[str, Any]) -> None:
         for a in actions:
@@ -247,21 +250,22 @@ class DarrmsParallelEnv(ParallelEnv):
         self._perception = ob.Perception(*(x[0] for x in p))
         self._perceived_ids = group.ids[0]
         n = len(agents)
-        world = group.ids[0, :n]
+        # Living acting agents, ascending: while none has left they are the first n, and a slice beats a gather.
+        world = slice(0, n) if n == core.n_acting else group.ids[0, :n]
         # One bulk conversion to Python scalars: per-element float() dominates at small N.
         pose = core.states[0, world].tolist()
         goal = core.goals[0, world].tolist()
         radius = core.radii[0, world].tolist()
-        attended = p.num_attended[0, :n]
-        nbytes = ob.perception_bytes(attended).tolist()
-        attended = attended.tolist()
+        attended = p.num_attended[0, :n].tolist()
+        nbytes = [ob.perception_bytes(a) for a in attended]  # Python ints: cheaper than numpy at small N
         sep = group.min_separation[0, :n].tolist()
-        flags = np.empty((n, 4), dtype=np.int64)
-        flags[:, 0] = core.noncoop_mask[world]
-        flags[:, 1] = group.collided[0, :n]
-        flags[:, 2] = group.reached[0, :n]
-        flags[:, 3] = clipped
-        flags = flags.tolist()
+        flags = zip(
+            core.noncoop_mask[world].tolist(),
+            group.collided[0, :n].tolist(),
+            group.reached[0, :n].tolist(),
+            np.asarray(clipped).tolist(),
+            strict=True,
+        )
         kin = p.neighbor_kin[0, :n]
         step = int(core.steps[0])
         ignored = len(self.ignored_agents)
@@ -271,7 +275,7 @@ class DarrmsParallelEnv(ParallelEnv):
         infos = {}
         for a, aid, (x, y, v, th), (gx, gy), r, na, nb, sp, f, nid, npos, nvel in zip(
             agents,
-            world.tolist(),
+            group.ids[0, :n].tolist(),
             pose,
             goal,
             radius,
@@ -286,7 +290,7 @@ class DarrmsParallelEnv(ParallelEnv):
         ):
             infos[a] = {
                 "agent_id": aid,
-                "is_noncoop": f[0],
+                "is_noncoop": int(f[0]),
                 "step": step,
                 "x": x,
                 "y": y,
@@ -298,9 +302,9 @@ class DarrmsParallelEnv(ParallelEnv):
                 "num_attended": na,
                 "perception_bytes": nb,
                 "min_separation": sp,
-                "collided": f[1],
-                "reached_goal": f[2],
-                "action_clipped": f[3],
+                "collided": int(f[1]),
+                "reached_goal": int(f[2]),
+                "action_clipped": int(f[3]),
                 "ignored_actions": ignored,
                 "neighbor_ids": nid,
                 "neighbor_pos": npos,

@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from darrms_env import dynamics, observation, proximity, rewards
+from darrms_env import actions, dynamics, observation, proximity, rewards
 from darrms_env.compiled import ENABLED, jit
 from darrms_env.dynamics import XY, ControlBounds, X, Y
 from darrms_env.rewards import BaseWeights
@@ -171,6 +171,19 @@ if ENABLED:  # numba compiles each kernel at its first call (or loads it from it
     _base_reward = jit(rewards.base_reward)
 
     @numba.njit(cache=True)
+    def _clip_actions(raw):
+        u = np.empty(raw.shape)
+        clipped = np.zeros(raw.shape[0], dtype=np.bool_)
+        finite = True
+        for i in range(raw.shape[0]):
+            for j in range(raw.shape[1]):
+                x = float(raw[i, j])
+                finite &= np.isfinite(x)
+                clipped[i] |= abs(x) > 1.0
+                u[i, j] = min(max(x, -1.0), 1.0)
+        return u, clipped, finite
+
+    @numba.njit(cache=True)
     def _world_step(before, controls, goals, radii, prev_dist, noncoop, world_ids, noise, p, k, low, high, scale):
         g, m = before.shape[0], before.shape[1]
         bounds, dt_s, cd, r_obs = ControlBounds(p[0], p[1], p[2], p[3]), p[4], p[5], p[6]
@@ -298,6 +311,13 @@ def _packed(cfg: DarrmsConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         + [*rewards.BaseWeights.from_config(cfg), cfg.goal_tolerance]
     )
     return (params, *observation.bounds(cfg))
+
+
+def clip_actions(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    """:func:`darrms_env.actions.clip_actions` of ``(n, 3)`` real actions, and whether they were all finite."""
+    if not ENABLED:
+        return (*actions.clip_actions(raw), bool(np.isfinite(raw).all()))
+    return _clip_actions(raw)
 
 
 # The kernels on their own, compiled where numba is on (else the numpy reference).

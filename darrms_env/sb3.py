@@ -28,9 +28,10 @@ except ImportError as e:  # an optional stack: say which extra brings it
 
 from darrms_env import actions as act
 from darrms_env import observation as ob
+from darrms_env.actions import clip_actions
 from darrms_env.checks import fail
 from darrms_env.config import DarrmsConfig, make_config
-from darrms_env.core import BatchedCore, check_finite, clip_actions
+from darrms_env.core import BatchedCore, check_finite
 
 
 class DarrmsVecEnv(VecEnv):

@@ -28,9 +28,9 @@ except ImportError as e:  # an optional stack: say which extra brings it
     ) from e
 
 from darrms_env import observation as ob
-from darrms_env.actions import ACTION_DIM
+from darrms_env.actions import ACTION_DIM, clip_actions
 from darrms_env.config import DarrmsConfig, make_config
-from darrms_env.core import BatchedCore, check_finite, clip_actions
+from darrms_env.core import BatchedCore, check_finite
 
 
 class DarrmsTorchEnv(EnvBase):
