@@ -119,6 +119,7 @@ class BatchedCore:
         self.noncoop_collisions = np.zeros(b, dtype=np.int64)  # contacts between two non-cooperative agents
         self._contacts: list[set[tuple[int, int]]] = [set() for _ in range(b)]
         self._touching = np.zeros(b, dtype=bool)  # worlds with a lasting contact to follow
+        self._any_touching = False
         self._rngs: list[list[np.random.Generator] | None] = [None] * b
         self._noise_rngs: list[np.random.Generator | None] = [None] * b  # each world's sensor-noise stream
         self._drivers: list[Any] = [None] * b
@@ -165,6 +166,7 @@ class BatchedCore:
         self.collisions[worlds] = 0
         self.noncoop_collisions[worlds] = 0
         self._touching[worlds] = False
+        self._any_touching = bool(self._touching.any())
         for w in worlds.tolist():
             self._contacts[w] = set()
         xy = self.states[worlds][..., XY]
@@ -270,7 +272,7 @@ class BatchedCore:
 
     def _count_contacts(self, worlds: np.ndarray, ids: np.ndarray, pairs: np.ndarray) -> None:
         """Count each contact once, when it starts (in 'count' mode a contact can last steps)."""
-        if not len(pairs) and not self._touching.any():  # the common case: nobody touches, nobody did
+        if not len(pairs) and not self._any_touching:  # the common case: nobody touches, nobody did
             return
         rows = set(pairs[:, 0].tolist()) | set(np.flatnonzero(self._touching[worlds]).tolist())
         for g in sorted(rows):
@@ -285,6 +287,7 @@ class BatchedCore:
                     self.collisions[w] += 1
             self._contacts[w] = contacts
             self._touching[w] = bool(contacts)
+        self._any_touching = bool(self._touching.any())
 
     def _perceive(
         self, worlds: np.ndarray, ids: np.ndarray, states: np.ndarray, goals: np.ndarray, radii: np.ndarray

@@ -125,8 +125,7 @@ class DarrmsParallelEnv(ParallelEnv):
         self.ignored_agents: tuple[str, ...] = ()
         """The departed agents whose actions the last step ignored (the info's ``ignored_actions`` counts them)."""
         self._renderer: Any = None
-        self._perception: ob.Perception | None = None
-        self._perceived_ids = np.empty(0, dtype=np.int64)
+        self._last_group: Group | None = None  # the last reset's or step's, for render_frame's edges
         self._trails: np.ndarray | None = None
 
     # --- spaces ---------------------------------------------------------------
@@ -170,7 +169,10 @@ class DarrmsParallelEnv(ParallelEnv):
             # SuperSuit's black_death steps a finished env once more with no actions.
             return {}, {}, {}, {}, {}
         u, clipped = self._validate(actions)
-        self._u[0, self._agent_idx] = u
+        if len(u) == len(self._u[0]):  # nobody has left: every row, in order
+            self._u[0] = u
+        else:
+            self._u[0, self._agent_idx] = u
         (group,) = self._core.step(self._u)
         if self._trails is not None:
             self._trails[self.step_count % len(self._trails)] = self._core.states[0, :, XY]
@@ -247,8 +249,7 @@ class DarrmsParallelEnv(ParallelEnv):
         The acting agents are the first rows of the core's (only) group, in the order of ``agents``.
         """
         core, p = self._core, group.perception
-        self._perception = ob.Perception(*(x[0] for x in p))
-        self._perceived_ids = group.ids[0]
+        self._last_group = group
         n = len(agents)
         # Living acting agents, ascending: while none has left they are the first n, and a slice beats a gather.
         world = slice(0, n) if n == core.n_acting else group.ids[0, :n]
@@ -369,10 +370,11 @@ class DarrmsParallelEnv(ParallelEnv):
     def render_frame(self) -> RenderFrame:
         """What :meth:`render` draws, as plain numpy (no pygame): for custom renderers and videos."""
         edges = []
-        if self._perception is not None:
-            for r, i in enumerate(self._perceived_ids):
+        if self._last_group is not None:
+            perceived = self._last_group.perception.neighbor_ids[0]
+            for r, i in enumerate(self._last_group.ids[0]):
                 if self._acting[i]:  # scripted agents perceive too, but attend to no one
-                    edges.extend((int(i), int(j)) for j in self._perception.neighbor_ids[r] if j >= 0)
+                    edges.extend((int(i), int(j)) for j in perceived[r] if j >= 0)
         core = self._core
         return RenderFrame(
             positions=core.states[0, :, XY].copy(),

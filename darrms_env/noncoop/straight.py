@@ -26,4 +26,4 @@ class Straight:
     def controls(
         self, which: np.ndarray, states: np.ndarray, goals: np.ndarray, step: int, coop_states: np.ndarray
     ) -> np.ndarray:
-        return goal_seeking_controls(states, goals, np.full(len(states), self._speed), self._bounds)
+        return goal_seeking_controls(states, goals, self._speed, self._bounds)
