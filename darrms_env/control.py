@@ -75,7 +75,7 @@ def goal_seeking_controls(
     states: np.ndarray, goals: np.ndarray, cruise_speed: np.ndarray | float, bounds: ControlBounds
 ) -> np.ndarray:
     """``(n, 2)`` controls ``(a, omega)`` for ``(n, 4)`` states: the law, vectorised over agents."""
-    a, omega = goal_seeking_control(
-        states.T, goals.T, bounds, speed_frac=np.asarray(cruise_speed, dtype=float) / bounds.v_max
-    )
+    # A plain float stays a Python float: the same IEEE division, without a numpy call.
+    cruise = cruise_speed if isinstance(cruise_speed, float) else np.asarray(cruise_speed, dtype=float)
+    a, omega = goal_seeking_control(states.T, goals.T, bounds, speed_frac=cruise / bounds.v_max)
     return np.column_stack([a, omega])

@@ -180,9 +180,11 @@ class DarrmsParallelEnv(ParallelEnv):
         n = len(stepping)
         obs, infos = self._package(stepping, group, clipped)
         rewards = dict(zip(stepping, group.reward[0, :n].tolist(), strict=True))
-        terms = dict(zip(stepping, group.done[0, :n].tolist(), strict=True))
-        truncs = dict.fromkeys(stepping, bool(group.truncated[0]))
-        if group.truncated[0] or group.done[0].any():
+        done = group.done[0, :n].tolist()
+        terms = dict(zip(stepping, done, strict=True))
+        truncated = bool(group.truncated[0])
+        truncs = dict.fromkeys(stepping, truncated)
+        if truncated or any(done):  # (a scripted agent that leaves was never in self.agents)
             alive = self._core.alive[0]
             self._set_agents([a for a in stepping if alive[self._world_index[a]]])
         if self.render_mode == "human":
