@@ -33,12 +33,12 @@ def action_space() -> spaces.Box:
 def to_physical(actions: np.ndarray, cfg: DarrmsConfig) -> np.ndarray:
     """``(n, 3)`` normalised actions in [-1, 1] -> ``(n, 3)`` ``(a, omega, r_att)``."""
     u = np.asarray(actions, dtype=np.float64)
-    up, down, offset = _scales(cfg)
+    up, down, offset = scales(cfg)
     return u * np.where(u >= 0, up, down) + offset
 
 
 @lru_cache(maxsize=64)
-def _scales(cfg: DarrmsConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def scales(cfg: DarrmsConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-column slopes for u >= 0 and u < 0, and the offset, of the piecewise-affine map."""
     half = 0.5 * (cfg.r_max - cfg.r_min)
     up = np.array([cfg.a_max, cfg.omega_max, half])

@@ -190,13 +190,13 @@ class BatchedCore:
         """
         cfg = self.config
         n_act = self.n_acting
-        phys = act.to_physical(u, cfg)
         controls = np.zeros((self.batch_size, self.n_agents, CONTROL_DIM))
-        controls[:, :n_act] = phys[..., :CONTROL_DIM]
         if self.alive.all():  # the common case: one full group
-            self.radii[:, :n_act] = phys[..., act.RADIUS]
+            kernels.actuate(u, cfg, self.radii, controls)
             self._script(controls, None)
             return [self._step_group(self._worlds, None, controls)]
+        phys = act.to_physical(u, cfg)
+        controls[:, :n_act] = phys[..., :CONTROL_DIM]
         acting_alive = self.alive[:, :n_act]
         self.radii[:, :n_act] = np.where(acting_alive, phys[..., act.RADIUS], self.radii[:, :n_act])
         running = acting_alive.any(axis=1)

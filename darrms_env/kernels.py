@@ -171,6 +171,18 @@ if ENABLED:  # numba compiles each kernel at its first call (or loads it from it
     _base_reward = jit(rewards.base_reward)
 
     @numba.njit(cache=True)
+    def _actuate(u, up, down, offset, radii, controls):
+        for w in range(u.shape[0]):
+            for i in range(u.shape[1]):
+                for j in range(u.shape[2]):  # actions.to_physical, elementwise
+                    x = u[w, i, j]
+                    phys = x * (up[j] if x >= 0 else down[j]) + offset[j]
+                    if j < 2:
+                        controls[w, i, j] = phys
+                    else:
+                        radii[w, i] = phys
+
+    @numba.njit(cache=True)
     def _clip_actions(raw):
         u = np.empty(raw.shape)
         clipped = np.zeros(raw.shape[0], dtype=np.bool_)
@@ -311,6 +323,17 @@ def _packed(cfg: DarrmsConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         + [*rewards.BaseWeights.from_config(cfg), cfg.goal_tolerance]
     )
     return (params, *observation.bounds(cfg))
+
+
+def actuate(u: np.ndarray, cfg: DarrmsConfig, radii: np.ndarray, controls: np.ndarray) -> None:
+    """Write :func:`darrms_env.actions.to_physical` of ``u`` ``(B, n, 3)`` into ``radii[:, :n]`` and ``controls[:, :n]``."""
+    if not ENABLED:
+        phys = actions.to_physical(u, cfg)
+        n = u.shape[1]
+        radii[:, :n] = phys[..., actions.RADIUS]
+        controls[:, :n] = phys[..., : actions.RADIUS]
+        return
+    _actuate(u, *actions.scales(cfg), radii, controls)
 
 
 def clip_actions(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
