@@ -192,7 +192,14 @@ def run_batched(
             row["vmas_env_steps_per_s"] = statistics.median(samples[f"vmas_B{b}"])
             row["ratio_vs_vmas"] = row["darrms_env_steps_per_s"] / row["vmas_env_steps_per_s"]
         rows.append(row)
-    return {"rows": rows, "vmas_installed": vmas, "warmup_s": warmup, "jit": "none (pure numpy)"}
+    return {"rows": rows, "vmas_installed": vmas, "warmup_s": warmup, "jit": jit_description()}
+
+
+def jit_description() -> str:
+    """Which kernels the measured env ran: numba's compiled ones (with its version) or the numpy reference."""
+    from darrms_env import compiled
+
+    return f"numba {compiled.numba.__version__}" if compiled.ENABLED else "none (numpy kernels)"
 
 
 def _steps_per_second(env: Any, min_seconds: float, rng: np.random.Generator) -> float:
@@ -234,6 +241,11 @@ def run_throughput(
     if mpe is not None:
         contenders["mpe2_simple_spread_4"] = mpe
     envs = {name: make() for name, make in contenders.items()}
+    warmup: dict[str, float] = {}
+    for name, env in envs.items():  # compiled kernels load (or compile) here, outside the measured rounds
+        t0 = time.perf_counter()
+        _steps_per_second(env, 0.05, rng)
+        warmup[name] = time.perf_counter() - t0
     samples: dict[str, list[float]] = {name: [] for name in envs}
     for _ in range(rounds):
         for name, env in envs.items():
@@ -249,6 +261,8 @@ def run_throughput(
         "seconds_per_round": seconds_per_round,
         "darrms": rows,
         "per_agent_cost_spread": max(per_agent) / min(per_agent),
+        "jit": jit_description(),
+        "warmup_s": warmup,
     }
     if mpe is not None:
         mpe_sps = statistics.median(samples["mpe2_simple_spread_4"])
@@ -274,6 +288,11 @@ def format_table(result: dict[str, Any]) -> str:
     else:
         lines.append("\nmpe2 not installed: no ratio (pip install mpe2)")
     lines.append(f"per-agent cost spread 4..256 agents (max/min): {result['per_agent_cost_spread']:.2f}x")
+    if "jit" in result:
+        slowest = max(result["warmup_s"].items(), key=lambda kv: kv[1])
+        lines.append(
+            f"kernels: {result['jit']}; warm-up outside the measured rounds, longest {slowest[1]:.2f} s ({slowest[0]})"
+        )
     if "batched" in result:
         lines.append("\n| worlds B (4 agents) | darrms env-steps/s | VMAS navigation env-steps/s | ratio |")
         lines.append("|---:|---:|---:|---:|")

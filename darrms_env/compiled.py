@@ -37,6 +37,17 @@ def jit(fn: Callable[..., Any], **globals_: Any) -> Any:
     return numba.njit(source)
 
 
+def kernel(fn: Callable[..., Any]) -> Any:
+    """``fn`` compiled, cached on disk when numba finds a writable cache (beside the source or the user's).
+
+    Without one (a read-only install and home) it compiles in each process instead of failing the import.
+    """
+    try:
+        return numba.njit(cache=True)(fn)
+    except RuntimeError:  # numba: "cannot cache function ...: no locator available"
+        return numba.njit(fn)
+
+
 if ENABLED:
 
     @jitclass([])

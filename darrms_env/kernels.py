@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from darrms_env import actions, dynamics, observation, proximity, rewards
-from darrms_env.compiled import ENABLED, jit
+from darrms_env.compiled import ENABLED, jit, kernel
 from darrms_env.dynamics import XY, ControlBounds, X, Y
 from darrms_env.rewards import BaseWeights
 
@@ -44,15 +44,13 @@ _EGO, _SLOT = observation.EGO_DIM, observation.SLOT_DIM
 _V, _THETA = dynamics.V, dynamics.THETA
 
 if ENABLED:  # numba compiles each kernel at its first call (or loads it from its disk cache)
-    import numba
-
     from darrms_env.compiled import CompiledMath
 
     _rhs = jit(dynamics.rhs)
     _rk4 = jit(dynamics.rk4, rhs=_rhs)
     _saturate = jit(dynamics.saturate)
 
-    @numba.njit(cache=True)
+    @kernel
     def _advance(states, controls, bounds, dt_s):
         m = CompiledMath()
         s = np.ascontiguousarray(states.T)
@@ -65,7 +63,7 @@ if ENABLED:  # numba compiles each kernel at its first call (or loads it from it
                 nxt[_THETA, i] = th + 2 * np.pi if th <= -np.pi else th
         return np.ascontiguousarray(nxt.T)
 
-    @numba.njit(cache=True)
+    @kernel
     def _check(old, new, collision_distance):
         g, m = new.shape[0], new.shape[1]
         min_sep = np.full((g, m), np.inf)
@@ -100,7 +98,7 @@ if ENABLED:  # numba compiles each kernel at its first call (or loads it from it
                         p += 1
         return min_sep, collided, pairs
 
-    @numba.njit(cache=True)
+    @kernel
     def _perceive(states, goals, radii, noncoop, world_ids, noise, scale, k, r_obs, low, high):
         g, m = states.shape[0], states.shape[1]
         kk = noise.shape[2]
@@ -170,7 +168,7 @@ if ENABLED:  # numba compiles each kernel at its first call (or loads it from it
 
     _base_reward = jit(rewards.base_reward)
 
-    @numba.njit(cache=True)
+    @kernel
     def _actuate(u, up, down, offset, radii, controls):
         for w in range(u.shape[0]):
             for i in range(u.shape[1]):
@@ -182,7 +180,7 @@ if ENABLED:  # numba compiles each kernel at its first call (or loads it from it
                     else:
                         radii[w, i] = phys
 
-    @numba.njit(cache=True)
+    @kernel
     def _clip_actions(raw):
         u = np.empty(raw.shape)
         clipped = np.zeros(raw.shape[0], dtype=np.bool_)
@@ -195,7 +193,7 @@ if ENABLED:  # numba compiles each kernel at its first call (or loads it from it
                 u[i, j] = min(max(x, -1.0), 1.0)
         return u, clipped, finite
 
-    @numba.njit(cache=True)
+    @kernel
     def _world_step(before, controls, goals, radii, prev_dist, noncoop, world_ids, noise, p, k, low, high, scale):
         g, m = before.shape[0], before.shape[1]
         bounds, dt_s, cd, r_obs = ControlBounds(p[0], p[1], p[2], p[3]), p[4], p[5], p[6]

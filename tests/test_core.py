@@ -7,7 +7,8 @@ import pytest
 
 import darrms_env
 from darrms_env import INFO_KEYS
-from darrms_env.core import BatchedCore, clip_actions
+from darrms_env.actions import clip_actions
+from darrms_env.core import BatchedCore
 
 CONFIGS = {
     "erratic_3_noncoop": dict(n_coop=3, n_noncoop=3, noncoop_behavior="erratic", max_steps=120),

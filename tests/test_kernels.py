@@ -1,0 +1,162 @@
+"""The compiled kernels (numba) against their numpy references, and the env with the kernels off.
+
+On this project's machine the twins agree bit for bit (the golden records
+are the same either way). Elsewhere libm's and numpy's SIMD sin, cos and
+hypot may differ in the last bit, so the tests here allow rounding, 1e-12
+relative, except where the answer is discrete (slots, ids, pairs, flags).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import darrms_env
+from darrms_env import actions, dynamics, kernels, observation, proximity, rewards
+
+pytestmark = pytest.mark.skipif(not kernels.ENABLED, reason="numba is off (DARRMS_ENV_NUMBA=0) or not installed")
+
+RTOL = 1e-12
+
+
+def _world(rng: np.random.Generator, g: int, m: int, spread: float = 60.0) -> tuple[np.ndarray, ...]:
+    xy = rng.uniform(-spread, spread, (g, m, 2))
+    states = np.concatenate([xy, rng.uniform(0, 15, (g, m, 1)), rng.uniform(-np.pi, np.pi, (g, m, 1))], axis=2)
+    goals = rng.uniform(-300, 300, (g, m, 2))
+    goals[0, 0] = states[0, 0, :2]  # one agent exactly at its goal: the bearing reads straight ahead
+    radii = rng.uniform(10, 100, (g, m))
+    ids = np.broadcast_to(np.arange(m), (g, m))
+    return states, goals, radii, ids
+
+
+def _close(a: np.ndarray, b: np.ndarray) -> None:
+    assert a.shape == b.shape and a.dtype == b.dtype
+    np.testing.assert_allclose(a.astype(float), b.astype(float), rtol=RTOL, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("m", "k_neighbors", "noise"),
+    [(1, None, 0.5), (2, None, 0.5), (9, None, 0.5), (9, 3, 2.0), (9, 0, 0.5), (12, None, 0.0), (40, 5, 5.0)],
+)
+def test_compiled_perception_equals_numpy(m, k_neighbors, noise):
+    cfg = darrms_env.make_config(n_coop=max(m - 2, 1), n_noncoop=min(2, m - 1) or 1, k_neighbors=k_neighbors)
+    cfg = darrms_env.make_config(**{**_kwargs(cfg), "pos_noise_std": noise, "vel_noise_std": noise})
+    rng = np.random.default_rng(m)
+    states, goals, radii, ids = _world(rng, 3, m)
+    noncoop = ids >= m - 2
+    got = kernels.compiled_perceive(
+        cfg, states, goals, radii, noncoop, ids, [np.random.default_rng(s) for s in range(3)]
+    )
+    ref = observation.perceive(cfg, states, goals, radii, noncoop, ids, [np.random.default_rng(s) for s in range(3)])
+    for field, a, b in zip(ref._fields, got, ref, strict=True):
+        if field in ("neighbor_ids", "num_attended"):
+            assert np.array_equal(a, b), field
+        else:
+            _close(a, b)
+
+
+def test_compiled_perception_breaks_distance_ties_by_index_as_the_stable_sort():
+    cfg = darrms_env.make_config(n_coop=5, n_noncoop=1, k_neighbors=2)
+    states = np.zeros((1, 6, 4))
+    states[0, 1:, 0] = [10.0, -10.0, 10.0, 0.0, 20.0]  # three neighbours at exactly 10 m of agent 0
+    states[0, 4, 1] = 10.0
+    goals, radii, ids = np.ones((1, 6, 2)), np.full((1, 6), 50.0), np.arange(6)[None]
+    rng = [np.random.default_rng(0)]
+    got = kernels.compiled_perceive(cfg, states, goals, radii, ids >= 5, ids, rng)
+    ref = observation.perceive(cfg, states, goals, radii, ids >= 5, ids, [np.random.default_rng(0)])
+    assert got.neighbor_ids[0, 0].tolist() == ref.neighbor_ids[0, 0].tolist() == [1, 2]
+
+
+def test_compiled_proximity_equals_numpy_including_the_pair_list():
+    rng = np.random.default_rng(3)
+    old = rng.uniform(-20, 20, (4, 10, 2))
+    new = old + rng.uniform(-3, 3, old.shape)
+    new[1, 2] = old[1, 2]  # an agent that does not move (the zero-length sweep)
+    got = kernels.compiled_check(old, new, 6.0, 1.5)
+    ref = proximity.check(old, new, 6.0, 1.5)
+    _close(got.min_separation, ref.min_separation)
+    assert np.array_equal(got.collided, ref.collided) and got.pairs.tolist() == ref.pairs.tolist()
+    assert len(ref.pairs) > 3  # the case checks real contacts
+
+
+def test_compiled_dynamics_compile_the_single_source_and_equal_numpy():
+    cfg = darrms_env.make_config()
+    bounds = dynamics.ControlBounds.from_config(cfg)
+    rng = np.random.default_rng(4)
+    states = np.column_stack([rng.uniform(-50, 50, (200, 2)), rng.uniform(0, cfg.v_max, 200), rng.uniform(-4, 4, 200)])
+    controls = rng.uniform(-8, 8, (200, 2))  # beyond every bound: saturation, the speed clamp, heading wraps
+    got = kernels.compiled_step(states, controls, bounds, cfg.dt)
+    _close(got, dynamics.step(states, controls, bounds, cfg.dt))
+    assert ((got[:, 3] > -np.pi) & (got[:, 3] <= np.pi)).all() and (got[:, 2] >= 0).all()
+
+
+def test_compiled_actuation_and_clip_equal_numpy():
+    cfg = darrms_env.make_config(n_coop=4, n_noncoop=1)
+    rng = np.random.default_rng(5)
+    raw = rng.uniform(-1.5, 1.5, (4, 3)).astype(np.float32)
+    raw[0] = [-0.0, 0.0, 1.0]
+    u, clipped, finite = kernels.clip_actions(raw)
+    ref_u, ref_clipped = actions.clip_actions(raw)
+    assert finite and np.array_equal(u, ref_u) and np.array_equal(clipped, ref_clipped)
+    assert not kernels.clip_actions(np.array([[0.0, np.nan, 0.0]]))[2]
+    radii, controls = np.zeros((1, 5)), np.zeros((1, 5, 2))
+    kernels.actuate(u[None], cfg, radii, controls)
+    phys = actions.to_physical(u, cfg)
+    _close(controls[0, :4], phys[:, :2])
+    _close(radii[0, :4], phys[:, 2])
+
+
+def test_compiled_world_step_equals_the_numpy_kernels_one_by_one():
+    cfg = darrms_env.make_config(n_coop=6, n_noncoop=2, body_radius=4.0)
+    rng = np.random.default_rng(6)
+    before, goals, radii, ids = _world(rng, 3, 8, spread=25.0)
+    controls = rng.uniform(-3, 3, (3, 8, 2))
+    prev = rng.uniform(0, 300, (3, 8))
+    noncoop = ids >= 6
+    got = kernels.world_step(cfg, before, controls, goals, radii, prev, noncoop, ids, [np.random.default_rng(1)] * 3)
+    bounds = dynamics.ControlBounds.from_config(cfg)
+    after = dynamics.step(before, controls, bounds, cfg.dt)
+    prox = proximity.check(before[..., :2], after[..., :2], cfg.collision_distance, cfg.v_max * cfg.dt)
+    dist = np.hypot(goals[..., 0] - after[..., 0], goals[..., 1] - after[..., 1])
+    base = rewards.base_reward(
+        prev - dist, dist <= cfg.goal_tolerance, prox.collided, radii, rewards.BaseWeights.from_config(cfg)
+    )
+    p = observation.perceive(cfg, after, goals, radii, noncoop, ids, [np.random.default_rng(1)] * 3)
+    _close(got.after, after)
+    _close(got.goal_dist, dist)
+    _close(got.base_reward, base)
+    assert got.proximity.pairs.tolist() == prox.pairs.tolist() and len(prox.pairs)
+    _close(got.perception.obs, p.obs)
+    assert np.array_equal(got.perception.neighbor_ids, p.neighbor_ids)
+
+
+def test_an_episode_without_numba_matches_the_compiled_one():
+    """The whole env with DARRMS_ENV_NUMBA=0 (a fresh interpreter): the same episode, to rounding."""
+    code = (
+        "import json, numpy as np, darrms_env;"
+        "env = darrms_env.parallel_env(n_coop=3, n_noncoop=2, noncoop_behavior='erratic', max_steps=80);"
+        "obs, _ = env.reset(seed=5); rng = np.random.default_rng(0); out = [];"
+        "exec('while env.agents:\\n"
+        " obs, rew, term, trunc, info = env.step({a: rng.uniform(-1, 1, 3) for a in env.agents})\\n"
+        ' out.append([[float(x) for x in obs[a]] + [rew[a], info[a]["min_separation"]] for a in sorted(obs)])\');'
+        "print(json.dumps({'enabled': darrms_env.kernels.ENABLED, 'steps': out}))"
+    )
+    runs = {}
+    for flag in ("1", "0"):
+        env = {**os.environ, "DARRMS_ENV_NUMBA": flag}
+        res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+        runs[flag] = json.loads(res.stdout.strip().splitlines()[-1])
+    assert runs["1"]["enabled"] and not runs["0"]["enabled"]
+    fast, slow = runs["1"]["steps"], runs["0"]["steps"]
+    assert len(fast) == len(slow) > 10
+    for a, b in zip(fast, slow, strict=True):
+        np.testing.assert_allclose(np.array(a, dtype=float), np.array(b, dtype=float), rtol=1e-9, atol=1e-6)
+
+
+def _kwargs(cfg: darrms_env.DarrmsConfig) -> dict:
+    return {"n_coop": cfg.n_coop, "n_noncoop": cfg.n_noncoop, "k_neighbors": cfg.k_neighbors}
