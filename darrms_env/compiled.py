@@ -16,13 +16,15 @@ from typing import Any
 
 import numpy as np
 
-try:
-    import numba
-    from numba.experimental import jitclass
-except ImportError:  # pragma: no cover - numba is a dependency; the numpy kernels are the fallback
-    numba = None
+numba: Any = None
+if os.environ.get("DARRMS_ENV_NUMBA", "1") != "0":  # off: numba is not even imported
+    try:
+        import numba
+        from numba.experimental import jitclass
+    except ImportError:  # pragma: no cover - numba is a dependency; the numpy kernels are the fallback
+        numba = None
 
-ENABLED = numba is not None and os.environ.get("DARRMS_ENV_NUMBA", "1") != "0"
+ENABLED = numba is not None
 """Whether the world steps with compiled kernels; ``DARRMS_ENV_NUMBA=0`` selects the numpy reference."""
 
 
