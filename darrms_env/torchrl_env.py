@@ -58,7 +58,7 @@ class DarrmsTorchEnv(EnvBase):
 
     def _make_specs(self) -> None:
         b, d = self.batch_size[0], ob.obs_dim(self.config)
-        low, high = (torch.as_tensor(x) for x in ob.bounds(self.config))
+        low, high = (torch.tensor(x) for x in ob.bounds(self.config))  # a copy: the cached bounds are read-only
         obs, act, rew, done = {}, {}, {}, {}
         for group, agents in self.group_map.items():
             n = len(agents)
