@@ -386,7 +386,10 @@ def _run_ray(
     if not ray.is_initialized():
         # A new local cluster gets `workers` CPUs; an existing cluster (address) brings its own.
         kwargs: dict[str, Any] = {"address": address} if address else {"num_cpus": workers}
-        ray.init(**kwargs, include_dashboard=False, logging_level=logging.WARNING)
+        # The kernel switch reaches cluster workers, which do not inherit this process's environment.
+        kernels = {k: os.environ[k] for k in ("DARRMS_ENV_NUMBA",) if k in os.environ}
+        runtime_env = {"env_vars": kernels} if kernels else None
+        ray.init(**kwargs, runtime_env=runtime_env, include_dashboard=False, logging_level=logging.WARNING)
         started = True
     remote = ray.remote(num_cpus=1, max_retries=0)(_execute_on_ray)
     refs = {remote.remote(t, timeout_s, list(sys.path)): t for t in pending}

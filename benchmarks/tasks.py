@@ -27,7 +27,7 @@ import darrms_env
 import policies
 from benchmarks import records as rec_io
 from benchmarks.layouts import check_layouts, layouts_sha256
-from darrms_env import DarrmsConfig, make_config
+from darrms_env import DarrmsConfig, compiled, make_config
 from darrms_env.checks import fail, integer
 from policies.base import TeamPolicy
 from policies.learned import learned_path, load_mlp
@@ -258,6 +258,7 @@ def run_identity(tasks: Sequence[EpisodeTask]) -> dict[str, Any]:
         "schema_version": SCHEMA_VERSION,
         "planner_version": planner_version(),
         "env_version": env_version(),
+        "kernels": compiled.description(),  # numba's or numpy's: the same numbers here, not necessarily elsewhere
         "n_tasks": len(tasks),
         "policies": list(dict.fromkeys(t.policy for t in tasks)),
         "tasks_sha256": hashlib.sha256(json.dumps(keys).encode()).hexdigest(),

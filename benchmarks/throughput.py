@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 import darrms_env
+from darrms_env import compiled
 
 AGENT_COUNTS = (4, 16, 64, 256)
 MPE2_AGENTS = 4
@@ -192,14 +193,7 @@ def run_batched(
             row["vmas_env_steps_per_s"] = statistics.median(samples[f"vmas_B{b}"])
             row["ratio_vs_vmas"] = row["darrms_env_steps_per_s"] / row["vmas_env_steps_per_s"]
         rows.append(row)
-    return {"rows": rows, "vmas_installed": vmas, "warmup_s": warmup, "jit": jit_description()}
-
-
-def jit_description() -> str:
-    """Which kernels the measured env ran: numba's compiled ones (with its version) or the numpy reference."""
-    from darrms_env import compiled
-
-    return f"numba {compiled.numba.__version__}" if compiled.ENABLED else "none (numpy kernels)"
+    return {"rows": rows, "vmas_installed": vmas, "warmup_s": warmup, "jit": compiled.description()}
 
 
 def _steps_per_second(env: Any, min_seconds: float, rng: np.random.Generator) -> float:
@@ -261,7 +255,7 @@ def run_throughput(
         "seconds_per_round": seconds_per_round,
         "darrms": rows,
         "per_agent_cost_spread": max(per_agent) / min(per_agent),
-        "jit": jit_description(),
+        "jit": compiled.description(),
         "warmup_s": warmup,
     }
     if mpe is not None:

@@ -1,9 +1,10 @@
 """The batched core: ``B`` worlds of ``n`` agents in one state array, stepped together.
 
-Every world's rules live here once: actuation, integration
+Every world's rules are applied here, in one order: actuation, integration
 (:mod:`~darrms_env.dynamics`), swept collisions (:mod:`~darrms_env.proximity`),
 arrival, rewards (:mod:`~darrms_env.rewards`), perception
-(:mod:`~darrms_env.observation`) and the episode's end. The PettingZoo
+(:mod:`~darrms_env.observation`) and the episode's end; a dense group's
+step runs them in one compiled call (:mod:`~darrms_env.kernels`). The PettingZoo
 :class:`~darrms_env.env.DarrmsParallelEnv` is this core with ``B = 1``; the
 TorchRL env and the SB3 adapter are views of it with ``B`` worlds.
 
@@ -29,7 +30,7 @@ from darrms_env import kernels
 from darrms_env import observation as ob
 from darrms_env.checks import fail, integer
 from darrms_env.config import DarrmsConfig
-from darrms_env.dynamics import CONTROL_DIM, THETA, XY, ControlBounds, V, X, Y
+from darrms_env.dynamics import CONTROL_DIM, THETA, XY, V, X, Y
 from darrms_env.noncoop import get_noncoop_behavior
 from darrms_env.rewards import rewards as step_rewards
 from darrms_env.scenarios import get_scenario, reset_layout
@@ -108,7 +109,6 @@ class BatchedCore:
         self.n_acting = cfg.n_coop if scripted else n
         self.noncoop_mask = np.arange(n) >= cfg.n_coop
         self.scripted_ids = np.arange(cfg.n_coop, n) if scripted else np.empty(0, dtype=np.int64)
-        self.bounds = ControlBounds.from_config(cfg)
         self.states = np.zeros((b, n, 4))
         self.goals = np.zeros((b, n, 2))
         self.alive = np.zeros((b, n), dtype=bool)
@@ -190,15 +190,17 @@ class BatchedCore:
         """
         cfg = self.config
         n_act = self.n_acting
+        if np.shape(u) != (self.batch_size, n_act, act.ACTION_DIM):
+            fail("actions shape", np.shape(u), f"{(self.batch_size, n_act, act.ACTION_DIM)} (worlds, acting agents, 3)")
         controls = np.zeros((self.batch_size, self.n_agents, CONTROL_DIM))
         if self.alive.all():  # the common case: one full group
             kernels.actuate(u, cfg, self.radii, controls)
             self._script(controls, None)
             return [self._step_group(self._worlds, None, controls)]
-        phys = act.to_physical(u, cfg)
-        controls[:, :n_act] = phys[..., :CONTROL_DIM]
+        radii = self.radii.copy()
+        kernels.actuate(u, cfg, radii, controls)
         acting_alive = self.alive[:, :n_act]
-        self.radii[:, :n_act] = np.where(acting_alive, phys[..., act.RADIUS], self.radii[:, :n_act])
+        self.radii[:, :n_act] = np.where(acting_alive, radii[:, :n_act], self.radii[:, :n_act])
         running = acting_alive.any(axis=1)
         self._script(controls, running)
         counts = self.alive.sum(axis=1)
@@ -249,7 +251,7 @@ class BatchedCore:
         rngs = self._noise_rngs if full else [self._noise_rngs[w] for w in worlds.tolist()]
         noncoop = self._all_noncoop if full else self.noncoop_mask[ids]
         moved = kernels.world_step(cfg, before, controls, goals, radii, prev_dist, noncoop, ids, rngs)
-        after, prox, goal_dist, base, p = moved
+        after, prox, goal_dist, reached, base, p = moved
         if full:
             self.states, self.goal_dist = after, goal_dist
             self.steps += 1
@@ -259,7 +261,6 @@ class BatchedCore:
             self.steps[worlds] += 1
             steps = self.steps[worlds]
         self._count_contacts(worlds, ids, prox.pairs)
-        reached = goal_dist <= cfg.goal_tolerance
         reward = step_rewards(cfg, base, radii, after, prox.min_separation, p.num_attended)
         done = reached | prox.collided if cfg.collision_mode == "terminate" else reached
         truncated = steps >= cfg.max_steps

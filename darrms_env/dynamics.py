@@ -1,4 +1,4 @@
-"""The unicycle model, written once for numpy (the simulator) and CasADi (the planner).
+"""The unicycle model, written once for numpy and numba (the simulator) and CasADi (the planner).
 
 State ``(x, y, v, theta)``, control ``(a, omega)``::
 
@@ -6,8 +6,9 @@ State ``(x, y, v, theta)``, control ``(a, omega)``::
 
 The right-hand side and the RK4 step are written against a tiny math
 namespace (``cos``, ``sin``, ``fmin``, ``fmax``, ``vstack``) so that numpy arrays and
-CasADi symbols run through the *same* code. That is the single source of
-truth STYLE.md asks for; ``tests/test_dynamics.py`` holds the two equal.
+CasADi symbols run through the *same* code, and numba compiles it too
+(:mod:`~darrms_env.kernels`). That is the single source of truth STYLE.md
+asks for; ``tests/test_dynamics.py`` and ``tests/test_kernels.py`` hold them equal.
 
 Speed bounds are kept exactly rather than by clamping after the fact: the
 acceleration is saturated so that ``v + a*dt`` stays in ``[0, v_max]``. Since

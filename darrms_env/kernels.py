@@ -1,27 +1,25 @@
-"""Compiled twins (numba) of the world's three hot kernels; the numpy ones stay the reference and fallback.
+"""The world's hot kernels compiled (numba); the numpy kernels stay the reference and the fallback.
 
-At a handful of agents a step was about a hundred numpy calls on arrays of
-4-16 elements, so call overhead, not arithmetic, was its cost. Each twin here
-does one kernel's whole work in one compiled call:
+At a handful of agents a step used to be about a hundred numpy calls on
+arrays of 4-16 elements, so call overhead, not arithmetic, was its cost.
+:func:`world_step` does a group's whole step (integrate, collide, measure the
+goals, the five default reward terms, perceive) in one compiled call, and
+:func:`actuate` and :func:`clip_actions` the action side in one each.
 
-- :func:`advance` is :func:`darrms_env.dynamics.step`. The dynamics are not
-  written again: numba compiles :func:`~darrms_env.dynamics.rhs`,
-  :func:`~darrms_env.dynamics.rk4` and :func:`~darrms_env.dynamics.saturate`
-  themselves, with a compiled math namespace in place of numpy's, so one
-  source serves numpy, CasADi and numba.
-- :func:`check` is :func:`darrms_env.proximity.check` (the dense branch).
-- :func:`perceive` is :func:`darrms_env.observation.perceive` (the dense
-  branch); the sensor noise is still drawn by numpy, from each world's own
-  stream, with the shape the numpy kernel draws.
+No rule is written twice where it can be compiled from its one source:
+:func:`darrms_env.compiled.jit` compiles :func:`~darrms_env.dynamics.rhs`,
+:func:`~darrms_env.dynamics.rk4`, :func:`~darrms_env.dynamics.saturate`,
+:func:`~darrms_env.rewards.base_reward` and
+:func:`~darrms_env.observation.ego_frame` themselves. What is restated in
+loops (the swept check, the nearest-neighbour slots, the clip, the affine
+actuation) mirrors its numpy twin operation for operation, and
+``tests/test_kernels.py`` holds every twin to it: on this project's machine
+they agree bit for bit (libm's and numpy's sin and cos agree there).
+The sensor noise is drawn by numpy in both (:func:`~darrms_env.observation.draw_noise`).
 
-Worlds of :data:`~darrms_env.proximity.KDTREE_MIN_AGENTS` or more agents keep
-the KD-tree kernels. A twin agrees with its numpy kernel to rounding, not to
-the bit (libm's sin, cos and hypot against numpy's SIMD ones);
-``tests/test_kernels.py`` holds them together. The twins are used when numba
-imports and the environment variable ``DARRMS_ENV_NUMBA`` is not ``0``: numba
-is a dependency, so records do not depend on the machine. Compiled code is
-cached on disk (numba's ``cache=True``); the first use on a new machine
-compiles for a few seconds.
+Worlds of :data:`~darrms_env.proximity.KDTREE_MIN_AGENTS` or more agents run
+the numpy KD-tree kernels. ``DARRMS_ENV_NUMBA=0`` runs the numpy kernels
+throughout (:data:`~darrms_env.compiled.ENABLED`).
 """
 
 from __future__ import annotations
@@ -32,23 +30,46 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from darrms_env import actions, dynamics, observation, proximity, rewards
-from darrms_env.compiled import ENABLED, jit, kernel
+from darrms_env import actions, compiled, dynamics, observation, proximity, rewards
+from darrms_env.compiled import ENABLED, jit
 from darrms_env.dynamics import XY, ControlBounds, X, Y
 from darrms_env.rewards import BaseWeights
 
 if TYPE_CHECKING:
     from darrms_env.config import DarrmsConfig
 
+SOURCES_DIGEST = "3e539256053d0b68f3e07cf1f03b09f761ac12619c3a11bf42cc2d5c8533ec02"
+""":func:`~darrms_env.compiled.sources_digest` of :data:`_SOURCES`. numba re-validates a cached kernel by
+this file's text alone, so this line changes whenever a function compiled in does; with a stale digest
+the kernels compile uncached (correct, slower) and ``tests/test_kernels.py`` says the digest to write."""
+_SOURCES = (actions, compiled, dynamics, observation, rewards)
+_CACHED = compiled.sources_digest(_SOURCES) == SOURCES_DIGEST
+if ENABLED and not _CACHED:
+    import warnings
+
+    warnings.warn(
+        "darrms_env.kernels.SOURCES_DIGEST is stale: its kernels compile without the disk cache", stacklevel=1
+    )
+
 _EGO, _SLOT = observation.EGO_DIM, observation.SLOT_DIM
-_V, _THETA = dynamics.V, dynamics.THETA
+_V, _THETA, _RADIUS = dynamics.V, dynamics.THETA, actions.RADIUS
+_LAYOUT = (*ControlBounds._fields, "dt", "collision_distance", "r_obs", "goal_tolerance", *BaseWeights._fields)
+"""The config scalars of the compiled step, in one float array (one argument to unbox, not fourteen)."""
+_DT, _CD, _R_OBS, _TOL, _W = (
+    _LAYOUT.index(name) for name in ("dt", "collision_distance", "r_obs", "goal_tolerance", "w_progress")
+)
 
 if ENABLED:  # numba compiles each kernel at its first call (or loads it from its disk cache)
     from darrms_env.compiled import CompiledMath
 
+    def kernel(fn):  # cached only while SOURCES_DIGEST vouches for what it compiles in
+        return compiled.kernel(fn, cache=_CACHED)
+
     _rhs = jit(dynamics.rhs)
     _rk4 = jit(dynamics.rk4, rhs=_rhs)
     _saturate = jit(dynamics.saturate)
+    _base_reward = jit(rewards.base_reward)
+    _ego_frame = jit(observation.ego_frame)
 
     @kernel
     def _advance(states, controls, bounds, dt_s):
@@ -67,8 +88,8 @@ if ENABLED:  # numba compiles each kernel at its first call (or loads it from it
     def _check(old, new, collision_distance):
         g, m = new.shape[0], new.shape[1]
         min_sep = np.full((g, m), np.inf)
-        hit = np.zeros((g, m, m), dtype=np.bool_)
-        n_hits = 0
+        collided = np.zeros((g, m), dtype=np.bool_)
+        hits = []
         for w in range(g):
             for i in range(m):
                 for j in range(i + 1, m):
@@ -83,19 +104,12 @@ if ENABLED:  # numba compiles each kernel at its first call (or loads it from it
                     d = np.sqrt(cx * cx + cy * cy)
                     min_sep[w, i] = min(min_sep[w, i], d)
                     min_sep[w, j] = min(min_sep[w, j], d)
-                    if d < collision_distance:
-                        hit[w, i, j] = True
-                        n_hits += 1
-        collided = np.zeros((g, m), dtype=np.bool_)
-        pairs = np.empty((n_hits, 3), dtype=np.int64)
-        p = 0
-        for w in range(g):  # ordered by world, then i, then j, as proximity.check's
-            for i in range(m):
-                for j in range(i + 1, m):
-                    if hit[w, i, j]:
-                        pairs[p, 0], pairs[p, 1], pairs[p, 2] = w, i, j
+                    if d < collision_distance:  # found in (world, i, j) order, as proximity.check's pairs
+                        hits.append((w, i, j))
                         collided[w, i] = collided[w, j] = True
-                        p += 1
+        pairs = np.empty((len(hits), 3), dtype=np.int64)
+        for p, (w, i, j) in enumerate(hits):
+            pairs[p, 0], pairs[p, 1], pairs[p, 2] = w, i, j
         return min_sep, collided, pairs
 
     @kernel
@@ -108,14 +122,11 @@ if ENABLED:  # numba compiles each kernel at its first call (or loads it from it
         num = np.zeros((g, m), dtype=np.int64)
         near_d = np.empty(max(kk, 1))
         near_j = np.empty(max(kk, 1), dtype=np.int64)
-        kin_j = np.empty(4)
         for w in range(g):
             for i in range(m):
                 x, y, v, th = states[w, i, 0], states[w, i, 1], states[w, i, 2], states[w, i, 3]
                 c, s = np.cos(th), np.sin(th)
-                # Row-vector rotation into the agent's frame: [dx, dy] -> [c dx + s dy, -s dx + c dy].
-                gdx, gdy = goals[w, i, 0] - x, goals[w, i, 1] - y
-                ex, ey = gdx * c + gdy * s, -gdx * s + gdy * c
+                ex, ey = _ego_frame(goals[w, i, 0] - x, goals[w, i, 1] - y, c, s)
                 gd = np.hypot(ex, ey)
                 row = obs[w, i]
                 row[0], row[1], row[2], row[3] = v, c, s, gd
@@ -124,7 +135,7 @@ if ENABLED:  # numba compiles each kernel at its first call (or loads it from it
                 # The kk nearest within min(r_att, r_obs), nearest first, ties by index (a stable sort's order).
                 limit = min(radii[w, i], r_obs)
                 found = 0
-                for j in range(m):
+                for j in range(m if kk else 0):
                     if j == i:
                         continue
                     d = np.hypot(states[w, j, 0] - x, states[w, j, 1] - y)
@@ -140,23 +151,19 @@ if ENABLED:  # numba compiles each kernel at its first call (or loads it from it
                 vc, vs = v * c, v * s
                 for q in range(found):
                     j = near_j[q]
-                    kin_j[0], kin_j[1] = states[w, j, 0], states[w, j, 1]
-                    kin_j[2], kin_j[3] = (
-                        states[w, j, 2] * np.cos(states[w, j, 3]),
-                        states[w, j, 2] * np.sin(states[w, j, 3]),
-                    )
-                    rx, ry = kin_j[0] - x, kin_j[1] - y
-                    rvx, rvy = kin_j[2] - vc, kin_j[3] - vs
+                    rx, ry = states[w, j, 0] - x, states[w, j, 1] - y
+                    vj, thj = states[w, j, 2], states[w, j, 3]
+                    rvx, rvy = vj * np.cos(thj) - vc, vj * np.sin(thj) - vs
                     if noise.shape[3]:
                         rx += noise[w, i, q, 0] * scale[0]
                         ry += noise[w, i, q, 1] * scale[1]
                         rvx += noise[w, i, q, 2] * scale[2]
                         rvy += noise[w, i, q, 3] * scale[3]
-                    px, py = rx * c + ry * s, -rx * s + ry * c
+                    px, py = _ego_frame(rx, ry, c, s)
                     base = _EGO + q * _SLOT
                     row[base] = 1.0
                     row[base + 1], row[base + 2] = px, py
-                    row[base + 3], row[base + 4] = rvx * c + rvy * s, -rvx * s + rvy * c
+                    row[base + 3], row[base + 4] = _ego_frame(rvx, rvy, c, s)
                     row[base + 5] = np.hypot(px, py)
                     row[base + 6] = 1.0 if noncoop[w, j] else 0.0
                     neighbor_ids[w, i, q] = world_ids[w, j]
@@ -166,7 +173,23 @@ if ENABLED:  # numba compiles each kernel at its first call (or loads it from it
                     row[f] = min(max(row[f], low[f]), high[f])
         return obs, neighbor_ids, num, neighbor_kin
 
-    _base_reward = jit(rewards.base_reward)
+    @kernel
+    def _world_step(before, controls, goals, radii, prev_dist, noncoop, world_ids, noise, p, k, low, high, scale):
+        g, m = before.shape[0], before.shape[1]
+        bounds = ControlBounds(p[0], p[1], p[2], p[3])
+        weights = BaseWeights(p[_W], p[_W + 1], p[_W + 2], p[_W + 3], p[_W + 4], p[_W + 5])
+        after = _advance(before.reshape(-1, 4), controls.reshape(-1, 2), bounds, p[_DT]).reshape(g, m, 4)
+        min_sep, collided, pairs = _check(before, after, p[_CD])
+        goal_dist = np.empty((g, m))
+        reached = np.empty((g, m), dtype=np.bool_)
+        base = np.empty((g, m))
+        for w in range(g):
+            for i in range(m):
+                d = np.hypot(goals[w, i, 0] - after[w, i, 0], goals[w, i, 1] - after[w, i, 1])
+                goal_dist[w, i], reached[w, i] = d, d <= p[_TOL]
+                base[w, i] = _base_reward(prev_dist[w, i] - d, reached[w, i], collided[w, i], radii[w, i], weights)
+        obs, ids, num, kin = _perceive(after, goals, radii, noncoop, world_ids, noise, scale, k, p[_R_OBS], low, high)
+        return after, min_sep, collided, pairs, goal_dist, reached, base, obs, ids, num, kin
 
     @kernel
     def _actuate(u, up, down, offset, radii, controls):
@@ -175,10 +198,10 @@ if ENABLED:  # numba compiles each kernel at its first call (or loads it from it
                 for j in range(u.shape[2]):  # actions.to_physical, elementwise
                     x = u[w, i, j]
                     phys = x * (up[j] if x >= 0 else down[j]) + offset[j]
-                    if j < 2:
-                        controls[w, i, j] = phys
-                    else:
+                    if j == _RADIUS:
                         radii[w, i] = phys
+                    else:
+                        controls[w, i, j] = phys
 
     @kernel
     def _clip_actions(raw):
@@ -187,40 +210,92 @@ if ENABLED:  # numba compiles each kernel at its first call (or loads it from it
         finite = True
         for i in range(raw.shape[0]):
             for j in range(raw.shape[1]):
-                x = float(raw[i, j])
+                x = raw[i, j]
                 finite &= np.isfinite(x)
                 clipped[i] |= abs(x) > 1.0
                 u[i, j] = min(max(x, -1.0), 1.0)
         return u, clipped, finite
 
-    @kernel
-    def _world_step(before, controls, goals, radii, prev_dist, noncoop, world_ids, noise, p, k, low, high, scale):
-        g, m = before.shape[0], before.shape[1]
-        bounds, dt_s, cd, r_obs = ControlBounds(p[0], p[1], p[2], p[3]), p[4], p[5], p[6]
-        weights = BaseWeights(p[7], p[8], p[9], p[10], p[11], p[12])
-        after = _advance(before.reshape(-1, 4), controls.reshape(-1, 2), bounds, dt_s).reshape(g, m, 4)
-        min_sep, collided, pairs = _check(before, after, cd)
-        goal_dist = np.empty((g, m))
-        base = np.empty((g, m))
-        for w in range(g):
-            for i in range(m):
-                d = np.hypot(goals[w, i, 0] - after[w, i, 0], goals[w, i, 1] - after[w, i, 1])
-                goal_dist[w, i] = d
-                base[w, i] = _base_reward(prev_dist[w, i] - d, d <= p[13], collided[w, i], radii[w, i], weights)
-        obs, neighbor_ids, num, kin = _perceive(
-            after, goals, radii, noncoop, world_ids, noise, scale, k, r_obs, low, high
-        )
-        return after, min_sep, collided, pairs, goal_dist, base, obs, neighbor_ids, num, kin
+
+class Moved(NamedTuple):
+    """One step of ``G`` worlds' ``m`` living agents, before the optional rewards and the ends (:func:`world_step`)."""
+
+    after: np.ndarray  # (G, m, 4) states
+    proximity: proximity.Proximity
+    goal_dist: np.ndarray  # (G, m) m
+    reached: np.ndarray  # (G, m) bool: within goal_tolerance
+    base_reward: np.ndarray  # (G, m) rewards.base_reward
+    perception: observation.Perception
 
 
-# --- the twins, with the numpy kernels' signatures -----------------------------------------------
+def world_step(
+    cfg: DarrmsConfig,
+    before: np.ndarray,
+    controls: np.ndarray,
+    goals: np.ndarray,
+    radii: np.ndarray,
+    prev_dist: np.ndarray,
+    noncoop: np.ndarray,
+    world_ids: np.ndarray,
+    rngs: Sequence[np.random.Generator],
+) -> Moved:
+    """Integrate, collide, arrive, reward and perceive ``G`` worlds: one compiled call for dense worlds.
+
+    ``prev_dist`` ``(G, m)`` are the goal distances before the step (progress
+    is their decrease). Large worlds, or numba off, run the numpy kernels one
+    by one, with the same numbers.
+    """
+    g, m = before.shape[:2]
+    params, bounds, weights, low, high = _packed(cfg)
+    noise = observation.draw_noise(cfg, rngs, g, m)
+    if ENABLED and m < proximity.KDTREE_MIN_AGENTS:
+        out = _world_step(
+            before, controls, goals, radii, prev_dist, noncoop, world_ids, noise, params, cfg.k_slots, low, high,
+            observation.noise_scale(cfg),
+        )  # fmt: skip
+        return Moved(out[0], proximity.Proximity(*out[1:4]), *out[4:7], observation.Perception(*out[7:]))
+    after = dynamics_step(before, controls, bounds, cfg.dt)
+    prox = proximity_check(before[..., XY], after[..., XY], cfg.collision_distance, cfg.v_max * cfg.dt)
+    goal_dist = np.hypot(goals[..., X] - after[..., X], goals[..., Y] - after[..., Y])
+    reached = goal_dist <= cfg.goal_tolerance
+    base = rewards.base_reward(prev_dist - goal_dist, reached, prox.collided, radii, weights)
+    p = perceive(cfg, after, goals, radii, noncoop, world_ids, rngs, noise)
+    return Moved(after, prox, goal_dist, reached, base, p)
 
 
-def compiled_step(states: np.ndarray, controls: np.ndarray, bounds: dynamics.ControlBounds, dt_s: float) -> np.ndarray:
+@lru_cache(maxsize=64)
+def _packed(cfg: DarrmsConfig) -> tuple[np.ndarray, ControlBounds, BaseWeights, np.ndarray, np.ndarray]:
+    """The config as the step takes it: the :data:`_LAYOUT` scalars, the bounds, the weights, the obs bounds."""
+    params = np.array([float(getattr(cfg, name)) for name in _LAYOUT])
+    params.flags.writeable = False
+    return (params, ControlBounds.from_config(cfg), BaseWeights.from_config(cfg), *observation.bounds(cfg))
+
+
+def actuate(u: np.ndarray, cfg: DarrmsConfig, radii: np.ndarray, controls: np.ndarray) -> None:
+    """:func:`darrms_env.actions.to_physical` of ``u`` ``(B, n, 3)``, written into ``radii[:, :n]`` and ``controls[:, :n]``."""
+    if ENABLED:
+        _actuate(u, *actions.scales(cfg), radii, controls)
+        return
+    phys = actions.to_physical(u, cfg)
+    radii[:, : u.shape[1]] = phys[..., _RADIUS]
+    controls[:, : u.shape[1]] = phys[..., :_RADIUS]
+
+
+def clip_actions(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    """:func:`darrms_env.actions.clip_actions` of ``(n, 3)`` real actions, and whether they were all finite."""
+    raw = np.asarray(raw, dtype=np.float64)  # one compiled version; the reference converts alike
+    if ENABLED:
+        return _clip_actions(raw)
+    return (*actions.clip_actions(raw), bool(np.isfinite(raw).all()))
+
+
+# --- the kernels one by one, with the numpy kernels' signatures --------------------------------------
+
+
+def compiled_step(states: np.ndarray, controls: np.ndarray, bounds: ControlBounds, dt_s: float) -> np.ndarray:
     """:func:`darrms_env.dynamics.step` for states ``(..., 4)`` and controls ``(..., 2)``."""
-    shape = states.shape
     out = _advance(states.reshape(-1, 4), controls.reshape(-1, 2), bounds, dt_s)
-    return out.reshape(shape)
+    return out.reshape(states.shape)
 
 
 def compiled_check(
@@ -240,110 +315,23 @@ def compiled_perceive(
     noncoop: np.ndarray,
     world_ids: np.ndarray,
     rngs: Sequence[np.random.Generator],
+    noise: np.ndarray | None = None,
 ) -> observation.Perception:
     """:func:`darrms_env.observation.perceive`: compiled for dense worlds, the KD-tree kernel for large ones."""
     g, m = states.shape[:2]
     if m >= proximity.KDTREE_MIN_AGENTS:
-        return observation.perceive(cfg, states, goals, radii, noncoop, world_ids, rngs)
+        return observation.perceive(cfg, states, goals, radii, noncoop, world_ids, rngs, noise)
+    noise = observation.draw_noise(cfg, rngs, g, m) if noise is None else noise
     low, high = observation.bounds(cfg)
-    noise, scale = _noise(cfg, rngs, g, m)
+    scale = observation.noise_scale(cfg)
     return observation.Perception(
         *_perceive(states, goals, radii, noncoop, world_ids, noise, scale, cfg.k_slots, cfg.r_obs, low, high)
     )
 
 
-def _noise(cfg: DarrmsConfig, rngs: Sequence[np.random.Generator], g: int, m: int) -> tuple[np.ndarray, np.ndarray]:
-    """The sensor noise :func:`darrms_env.observation.perceive` draws, world by world, and its scale.
-
-    ``(G, m, kk, 4)``, or ``(G, m, kk, 0)`` when the sensors are exact (nothing is drawn).
-    """
-    kk = min(cfg.k_slots, m - 1) if m >= 2 else 0
-    if not (kk and (cfg.pos_noise_std > 0 or cfg.vel_noise_std > 0)):
-        return np.empty((g, m, kk, 0)), observation.noise_scale(cfg)
-    noise = np.empty((g, m, kk, 4))
-    for w, r in enumerate(rngs):
-        r.standard_normal(out=noise[w])
-    return noise, observation.noise_scale(cfg)
-
-
-class Moved(NamedTuple):
-    """One step of ``G`` worlds' ``m`` living agents, before the optional rewards and the ends (:func:`world_step`)."""
-
-    after: np.ndarray  # (G, m, 4) states
-    proximity: proximity.Proximity
-    goal_dist: np.ndarray  # (G, m) m
-    base_reward: np.ndarray  # (G, m) rewards.base_reward
-    perception: observation.Perception
-
-
-def world_step(
-    cfg: DarrmsConfig,
-    before: np.ndarray,
-    controls: np.ndarray,
-    goals: np.ndarray,
-    radii: np.ndarray,
-    prev_dist: np.ndarray,
-    noncoop: np.ndarray,
-    world_ids: np.ndarray,
-    rngs: Sequence[np.random.Generator],
-) -> Moved:
-    """Integrate, collide, arrive, reward and perceive: one compiled call for dense worlds.
-
-    ``prev_dist`` ``(G, m)`` are the goal distances before the step (progress is
-    their decrease). Large worlds, or numba off, run the same kernels one by one.
-    """
-    g, m = before.shape[:2]
-    if not ENABLED or m >= proximity.KDTREE_MIN_AGENTS:
-        after = dynamics_step(before, controls, dynamics.ControlBounds.from_config(cfg), cfg.dt)
-        prox = proximity_check(before[..., XY], after[..., XY], cfg.collision_distance, cfg.v_max * cfg.dt)
-        goal_dist = np.hypot(goals[..., X] - after[..., X], goals[..., Y] - after[..., Y])
-        base = rewards.base_reward(
-            prev_dist - goal_dist,
-            goal_dist <= cfg.goal_tolerance,
-            prox.collided,
-            radii,
-            rewards.BaseWeights.from_config(cfg),
-        )
-        return Moved(after, prox, goal_dist, base, perceive(cfg, after, goals, radii, noncoop, world_ids, rngs))
-    params, low, high = _packed(cfg)
-    noise, scale = _noise(cfg, rngs, g, m)
-    out = _world_step(
-        before, controls, goals, radii, prev_dist, noncoop, world_ids, noise, params, cfg.k_slots, low, high, scale
-    )
-    return Moved(out[0], proximity.Proximity(*out[1:4]), out[4], out[5], observation.Perception(*out[6:]))
-
-
-@lru_cache(maxsize=64)
-def _packed(cfg: DarrmsConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The compiled step's scalars in one array (one argument to pass, not fourteen), and the observation bounds."""
-    params = np.array(
-        [*dynamics.ControlBounds.from_config(cfg), cfg.dt, cfg.collision_distance, cfg.r_obs]
-        + [*rewards.BaseWeights.from_config(cfg), cfg.goal_tolerance]
-    )
-    return (params, *observation.bounds(cfg))
-
-
-def actuate(u: np.ndarray, cfg: DarrmsConfig, radii: np.ndarray, controls: np.ndarray) -> None:
-    """Write :func:`darrms_env.actions.to_physical` of ``u`` ``(B, n, 3)`` into ``radii[:, :n]`` and ``controls[:, :n]``."""
-    if not ENABLED:
-        phys = actions.to_physical(u, cfg)
-        n = u.shape[1]
-        radii[:, :n] = phys[..., actions.RADIUS]
-        controls[:, :n] = phys[..., : actions.RADIUS]
-        return
-    _actuate(u, *actions.scales(cfg), radii, controls)
-
-
-def clip_actions(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
-    """:func:`darrms_env.actions.clip_actions` of ``(n, 3)`` real actions, and whether they were all finite."""
-    if not ENABLED:
-        return (*actions.clip_actions(raw), bool(np.isfinite(raw).all()))
-    return _clip_actions(raw)
-
-
-# The kernels on their own, compiled where numba is on (else the numpy reference).
 dynamics_step, proximity_check, perceive = (
     (compiled_step, compiled_check, compiled_perceive)
     if ENABLED
     else (dynamics.step, proximity.check, observation.perceive)
 )
+"""Each kernel on its own (a reset's perception, a world too large for the fused step): compiled if on."""

@@ -14,7 +14,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from gymnasium import spaces
@@ -131,32 +131,28 @@ def perceive(
     noncoop: np.ndarray,
     world_ids: np.ndarray,
     rngs: Sequence[np.random.Generator],
+    noise: np.ndarray | None = None,
 ) -> Perception:
     """Observations of ``G`` worlds' ``m`` living agents given their states ``(G, m, 4)``.
 
-    Written with few numpy calls over the whole stack: at 4 agents the
-    per-call overhead, not arithmetic, is the cost of a step. Each world
-    draws its sensor noise from its own stream ``rngs[g]``, with the shape it
-    would draw alone, so a world's numbers never depend on its batch.
+    The numpy reference of the compiled perception (:mod:`darrms_env.kernels`),
+    and the kernel of worlds too large for it. ``noise`` is this step's
+    :func:`draw_noise` (drawn here if not given).
     """
     g, m, k = states.shape[0], states.shape[1], cfg.k_slots
     low, high = bounds(cfg)
     obs = np.zeros((g, m, obs_dim(cfg)), dtype=np.float32)
     c, s = np.cos(states[..., THETA]), np.sin(states[..., THETA])
-    # Row-vector rotation into each agent's frame: [dx, dy] @ rot = [c dx + s dy, -s dx + c dy].
-    rot = np.empty((g, m, 2, 2))
-    rot[..., 0, 0] = rot[..., 1, 1] = c
-    rot[..., 0, 1], rot[..., 1, 0] = -s, s
     obs[..., 0] = states[..., V]
     obs[..., 1], obs[..., 2] = c, s
-    goal_ego = ((goals - states[..., XY])[..., None, :] @ rot)[..., 0, :]
-    goal_dist = np.hypot(goal_ego[..., 0], goal_ego[..., 1])
+    gx, gy = ego_frame(goals[..., 0] - states[..., 0], goals[..., 1] - states[..., 1], c, s)
+    goal_dist = np.hypot(gx, gy)
     obs[..., 3] = goal_dist
     # The bearing as a unit vector; at the goal itself (distance 0) it reads straight ahead.
     away = goal_dist > 0
     safe = np.where(away, goal_dist, 1.0)
-    obs[..., 4] = np.where(away, goal_ego[..., 0] / safe, 1.0)
-    obs[..., 5] = goal_ego[..., 1] / safe
+    obs[..., 4] = np.where(away, gx / safe, 1.0)
+    obs[..., 5] = gy / safe
     obs[..., 6] = radii
     obs[..., 7] = cfg.r_obs
     neighbor_ids = np.full((g, m, k), -1, dtype=np.int64)
@@ -166,7 +162,7 @@ def perceive(
         return Perception(obs, neighbor_ids, np.zeros((g, m), dtype=np.int64), neighbor_kin)
 
     idx, dist = _nearest_within(states[..., XY], np.minimum(radii, cfg.r_obs), k, cfg.r_obs)
-    present = np.isfinite(dist)
+    present = np.isfinite(dist)[..., None]
     kk = idx.shape[2]
     kin = np.empty((g, m, 4))
     kin[..., :2] = states[..., XY]
@@ -175,24 +171,48 @@ def perceive(
     # Gathers through flat indices into the (G * m) rows: one index array instead of two broadcast ones.
     flat = idx if g == 1 else idx + (m * np.arange(g))[:, None, None]
     rel = kin.reshape(g * m, 4)[flat] - kin[:, :, None, :]  # (G, m, kk, 4) world frame
-    if cfg.pos_noise_std > 0 or cfg.vel_noise_std > 0:
-        # standard_normal draws the very numbers normal(size=...) would, straight into the stack.
-        noise = np.empty((g, m, kk, 4))
-        for w, r in enumerate(rngs):
-            r.standard_normal(out=noise[w])
+    noise = draw_noise(cfg, rngs, g, m) if noise is None else noise
+    if noise.shape[-1]:
         rel += noise * noise_scale(cfg)
+    c, s = c[..., None], s[..., None]
     slots = np.empty((g, m, kk, SLOT_DIM))
     slots[..., 0] = 1.0
-    slots[..., 1:5] = (rel.reshape(g, m, 2 * kk, 2) @ rot).reshape(g, m, kk, 4)
+    slots[..., 1], slots[..., 2] = ego_frame(rel[..., 0], rel[..., 1], c, s)
+    slots[..., 3], slots[..., 4] = ego_frame(rel[..., 2], rel[..., 3], c, s)
     slots[..., 5] = np.hypot(slots[..., 1], slots[..., 2])
     slots[..., 6] = noncoop.reshape(g * m)[flat]
-    slots *= present[..., None]
-    obs[..., EGO_DIM : EGO_DIM + kk * SLOT_DIM] = slots.reshape(g, m, kk * SLOT_DIM)
+    # Empty slots are +0.0 throughout (a product with False would leave -0.0 where a value was negative).
+    obs[..., EGO_DIM : EGO_DIM + kk * SLOT_DIM] = np.where(present, slots, 0.0).reshape(g, m, kk * SLOT_DIM)
     _clip_into(obs, low, high)
-    neighbor_ids[..., :kk] = np.where(present, np.take(world_ids, flat), -1)
+    neighbor_ids[..., :kk] = np.where(present[..., 0], np.take(world_ids, flat), -1)
     # The same noisy reading in the world frame, for policies that plan there: no rotation back.
-    neighbor_kin[..., :kk, :] = (kin[:, :, None, :] + rel) * present[..., None]
-    return Perception(obs, neighbor_ids, present.sum(axis=2), neighbor_kin)
+    neighbor_kin[..., :kk, :] = np.where(present, kin[:, :, None, :] + rel, 0.0)
+    return Perception(obs, neighbor_ids, present[..., 0].sum(axis=2), neighbor_kin)
+
+
+def ego_frame(dx: Any, dy: Any, c: Any, s: Any) -> tuple[Any, Any]:
+    """A world-frame vector seen from an agent heading ``(c, s) = (cos, sin)``: rotated by minus the heading.
+
+    Plain products and sums, for numpy arrays and the compiled perception's
+    scalars alike (:mod:`darrms_env.kernels`), so both round the same way.
+    """
+    return dx * c + dy * s, -dx * s + dy * c
+
+
+def draw_noise(cfg: DarrmsConfig, rngs: Sequence[np.random.Generator], g: int, m: int) -> np.ndarray:
+    """This step's sensor noise ``(G, m, kk, 4)`` (standard normal), one slot row per possible neighbour.
+
+    Each world draws from its own stream ``rngs[g]``, with the shape it would
+    draw alone, so a world's numbers never depend on its batch; ``kk =
+    min(K, m - 1)``. Exact sensors draw nothing: ``(G, m, kk, 0)``.
+    """
+    kk = min(cfg.k_slots, m - 1) if m >= 2 else 0
+    if not (kk and (cfg.pos_noise_std > 0 or cfg.vel_noise_std > 0)):
+        return np.empty((g, m, kk, 0))
+    noise = np.empty((g, m, kk, 4))
+    for w, r in enumerate(rngs):
+        r.standard_normal(out=noise[w])  # the very numbers normal(size=...) would draw
+    return noise
 
 
 def _clip_into(x: np.ndarray, low: np.ndarray, high: np.ndarray) -> None:

@@ -1,9 +1,10 @@
 """The compiled kernels (numba) against their numpy references, and the env with the kernels off.
 
-On this project's machine the twins agree bit for bit (the golden records
-are the same either way). Elsewhere libm's and numpy's SIMD sin, cos and
-hypot may differ in the last bit, so the tests here allow rounding, 1e-12
-relative, except where the answer is discrete (slots, ids, pairs, flags).
+Where libm's sin and cos (numba's) agree with numpy's on this machine, as on
+the project's, the twins must agree bit for bit, signed zeros included
+(:func:`test_the_fused_step_is_bit_identical_to_the_numpy_kernels`). Elsewhere the
+tests allow rounding, 1e-12 relative, except where the answer is discrete
+(slots, ids, pairs, flags).
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ import numpy as np
 import pytest
 
 import darrms_env
-from darrms_env import actions, dynamics, kernels, observation, proximity, rewards
+from darrms_env import actions, compiled, dynamics, kernels, observation, proximity, rewards
+from darrms_env.core import BatchedCore
 
 pytestmark = pytest.mark.skipif(not kernels.ENABLED, reason="numba is off (DARRMS_ENV_NUMBA=0) or not installed")
 
@@ -44,8 +46,10 @@ def _close(a: np.ndarray, b: np.ndarray) -> None:
     [(1, None, 0.5), (2, None, 0.5), (9, None, 0.5), (9, 3, 2.0), (9, 0, 0.5), (12, None, 0.0), (40, 5, 5.0)],
 )
 def test_compiled_perception_equals_numpy(m, k_neighbors, noise):
-    cfg = darrms_env.make_config(n_coop=max(m - 2, 1), n_noncoop=min(2, m - 1) or 1, k_neighbors=k_neighbors)
-    cfg = darrms_env.make_config(**{**_kwargs(cfg), "pos_noise_std": noise, "vel_noise_std": noise})
+    n_coop = max(m - 2, 1)
+    cfg = darrms_env.make_config(
+        n_coop=n_coop, n_noncoop=m - n_coop, k_neighbors=k_neighbors, pos_noise_std=noise, vel_noise_std=noise
+    )
     rng = np.random.default_rng(m)
     states, goals, radii, ids = _world(rng, 3, m)
     noncoop = ids >= m - 2
@@ -58,6 +62,16 @@ def test_compiled_perception_equals_numpy(m, k_neighbors, noise):
             assert np.array_equal(a, b), field
         else:
             _close(a, b)
+
+
+def test_compiled_perception_keeps_a_neighbour_exactly_at_the_radius():
+    cfg = darrms_env.make_config(n_coop=2, n_noncoop=1)
+    states = np.zeros((1, 3, 4))
+    states[0, 1, 0], states[0, 2, 0] = 30.0, 30.5  # agent 0's radius is exactly 30 m
+    goals, radii, ids = np.ones((1, 3, 2)), np.array([[30.0, 100.0, 100.0]]), np.arange(3)[None]
+    got = kernels.compiled_perceive(cfg, states, goals, radii, ids >= 2, ids, [np.random.default_rng(0)])
+    ref = observation.perceive(cfg, states, goals, radii, ids >= 2, ids, [np.random.default_rng(0)])
+    assert got.neighbor_ids[0, 0].tolist() == ref.neighbor_ids[0, 0].tolist() == [1, -1]
 
 
 def test_compiled_perception_breaks_distance_ties_by_index_as_the_stable_sort():
@@ -111,28 +125,86 @@ def test_compiled_actuation_and_clip_equal_numpy():
     _close(radii[0, :4], phys[:, 2])
 
 
-def test_compiled_world_step_equals_the_numpy_kernels_one_by_one():
-    cfg = darrms_env.make_config(n_coop=6, n_noncoop=2, body_radius=4.0)
-    rng = np.random.default_rng(6)
-    before, goals, radii, ids = _world(rng, 3, 8, spread=25.0)
-    controls = rng.uniform(-3, 3, (3, 8, 2))
-    prev = rng.uniform(0, 300, (3, 8))
-    noncoop = ids >= 6
-    got = kernels.world_step(cfg, before, controls, goals, radii, prev, noncoop, ids, [np.random.default_rng(1)] * 3)
-    bounds = dynamics.ControlBounds.from_config(cfg)
-    after = dynamics.step(before, controls, bounds, cfg.dt)
+def _numpy_world_step(cfg, before, controls, goals, radii, prev, noncoop, ids, rngs):
+    """The fused step's reference: the numpy kernels one by one."""
+    after = dynamics.step(before, controls, dynamics.ControlBounds.from_config(cfg), cfg.dt)
     prox = proximity.check(before[..., :2], after[..., :2], cfg.collision_distance, cfg.v_max * cfg.dt)
     dist = np.hypot(goals[..., 0] - after[..., 0], goals[..., 1] - after[..., 1])
-    base = rewards.base_reward(
-        prev - dist, dist <= cfg.goal_tolerance, prox.collided, radii, rewards.BaseWeights.from_config(cfg)
+    reached = dist <= cfg.goal_tolerance
+    base = rewards.base_reward(prev - dist, reached, prox.collided, radii, rewards.BaseWeights.from_config(cfg))
+    p = observation.perceive(cfg, after, goals, radii, noncoop, ids, rngs)
+    return kernels.Moved(after, prox, dist, reached, base, p)
+
+
+def _fused_case(seed):
+    cfg = darrms_env.make_config(n_coop=6, n_noncoop=2, body_radius=4.0, pos_noise_std=2.0, vel_noise_std=2.0)
+    rng = np.random.default_rng(seed)
+    before, goals, radii, ids = _world(rng, 3, 8, spread=25.0)
+    goals[1, 3] = before[1, 3, :2] + 0.5  # one agent arrives this step
+    args = (before, rng.uniform(-3, 3, (3, 8, 2)), goals, radii, rng.uniform(0, 300, (3, 8)), ids >= 6, ids)
+    got = kernels.world_step(cfg, *args, [np.random.default_rng(s) for s in range(3)])
+    ref = _numpy_world_step(cfg, *args, [np.random.default_rng(s) for s in range(3)])
+    return got, ref
+
+
+def _leaves(moved):
+    return {
+        "after": moved.after, "goal_dist": moved.goal_dist, "reached": moved.reached, "base": moved.base_reward,
+        **{f"proximity.{k}": v for k, v in moved.proximity._asdict().items()},
+        **{f"perception.{k}": v for k, v in moved.perception._asdict().items()},
+    }  # fmt: skip
+
+
+def test_compiled_world_step_equals_the_numpy_kernels_one_by_one():
+    got, ref = _fused_case(6)
+    assert len(ref.proximity.pairs) and ref.reached.any()  # real contacts and an arrival
+    for name, a in _leaves(got).items():
+        b = _leaves(ref)[name]
+        if a.dtype.kind in "biu":
+            assert np.array_equal(a, b), name
+        else:
+            _close(a, b)
+
+
+def _trig_agrees() -> bool:
+    """Whether numba's (libm's) sin and cos give numpy's bits here: then every twin must too."""
+    x = np.random.default_rng(0).uniform(-np.pi, np.pi, (1, 257, 4))
+    c = np.zeros((1, 257, 2))
+    s = kernels.compiled_step(x, c, dynamics.ControlBounds.from_config(darrms_env.make_config()), 0.1)
+    return (
+        s.tobytes() == dynamics.step(x, c, dynamics.ControlBounds.from_config(darrms_env.make_config()), 0.1).tobytes()
     )
-    p = observation.perceive(cfg, after, goals, radii, noncoop, ids, [np.random.default_rng(1)] * 3)
-    _close(got.after, after)
-    _close(got.goal_dist, dist)
-    _close(got.base_reward, base)
-    assert got.proximity.pairs.tolist() == prox.pairs.tolist() and len(prox.pairs)
-    _close(got.perception.obs, p.obs)
-    assert np.array_equal(got.perception.neighbor_ids, p.neighbor_ids)
+
+
+@pytest.mark.skipif(not _trig_agrees(), reason="libm and numpy round sin/cos differently on this machine")
+@pytest.mark.parametrize("seed", range(4))
+def test_the_fused_step_is_bit_identical_to_the_numpy_kernels(seed):
+    got, ref = _fused_case(seed)
+    for name, a in _leaves(got).items():
+        assert a.tobytes() == _leaves(ref)[name].tobytes(), name  # bytes: -0.0 and 0.0 differ too
+
+
+def test_the_kernels_cache_key_covers_every_source_compiled_in():
+    digest = compiled.sources_digest(kernels._SOURCES)
+    assert digest == kernels.SOURCES_DIGEST, f"set darrms_env.kernels.SOURCES_DIGEST = {digest!r}"
+
+
+@pytest.mark.parametrize("dtype", [np.bool_, np.int8, np.float16, np.float32, np.float64, np.longdouble])
+def test_every_real_action_dtype_steps_the_env(dtype):
+    env = darrms_env.parallel_env(n_coop=2, n_noncoop=1)
+    env.reset(seed=0)
+    _, rewards_, *_ = env.step({a: np.ones(3, dtype=dtype) for a in env.agents})
+    assert all(np.isfinite(r) for r in rewards_.values())
+
+
+@pytest.mark.parametrize("shape", [(1, 3, 3), (1, 1, 3), (2, 2, 3), (1, 2, 4), (1, 2)])
+def test_the_core_refuses_actions_of_the_wrong_shape(shape):
+    core = BatchedCore(darrms_env.make_config(n_coop=2, n_noncoop=1), 1)
+    core.reset([0], [0])
+    radii = core.radii.copy()
+    with pytest.raises(ValueError, match="actions shape"):
+        core.step(np.zeros(shape))
+    assert np.array_equal(core.radii, radii)  # nothing written
 
 
 def test_an_episode_without_numba_matches_the_compiled_one():
@@ -149,14 +221,11 @@ def test_an_episode_without_numba_matches_the_compiled_one():
     runs = {}
     for flag in ("1", "0"):
         env = {**os.environ, "DARRMS_ENV_NUMBA": flag}
-        res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+        res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+        assert res.returncode == 0, res.stderr
         runs[flag] = json.loads(res.stdout.strip().splitlines()[-1])
     assert runs["1"]["enabled"] and not runs["0"]["enabled"]
     fast, slow = runs["1"]["steps"], runs["0"]["steps"]
     assert len(fast) == len(slow) > 10
     for a, b in zip(fast, slow, strict=True):
         np.testing.assert_allclose(np.array(a, dtype=float), np.array(b, dtype=float), rtol=1e-9, atol=1e-6)
-
-
-def _kwargs(cfg: darrms_env.DarrmsConfig) -> dict:
-    return {"n_coop": cfg.n_coop, "n_noncoop": cfg.n_noncoop, "k_neighbors": cfg.k_neighbors}
