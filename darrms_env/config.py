@@ -7,6 +7,7 @@ README's parameter table and the benchmark records, so they cannot drift apart.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -173,9 +174,9 @@ class DarrmsConfig(ParamSet):
         """Agents in the world, cooperative and not."""
         return self.n_coop + self.n_noncoop
 
-    @property
+    @functools.cached_property
     def k_slots(self) -> int:
-        """Neighbour slots K actually used."""
+        """Neighbour slots K actually used (cached: every step of every world reads it)."""
         if self.k_neighbors is not None:
             return int(self.k_neighbors)
         return min(self.n_agents - 1, 16)

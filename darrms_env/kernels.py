@@ -246,13 +246,12 @@ def world_step(
     by one, with the same numbers.
     """
     g, m = before.shape[:2]
-    params, bounds, weights, low, high = _packed(cfg)
+    params, bounds, weights, low, high, scale = _packed(cfg)
     noise = observation.draw_noise(cfg, rngs, g, m)
     if ENABLED and m < proximity.KDTREE_MIN_AGENTS:
         out = _world_step(
-            before, controls, goals, radii, prev_dist, noncoop, world_ids, noise, params, cfg.k_slots, low, high,
-            observation.noise_scale(cfg),
-        )  # fmt: skip
+            before, controls, goals, radii, prev_dist, noncoop, world_ids, noise, params, cfg.k_slots, low, high, scale
+        )
         return Moved(out[0], proximity.Proximity(*out[1:4]), *out[4:7], observation.Perception(*out[7:]))
     after = dynamics_step(before, controls, bounds, cfg.dt)
     prox = proximity_check(before[..., XY], after[..., XY], cfg.collision_distance, cfg.v_max * cfg.dt)
@@ -264,11 +263,12 @@ def world_step(
 
 
 @lru_cache(maxsize=64)
-def _packed(cfg: DarrmsConfig) -> tuple[np.ndarray, ControlBounds, BaseWeights, np.ndarray, np.ndarray]:
-    """The config as the step takes it: the :data:`_LAYOUT` scalars, the bounds, the weights, the obs bounds."""
+def _packed(cfg: DarrmsConfig) -> tuple[np.ndarray, ControlBounds, BaseWeights, np.ndarray, np.ndarray, np.ndarray]:
+    """The config as the step takes it: the :data:`_LAYOUT` scalars, bounds, weights, obs bounds, noise scale."""
     params = np.array([float(getattr(cfg, name)) for name in _LAYOUT])
     params.flags.writeable = False
-    return (params, ControlBounds.from_config(cfg), BaseWeights.from_config(cfg), *observation.bounds(cfg))
+    low, high = observation.bounds(cfg)
+    return params, ControlBounds.from_config(cfg), BaseWeights.from_config(cfg), low, high, observation.noise_scale(cfg)
 
 
 def actuate(u: np.ndarray, cfg: DarrmsConfig, radii: np.ndarray, controls: np.ndarray) -> None:
