@@ -266,7 +266,7 @@ class DarrmsParallelEnv(ParallelEnv):
             core.noncoop_mask[world].tolist(),
             group.collided[0, :n].tolist(),
             group.reached[0, :n].tolist(),
-            np.asarray(clipped).tolist(),
+            clipped.tolist(),
             strict=True,
         )
         kin = p.neighbor_kin[0, :n]

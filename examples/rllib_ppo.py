@@ -30,7 +30,7 @@ from ray.rllib.utils.metrics import ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LI
 from ray.tune.registry import register_env
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from training import LEARNABLE_REWARD, check_export, input_scale, parser, report, save_actor  # noqa: E402
+from training import LEARNABLE_REWARD, budget_flags, check_export, input_scale, parser, report, save_actor  # noqa: E402
 
 import darrms_env  # noqa: E402
 from policies.learned import layers_from_torch, load_mlp  # noqa: E402
@@ -83,10 +83,7 @@ def module_mean(module: Any, obs: np.ndarray) -> np.ndarray:
 
 def main(argv: list[str] | None = None) -> int:
     p = parser(__doc__, "results/learned/rllib_ppo.npz")
-    p.add_argument(
-        "--minutes", type=float, default=7.0, help="training wall-time budget (the closing table adds about a minute)"
-    )
-    p.add_argument("--frames", type=int, default=None, help="training budget in env steps (overrides --minutes)")
+    budget_flags(p, "env steps")
     p.add_argument("--batch", type=int, default=4000, help="env steps per PPO iteration")
     args = p.parse_args(argv)
 

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 import darrms_env
-from benchmarks import evaluate_learned
+from benchmarks.evaluate import evaluate_learned  # the submodule: torchrl ships a stray top-level `benchmarks` folder
 from policies.learned import MLP, save_mlp
 
 Layers = list[tuple[np.ndarray, np.ndarray]]
@@ -72,6 +72,14 @@ def parser(doc: str, out: str) -> argparse.ArgumentParser:
     p.add_argument("--eval-seed", type=int, default=1000, help="first scenario seed of the closing table")
     p.add_argument("--compare", default="fixed,darrms", help="scripted policies beside the learned one")
     return p
+
+
+def budget_flags(p: argparse.ArgumentParser, unit: str) -> None:
+    """The training budget both online examples take: wall time by default, or a count of ``unit``."""
+    p.add_argument(
+        "--minutes", type=float, default=7.0, help="training wall-time budget (the closing table adds about a minute)"
+    )
+    p.add_argument("--frames", type=int, default=None, help=f"training budget in {unit} (overrides --minutes)")
 
 
 def report(path: Path, overrides: dict[str, Any], args: argparse.Namespace) -> None:
