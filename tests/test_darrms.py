@@ -414,3 +414,34 @@ def test_the_team_is_independent_of_the_dicts_order(name):
         assert x.keys() == y.keys()
         for a in x:
             np.testing.assert_array_equal(x[a], y[a])
+
+
+def test_agents_are_where_their_standing_plans_say_through_repairs():
+    """Every agent that flew its plan last step is where the plan says now, repairs and odd steps included.
+
+    A repair used to store the standing plans it kept as new plans from the
+    current step, shifted by whole knots: at an odd number of 0.1 s steps into
+    0.2 s knots each repair moved the plan half a knot (1.2 m at 12 m/s) away
+    from its agent, 6 m after five repairs, and teammates' plans and safety
+    checks trusted it. Dense crossings collided.
+    """
+    env = darrms_env.parallel_env(n_coop=8, n_noncoop=2, max_steps=260)
+    policy = make_policy("darrms")
+    obs, infos = env.reset(seed=3)
+    policy.reset(env.config, 3)
+    worst, checked, repairs = 0.0, 0, 0
+    while env.agents:
+        flagged = set(policy.interaction.replan_next)  # overridden or deferred last step: off their plans
+        ws = env.world_state
+        for i, a in enumerate(env.world_agents):
+            if a in env.agents and a not in flagged and policy.plans.plan(a) is not None:
+                where = policy.plans.positions(a, policy._step, np.zeros(1))
+                if where is not None:
+                    worst = max(worst, float(np.linalg.norm(where[0] - ws["states"][i, :2])))
+                    checked += 1
+        repairs += len(flagged)
+        live = env.agents
+        actions = policy.act({a: obs[a] for a in live}, {a: infos[a] for a in live})
+        obs, _, _, _, infos = env.step(actions)
+    assert checked > 500 and repairs > 0
+    assert worst < 0.1

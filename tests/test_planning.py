@@ -19,6 +19,7 @@ from policies.planning import (
     Plan,
     PlannerConfig,
     Trajectory,
+    advance_plan,
     replay,
     rollout_goal_seeking,
     safety_margin,
@@ -335,6 +336,19 @@ def test_shift_plan_moves_knots_and_coasts_at_the_tail():
     assert moved.lam_x is not None and moved.lam_x.shape == plan.lam_x.shape
     with pytest.raises(ValueError, match="steps"):
         shift_plan(plan, -1)
+
+
+def test_advance_plan_is_exact_between_knots():
+    """A plan advanced by part of a knot puts knot k where the model has the agent then, not half a knot off."""
+    plan = fresh().solve(np.array([0.0, 0.0, 10.0, 0.3]), np.array([150.0, 40.0]), head_on())
+    whole = advance_plan(plan, 2 * DT)
+    np.testing.assert_array_equal(whole.states, shift_plan(plan, 2).states)
+    part = advance_plan(plan, 2.4 * DT)
+    fine = replay(plan.states[0], np.repeat(plan.controls, 10, axis=0), BOUNDS, DT / 10)  # ten substeps a knot
+    for k in range(N - 2):  # knots whose time lies inside the plan
+        np.testing.assert_allclose(part.states[k, :2], fine[24 + 10 * k, :2], atol=1e-3)
+    assert part.controls.shape == plan.controls.shape
+    assert advance_plan(plan, 0.0) is not None and np.array_equal(advance_plan(plan, 0.0).states, plan.states)
 
 
 def test_goal_seeking_rollout_respects_bounds_and_model():

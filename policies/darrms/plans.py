@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from darrms_env import THETA
-from policies.planning import Plan, shift_plan
+from policies.planning import Plan, advance_plan
 
 
 class TeamPlans:
@@ -39,12 +39,12 @@ class TeamPlans:
         return out
 
     def warm(self, agent: str, step: int) -> Plan | None:
-        """The agent's plan shifted to now, as a warm start; ``None`` without one."""
+        """The agent's plan advanced to now (a warm start, or the standing plan a repair keeps); ``None`` without one."""
         entry = self._plans.get(agent)
         if entry is None:
             return None
         plan, start = entry
-        return shift_plan(plan, int(round((step - start) * self.dt_s / plan.knot_dt_s)))
+        return advance_plan(plan, (step - start) * self.dt_s)
 
     def control(self, agent: str, step: int) -> np.ndarray | None:
         """This step's planned control; ``None`` without a plan or past its end."""

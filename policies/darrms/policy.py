@@ -251,8 +251,10 @@ class DarrmsPolicy:
             return
         if result.capped and budget.exhausted:
             self._deferred.update(members)  # the search goes on next step, from the best order found
-        self._count_messages(members, goal, leaders, {i: q for i, q in result.plans.items() if q is not warm.get(i)})
-        for i, plan in result.plans.items():
+        # A standing plan kept in its place is not stored again: it keeps the step it started at.
+        new = {i: q for i, q in result.plans.items() if q is not warm.get(i)}
+        self._count_messages(members, goal, leaders, new)
+        for i, plan in new.items():
             self.plans.store(members[i], plan, self._step)
 
     def _count_messages(self, members: list[str], goal: Poses, leaders: list[Trajectory], new: dict) -> None:

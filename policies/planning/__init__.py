@@ -27,7 +27,15 @@ from policies.planning.ordering import (
     incremental_order,
     repair_order,
 )
-from policies.planning.plan import Plan, Trajectory, replay, rollout, rollout_goal_seeking, shift_plan
+from policies.planning.plan import (
+    Plan,
+    Trajectory,
+    advance_plan,
+    replay,
+    rollout,
+    rollout_goal_seeking,
+    shift_plan,
+)
 
 __all__ = [
     "BACKENDS",
@@ -43,6 +51,7 @@ __all__ = [
     "PlannerConfig",
     "SolveBudget",
     "Trajectory",
+    "advance_plan",
     "branch_and_bound_order",
     "choose_order",
     "compiled_problem",

@@ -194,7 +194,32 @@ def shift_plan(plan: Plan, steps: int) -> Plan:
     return dataclasses.replace(plan, states=states, controls=controls, lam_g=lam_g, lam_x=lam_x)
 
 
+def advance_plan(plan: Plan, elapsed_s: float) -> Plan:
+    """The plan as seen ``elapsed_s`` after it started: knot ``k`` at ``elapsed_s + k * knot_dt_s``.
+
+    Whole knots are :func:`shift_plan`; the rest of a knot is integrated
+    through the model under each knot's control, so an odd number of 0.1 s
+    steps into 0.2 s knots does not leave the plan half a knot (1.2 m at
+    12 m/s) off where the agent flying it will be. Rounding the shift to whole
+    knots did, and a standing plan re-stored from it drifted by that much at
+    every repair. The controls (a warm start's guess) are those of the knot
+    that covers most of each new interval.
+    """
+    knots = max(float(elapsed_s), 0.0) / plan.knot_dt_s
+    whole = int(math.floor(knots + 1e-9))
+    frac = knots - whole
+    lo = shift_plan(plan, whole)
+    if frac < 1e-9 or whole >= plan.n_knots:
+        return lo
+    tau = frac * plan.knot_dt_s
+    coast = np.vstack([lo.controls, np.zeros((1, CONTROL_DIM))])  # the last knot coasts, as shift_plan's tail
+    states = np.asarray(rk4(lo.states.T, coast.T, tau), dtype=float).T
+    controls = shift_plan(lo, 1).controls if frac >= 0.5 else lo.controls
+    return dataclasses.replace(lo, states=states, controls=controls)
+
+
 __all__ = [
+    "advance_plan",
     "Plan",
     "Trajectory",
     "coast_step",
