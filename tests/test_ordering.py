@@ -191,6 +191,42 @@ def test_repair_solves_from_the_first_replaced_player_on(planner):
     assert all(result.plans[j] is standing[j] for j in standing)
 
 
+def test_repair_keeps_later_players_whose_plans_still_clear(planner):
+    """An overridden first player is re-solved; a later one keeps its plan if the new plan leaves it clear."""
+    ((followers, leader),) = cases(3, 1, 41)
+    first = exhaustive_order(planner, followers, leader)
+    standing = {j: first.plans[j] for j in first.order[1:]}  # the first player lost its plan
+    planner.accounting = ComputeAccounting()
+    result = repair_order(planner, followers, first.order, standing, leader, keep_tolerance_m=0.5)
+    acct = planner.accounting
+    assert acct.plan_checks == 2 and acct.check_bytes > 0
+    assert acct.solves == 1 + (2 - acct.plans_kept)
+    kept = [j for j in first.order[1:] if result.plans[j] is standing[j]]
+    assert len(kept) == acct.plans_kept
+    for i, j in enumerate(result.order):  # every kept plan clears everyone before it, as the check said
+        if result.plans[j] in kept:
+            for k in result.order[:i]:
+                gap = np.linalg.norm(result.plans[j].positions() - result.plans[k].positions(), axis=1)
+                assert gap.min() >= planner.cfg.d_safe_m - 0.5
+    # a standing plan driven through by the new first plan is not kept
+    blocker = result.plans[first.order[0]]
+    crossing = {j: blocker for j in first.order[1:]}
+    planner.accounting = ComputeAccounting()
+    repair_order(planner, followers, first.order, crossing, leader, keep_tolerance_m=0.5)
+    assert planner.accounting.plans_kept == 0 and planner.accounting.solves == 3
+
+
+def test_a_search_the_budget_cannot_bound_is_not_deferred(planner):
+    """A re-decision whose blind bound alone would overrun the budget keeps its order, settled, not deferred."""
+    ((followers, leader),) = cases(4, 1, 37)
+    planner.accounting = ComputeAccounting()
+    budget = SolveBudget(planner.accounting, limit_solves=6)
+    result = incremental_order(planner, followers, (3, 2, 1, 0), leader, budget=budget)
+    assert result.method == "incremental_unsearched" and not result.capped
+    assert planner.accounting.solves == 4  # the order's own plans; no blind node
+    assert SolveBudget(planner.accounting).remaining_solves == float("inf")
+
+
 def test_order_memory_outlives_a_dissolved_set(planner):
     ((followers, leader),) = cases(2, 1, 43)
     cache = OrderCache(memory=3)
@@ -251,6 +287,18 @@ def test_more_players_than_slots_keeps_the_nearest(planner):
     result = branch_and_bound_order(small, followers, leader)
     assert sorted(result.order) == [0, 1, 2, 3]
     assert all(np.isfinite(p.cost) for p in result.plans.values())
+
+
+def test_a_far_leader_gives_its_slot_to_a_near_teammate(planner):
+    """Leaders and earlier followers compete for the slots by how close they come to the player's blind path."""
+    one = FollowerPlanner(DarrmsConfig(), PlannerConfig(max_obstacles=1))
+    x0, goal = np.array([0.0, 0.0, 10.0, 0.0]), np.array([100.0, 0.0])
+    far = Trajectory.certain(np.column_stack([np.linspace(0, 40, N + 1), np.full(N + 1, 300.0)]))
+    mate = FollowerSpec(id=1, x0=np.array([40.0, -40.0, 10.0, np.pi / 2]), goal=np.array([40.0, 60.0]))
+    me = FollowerSpec(id=2, x0=x0, goal=goal)
+    result = incremental_order(one, [mate, me], (0, 1), far, search=False)
+    gap = np.linalg.norm(result.plans[1].positions() - result.plans[0].positions(), axis=1)
+    assert gap.min() >= one.cfg.d_safe_m - 1e-3  # it avoided its teammate, not the leader 300 m away
 
 
 def test_order_costs_cover_all_permutations(planner):

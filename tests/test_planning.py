@@ -216,11 +216,12 @@ def test_solver_exception_gives_counted_fallback(monkeypatch):
 
 @settings(max_examples=50, deadline=None)
 @given(
-    x0=st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=4, max_size=4).filter(
-        lambda v: not all(math.isfinite(c) for c in v)
-    )
+    x0=st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=4, max_size=4),
+    where=st.integers(0, 3),
+    bad=st.sampled_from([math.nan, math.inf, -math.inf]),
 )
-def test_any_non_finite_x0_raises_naming_it(planner, x0):
+def test_any_non_finite_x0_raises_naming_it(planner, x0, where, bad):
+    x0[where] = bad  # at least one non-finite component, without filtering most draws away
     with pytest.raises(ValueError, match=r"(?s)'x0'.*allowed: finite"):
         planner.solve(np.array(x0), np.array([10.0, 0.0]))
 
@@ -242,7 +243,7 @@ def test_bad_vectors_raise_naming_parameter(planner, kwargs, name):
 
 def test_bad_obstacles_raise(planner):
     traj = Trajectory.certain(np.zeros((N + 1, 2)))
-    with pytest.raises(ValueError, match="at most max_obstacles = 4"):
+    with pytest.raises(ValueError, match=f"at most max_obstacles = {planner.cfg.max_obstacles}"):
         planner.solve(np.zeros(4), np.ones(2), [traj] * (planner.cfg.max_obstacles + 1))
     with pytest.raises(ValueError, match="'obstacle knots' = 20"):
         planner.solve(np.zeros(4), np.ones(2), [Trajectory.certain(np.zeros((N, 2)))])

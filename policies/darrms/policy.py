@@ -230,7 +230,7 @@ class DarrmsPolicy:
         try:
             if order is not None:
                 standing = {i: plan for i, plan in warm.items() if members[i] not in forced}
-                result = repair_order(planner, specs, order, standing, leaders, warm)
+                result = repair_order(planner, specs, order, standing, leaders, warm, p.keep_tolerance_m)
             else:
                 result = choose_order(
                     planner,

@@ -35,6 +35,11 @@ class SolveBudget:
         return self.accounting.solves - self._solves0
 
     @property
+    def remaining_solves(self) -> float:
+        """Solves still allowed (``inf`` without a solve limit; the clock is not foreseen)."""
+        return max(self.limit_solves - self.spent_solves, 0)
+
+    @property
     def exhausted(self) -> bool:
         if self.spent_solves >= self.limit_solves:
             return True

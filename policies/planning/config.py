@@ -27,7 +27,7 @@ class PlannerConfig(ParamSet):
     )
     kappa: float = param(1.0, "-", "inflation of d_safe_m per metre of the leader's sigma: d_safe_m + kappa*sigma", 0.0)
     max_obstacles: int = param(
-        4, "-", "most earlier players one problem avoids; one solver is compiled per active count", 0, 64
+        8, "-", "most earlier players one problem avoids; one solver is compiled per active count", 0, 64
     )
     w_goal: float = param(1.0, "1/m", "weight per knot on the pseudo-Huber distance to the goal", 0.0)
     w_terminal: float = param(5.0, "1/m", "extra weight on the last knot's distance to the goal", 0.0)

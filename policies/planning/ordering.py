@@ -244,15 +244,23 @@ class _GameTree:
         )
 
     def _obstacles(self, prefix: tuple[int, ...], j: int) -> list[Trajectory]:
-        trajs = [self.plan(prefix[:i], prefix[i]).trajectory() for i in range(len(prefix))]
-        slots = self.planner.cfg.max_obstacles - len(self.leaders)
-        if len(trajs) > slots:
-            # More earlier players than slots: keep those that come closest to j's own blind path.
+        """The earlier players ``j`` avoids: all of them, or the ``max_obstacles`` that come closest.
+
+        Leaders and earlier followers compete for the slots alike, by how far
+        inside its band (``d_safe_m + kappa*sigma``) each comes to ``j``'s
+        own blind path: a leader across the arena must not take the slot of a
+        teammate about to cross ``j``'s path (teammates' plans that no solve
+        had weighed against each other set off most safety overrides in dense
+        crossings).
+        """
+        trajs = [*self.leaders, *(self.plan(prefix[:i], prefix[i]).trajectory() for i in range(len(prefix)))]
+        cfg = self.planner.cfg
+        if len(trajs) > cfg.max_obstacles:
             ref = self.plan((), j).positions()
-            gaps = [float(np.min(np.linalg.norm(t.positions - ref, axis=1))) for t in trajs]
-            keep = sorted(np.argsort(gaps, kind="stable")[: max(slots, 0)])
+            gaps = [float(np.min(np.linalg.norm(t.positions - ref, axis=1) - cfg.kappa * t.sigma)) for t in trajs]
+            keep = sorted(np.argsort(gaps, kind="stable")[: cfg.max_obstacles])
             trajs = [trajs[i] for i in keep]
-        return [*self.leaders, *trajs]
+        return trajs
 
 
 # --------------------------------------------------------------------------
@@ -416,6 +424,11 @@ def incremental_order(
     for new in (j for j in range(n) if j not in order):
         order = _insert(tree, order, new, min_gain, budget)
     cost, capped, expanded, method = tree.cost(order), False, 0, "incremental" if search else "kept"
+    blind_unsolved = sum(((), j) not in tree.memo for j in range(n))
+    if search and n > 1 and blind_unsolved > budget.remaining_solves:
+        # The bound alone would overrun the budget: deferring would only re-solve the order
+        # next step and arrive here again (a 16-player set, every step). The order stands.
+        search, method = False, "incremental_unsearched"
     if search and n > 1:
         capped = budget.exhausted
         root = 0.0 if capped else sum(tree.plan((), j).cost for j in range(n))
@@ -458,20 +471,51 @@ def repair_order(
     standing: Mapping[int, Plan],
     leader: Leaders = None,
     warm: Mapping[int, Plan] | None = None,
+    keep_tolerance_m: float | None = None,
 ) -> OrderResult:
     """Re-solve along ``order`` from the first follower without a ``standing`` plan on.
 
-    The players before it keep their standing plans (shifted to now); it and
-    every later player (who must avoid its new plan) are solved again, so an
-    overridden last player costs one solve.
+    The players before it keep their standing plans (shifted to now); it is
+    solved again. With ``keep_tolerance_m``, a later player keeps its
+    standing plan too while that plan still clears every earlier player's
+    (new or kept) plan and the leaders by ``d_safe_m + kappa*sigma`` less the
+    tolerance: one overridden player then costs one solve plus those of the
+    players its new plan crosses, not a solve for every player after it (16
+    in a 16-player set). The checks are counted (``plan_checks``,
+    ``check_bytes``, ``plans_kept``). Without it, every later player is
+    solved again.
     """
     tree = _GameTree(planner, followers, leader, warm, parents="none")
     order = tuple(order)
+    acct = planner.accounting
+    changed = False
     for i, j in enumerate(order):
-        if j not in standing:
-            break
-        tree.memo[(order[:i], j)] = standing[j]
+        plan = standing.get(j)
+        if plan is None:
+            changed = True
+            continue
+        if changed:
+            if keep_tolerance_m is None:
+                continue
+            earlier = [*tree.leaders, *(tree.plan(order[:k], order[k]).trajectory() for k in range(i))]
+            acct.plan_checks += 1
+            acct.check_bytes += plan.positions().nbytes + sum(t.nbytes for t in earlier)
+            if not _clears(planner, plan, earlier, keep_tolerance_m):
+                continue
+            acct.plans_kept += 1
+        tree.memo[(order[:i], j)] = plan
     return tree.result(order, 0, False, "repaired")
+
+
+def _clears(planner: FollowerPlanner, plan: Plan, earlier: Sequence[Trajectory], tolerance_m: float) -> bool:
+    """Whether a solved, unslacked plan keeps ``d_safe_m + kappa*sigma - tolerance_m`` from each trajectory."""
+    if plan.fallback or plan.max_slack > 1e-6:
+        return False
+    cfg, pos = planner.cfg, plan.positions()
+    return all(
+        bool(np.all(np.linalg.norm(pos - t.positions, axis=1) >= cfg.d_safe_m + cfg.kappa * t.sigma - tolerance_m))
+        for t in earlier
+    )
 
 
 def choose_order(
