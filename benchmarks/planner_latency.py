@@ -150,7 +150,17 @@ def measure_redecisions(repeats: int, seed: int, jit: bool = False) -> list[dict
             planner.accounting = ComputeAccounting()
             t0 = time.perf_counter()
             lead1, ctx1 = (lead, (-1,)) if lead_after else (None, ())
-            result = choose_order(planner, specs, lead1, warm=warm_after, cache=cache, context=ctx1, min_gain=MIN_GAIN)
+            result = choose_order(
+                planner,
+                specs,
+                lead1,
+                warm=warm_after,
+                cache=cache,
+                context=ctx1,
+                min_gain=MIN_GAIN,
+                standing=warm_after,  # the standing plans, kept where they still clear (as the policy does)
+                keep_tolerance_m=POLICY.keep_tolerance_m,
+            )
             elapsed = time.perf_counter() - t0
             if i == 0:
                 continue

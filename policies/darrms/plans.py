@@ -46,6 +46,14 @@ class TeamPlans:
         plan, start = entry
         return advance_plan(plan, (step - start) * self.dt_s)
 
+    def remaining_s(self, agent: str, step: int) -> float:
+        """Seconds of the agent's plan still ahead of it (0 without one)."""
+        entry = self._plans.get(agent)
+        if entry is None:
+            return 0.0
+        plan, start = entry
+        return plan.n_knots * plan.knot_dt_s - (step - start) * self.dt_s
+
     def control(self, agent: str, step: int) -> np.ndarray | None:
         """This step's planned control; ``None`` without a plan or past its end."""
         entry = self._plans.get(agent)
@@ -109,7 +117,7 @@ class TeamPlans:
         plan, start = entry
         if plan.fallback or plan.max_slack > 1e-6:
             return None
-        remaining_s = plan.n_knots * plan.knot_dt_s - (step - start) * self.dt_s
+        remaining_s = self.remaining_s(agent, step)
         if remaining_s < rule.horizon_s - 1e-9:
             return None
         t = np.arange(int(remaining_s / plan.knot_dt_s + 1e-9) + 1) * plan.knot_dt_s

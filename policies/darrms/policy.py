@@ -226,11 +226,19 @@ class DarrmsPolicy:
             if shifted is not None:
                 warm[i] = shifted
         p, planner, cache = self.params, self._require_planner(), self.interaction.orders
-        order = cache.get(specs, context) if forced and len(forced) < len(members) else None
+        # Event-triggered per player: each keeps its standing plan while it still clears everyone
+        # before it and covers keep_horizon_s; overridden players re-solve. With keeps off
+        # (keep_horizon_s = 0), a repair after overrides keeps the players before the first of them.
+        keeps = p.keep_horizon_s > 0.0
+        standing = {
+            i: plan
+            for i, plan in warm.items()
+            if members[i] not in forced and self.plans.remaining_s(members[i], self._step) >= p.keep_horizon_s - 1e-9
+        }
+        order = cache.get(specs, context) if not keeps and forced and len(forced) < len(members) else None
         try:
             if order is not None:
-                standing = {i: plan for i, plan in warm.items() if members[i] not in forced}
-                result = repair_order(planner, specs, order, standing, leaders, warm, p.keep_tolerance_m)
+                result = repair_order(planner, specs, order, standing, leaders, warm)
             else:
                 result = choose_order(
                     planner,
@@ -243,6 +251,8 @@ class DarrmsPolicy:
                     context=context,
                     budget=budget,
                     min_gain=p.reorder_min_gain,
+                    standing=standing if keeps else None,
+                    keep_tolerance_m=p.keep_tolerance_m,
                 )
         except Exception as exc:  # noqa: BLE001 - a solve that raises must not end the episode
             status = f"exception: {type(exc).__name__}: {exc}"

@@ -42,7 +42,7 @@ import numpy as np
 from darrms_env.checks import choice, fail, fail_type, finite_array, integer
 from policies.planning.budget import SolveBudget
 from policies.planning.follower import FollowerPlanner
-from policies.planning.plan import Plan, Trajectory
+from policies.planning.plan import Plan, Trajectory, rollout_goal_seeking
 
 BOUNDS = ("blind", "sibling")
 BLIND_STARTS = 2
@@ -190,6 +190,8 @@ class _GameTree:
         self.warm = _warm_by_index(followers, warm)
         self.memo: dict[tuple[tuple[int, ...], int], Plan] = {}
         self.floor: dict[int, float] = {}
+        self.kept_cost: dict[tuple[tuple[int, ...], int], float] = {}
+        """Standing plans kept in a node, costed in today's problem (their own cost is from when they were solved)."""
 
     def plan(self, prefix: tuple[int, ...], j: int) -> Plan:
         """Follower ``j``'s plan against the leader and the followers in ``prefix``, in that order."""
@@ -225,7 +227,19 @@ class _GameTree:
 
     def cost(self, order: tuple[int, ...]) -> float:
         """Sum of plan costs along a (partial) order."""
-        return sum(self.plan(order[:i], order[i]).cost for i in range(len(order)))
+        return sum(self.node_cost(order[:i], order[i]) for i in range(len(order)))
+
+    def node_cost(self, prefix: tuple[int, ...], j: int) -> float:
+        return self.kept_cost.get((prefix, j), self.plan(prefix, j).cost)
+
+    def keep(self, prefix: tuple[int, ...], j: int, plan: Plan) -> None:
+        """Place ``j``'s standing plan at this node, costed against the node's obstacles now (no solve)."""
+        f = self.followers[j]
+        inst = self.planner.problem(f.x0, f.goal, self._obstacles(prefix, j))
+        states = plan.states.copy()
+        states[0] = f.x0
+        self.memo[(prefix, j)] = plan
+        self.kept_cost[(prefix, j)] = self.planner.cost(inst, states, inst.shape.clip_controls(plan.controls))
 
     def lower_bound(self, prefix: tuple[int, ...]) -> float:
         """Placed players' costs plus the unplaced players' cheapest costs seen (blind ones at first)."""
@@ -256,11 +270,20 @@ class _GameTree:
         trajs = [*self.leaders, *(self.plan(prefix[:i], prefix[i]).trajectory() for i in range(len(prefix)))]
         cfg = self.planner.cfg
         if len(trajs) > cfg.max_obstacles:
-            ref = self.plan((), j).positions()
+            ref = self._reference(j)
             gaps = [float(np.min(np.linalg.norm(t.positions - ref, axis=1) - cfg.kappa * t.sigma)) for t in trajs]
             keep = sorted(np.argsort(gaps, kind="stable")[: cfg.max_obstacles])
             trajs = [trajs[i] for i in keep]
         return trajs
+
+    def _reference(self, j: int) -> np.ndarray:
+        """``j``'s path without the others, to rank obstacles by: its blind plan if solved, else its warm
+        plan, else goal seeking (never a solve of its own: in a 16-player set that was 7 extra solves)."""
+        plan = self.memo.get(((), j)) or self.warm[j]
+        if plan is not None:
+            return plan.positions()
+        f, planner = self.followers[j], self.planner
+        return rollout_goal_seeking(f.x0, f.goal, planner.bounds, planner.cfg.knot_dt_s, planner.n_knots)[0][:, :2]
 
 
 # --------------------------------------------------------------------------
@@ -402,8 +425,15 @@ def incremental_order(
     min_gain: float = 0.0,
     node_cap: int = DEFAULT_NODE_CAP,
     budget: SolveBudget | None = None,
+    standing: Mapping[int, Plan] | None = None,
+    keep_tolerance_m: float | None = None,
 ) -> OrderResult:
     """Re-decide a changed set from its previous order (the incumbent), searching only where a bound allows.
+
+    With ``standing`` plans and a ``keep_tolerance_m``, the incumbent's
+    players keep their plans where those still clear everyone before them
+    (as in :func:`repair_order`), so a player joining at the end costs its own
+    solves, not one per player.
 
     ``incumbent`` lists the followers (indices) that kept their place, in their
     previous order; every other follower is inserted into it one at a time
@@ -421,6 +451,8 @@ def incremental_order(
     if len(set(order)) != len(order):
         fail("incumbent", order, "distinct follower indices")
     budget = budget if budget is not None else SolveBudget.unlimited(planner.accounting)
+    if standing:
+        _keep_standing(tree, order, standing, keep_tolerance_m, check_all=True)
     for new in (j for j in range(n) if j not in order):
         order = _insert(tree, order, new, min_gain, budget)
     cost, capped, expanded, method = tree.cost(order), False, 0, "incremental" if search else "kept"
@@ -472,6 +504,7 @@ def repair_order(
     leader: Leaders = None,
     warm: Mapping[int, Plan] | None = None,
     keep_tolerance_m: float | None = None,
+    check_all: bool = False,
 ) -> OrderResult:
     """Re-solve along ``order`` from the first follower without a ``standing`` plan on.
 
@@ -481,30 +514,39 @@ def repair_order(
     (new or kept) plan and the leaders by ``d_safe_m + kappa*sigma`` less the
     tolerance: one overridden player then costs one solve plus those of the
     players its new plan crosses, not a solve for every player after it (16
-    in a 16-player set). The checks are counted (``plan_checks``,
-    ``check_bytes``, ``plans_kept``). Without it, every later player is
-    solved again.
+    in a 16-player set). ``check_all`` checks the players before it too (the
+    leaders' predictions moved since the plans were made). The checks are
+    counted (``plan_checks``, ``check_bytes``, ``plans_kept``). Without a
+    tolerance, every later player is solved again.
     """
     tree = _GameTree(planner, followers, leader, warm, parents="none")
     order = tuple(order)
-    acct = planner.accounting
+    _keep_standing(tree, order, standing, keep_tolerance_m, check_all)
+    return tree.result(order, 0, False, "repaired")
+
+
+def _keep_standing(
+    tree: _GameTree, order: tuple[int, ...], standing: Mapping[int, Plan], tolerance_m: float | None, check_all: bool
+) -> None:
+    """Put the standing plans that may stay along ``order`` into the tree (see :func:`repair_order`)."""
+    acct = tree.planner.accounting
     changed = False
     for i, j in enumerate(order):
         plan = standing.get(j)
         if plan is None:
             changed = True
             continue
-        if changed:
-            if keep_tolerance_m is None:
+        if changed or (check_all and tolerance_m is not None):
+            if tolerance_m is None:
                 continue
             earlier = [*tree.leaders, *(tree.plan(order[:k], order[k]).trajectory() for k in range(i))]
             acct.plan_checks += 1
             acct.check_bytes += plan.positions().nbytes + sum(t.nbytes for t in earlier)
-            if not _clears(planner, plan, earlier, keep_tolerance_m):
+            if not _clears(tree.planner, plan, earlier, tolerance_m):
+                changed = True
                 continue
             acct.plans_kept += 1
-        tree.memo[(order[:i], j)] = plan
-    return tree.result(order, 0, False, "repaired")
+        tree.keep(order[:i], j, plan)
 
 
 def _clears(planner: FollowerPlanner, plan: Plan, earlier: Sequence[Trajectory], tolerance_m: float) -> bool:
@@ -529,11 +571,15 @@ def choose_order(
     context: object = None,
     budget: SolveBudget | None = None,
     min_gain: float = 0.0,
+    standing: Mapping[int, Plan] | None = None,
+    keep_tolerance_m: float | None = None,
 ) -> OrderResult:
     """The order of a decision: the cached one, an incremental re-decision, or a fresh search.
 
     With a ``cache``: an interaction set seen before, with its search
-    finished, keeps its order (F solves, method ``"cached"``); a set that
+    finished, keeps its order (F solves, method ``"cached"``; with
+    ``standing`` plans and a ``keep_tolerance_m``, only the players whose
+    plans no longer clear everyone before them are solved); a set that
     grew from, shrank from, or changed leaders against a cached one is
     re-decided from that order (:func:`incremental_order`). Otherwise, and
     without a cache: exhaustive search up to ``exhaustive_max`` followers,
@@ -548,10 +594,15 @@ def choose_order(
     if cached is not None:
         assert cache is not None
         cache.hits += 1
-        return _GameTree(planner, followers, leader, warm, parents="none").result(cached, 0, False, "cached")
+        tree = _GameTree(planner, followers, leader, warm, parents="none")
+        if standing:
+            _keep_standing(tree, cached, standing, keep_tolerance_m, check_all=True)
+        return tree.result(cached, 0, False, "cached")
     if incumbent is not None:
         order, search = incumbent
-        result = incremental_order(planner, followers, order, leader, warm, search, min_gain, node_cap, budget)
+        result = incremental_order(
+            planner, followers, order, leader, warm, search, min_gain, node_cap, budget, standing, keep_tolerance_m
+        )
     else:
         acct.order_searches += 1
         if len(followers) <= exhaustive_max:
