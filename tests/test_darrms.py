@@ -129,6 +129,35 @@ def test_safety_check_overrides_counts_and_evades():
     assert env.collisions == 0
 
 
+def test_the_evasive_choice_answers_the_imminent_threat_first():
+    """Later steps' clearance is credited: a brush 2 s ahead must not outweigh a neighbour closing now."""
+    from policies.darrms.safety import SafetyCheck
+
+    check = SafetyCheck(darrms_env.DarrmsConfig(), 2.0, 1.0)
+    pose = np.array([0.0, 0.0, 10.0, 0.0])
+    t = check.t[:, None]
+    closing = np.hstack([np.full_like(t, 6.0), 6.0 - 4.0 * t])  # crossing from the left, 6 m ahead
+    later = np.hstack([np.full_like(t, 12.0), -12.0 + 6.0 * t])  # comes up from the right, late
+    others = np.stack([closing, later])
+    paths = check.paths(pose, check.candidates)
+    gaps = np.linalg.norm(paths[:, None] - others[None], axis=-1)  # (candidate, other, step)
+    flat = int(np.argmax(gaps.min(axis=(1, 2))))
+    chosen = check.evasive(pose, others)
+    c = int(np.flatnonzero((check.candidates == chosen).all(axis=1))[0])
+    assert c != flat
+    early = gaps[:, 0, :8].min(axis=1)  # clearance from the closing one over the next 0.8 s
+    assert early[flat] < darrms_env.DarrmsConfig().collision_distance < check.limit_m <= early[c]
+
+
+def test_teammates_evading_at_once_see_each_others_evasion():
+    """A teammate that overrides after another avoids that one's evasive path, and both are re-answered."""
+    env = darrms_env.parallel_env(n_coop=8, n_noncoop=2, max_steps=400)
+    policy = make_policy("darrms")
+    _episode(policy, env, seed=2)
+    assert policy.accounting.safety_overrides > 0
+    assert env.collisions == 0
+
+
 def test_same_seed_same_decisions_and_counts():
     env = darrms_env.parallel_env(noncoop_behavior="erratic")
     p1, p2 = make_policy("darrms"), make_policy("darrms")

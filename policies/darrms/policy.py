@@ -91,6 +91,7 @@ class DarrmsPolicy:
         self._safety = SafetyCheck(env_config, p.safety_horizon_s, p.safety_margin_m)
         self._roster = Roster({}, {})
         self._deferred: set[str] = set()
+        self._evading: dict[str, np.ndarray] = {}  # this step's evasive paths, by agent
         d_safe = p.planner.d_safe_m
         self._link_rule = LinkRule(p.join_margin_m, d_safe + p.recede_margin_m)
         self._keep_rule = KeepRule(p.keep_horizon_s, p.keep_drift_m, d_safe, p.planner.kappa, p.keep_tolerance_m)
@@ -123,8 +124,11 @@ class DarrmsPolicy:
         if tick:
             self._update_radii(agents, pose, seen)
         self.interaction.replan_next = self._deferred
+        self._evading = {}
+        controls = {a: self._checked_control(a, pose[a], goal[a], seen[a]) for a in agents}
+        controls.update(self._re_evade(pose, seen))
         for a in agents:
-            u = self._checked_control(a, pose[a], goal[a], seen[a])
+            u = controls[a]
             if not np.isfinite(u).all():  # never hand the env a NaN
                 u = brake(self._bounds)
                 self.accounting.input_faults += 1
@@ -295,7 +299,7 @@ class DarrmsPolicy:
         t = self._safety.t
         others = self._safety.others(
             seen,
-            lambda n: self.plans.positions(self._roster.names.get(n.id), self._step, t),
+            lambda n: self._intended(self._roster.names.get(n.id), t),
             lambda n: self.tracks.filtered(agent, n.id) if n.noncoop else None,
         )
         evasive = self._safety.override(pose, u, self.plans.positions(agent, self._step, t), others)
@@ -303,7 +307,37 @@ class DarrmsPolicy:
             return u
         self.accounting.safety_overrides += 1
         self.interaction.replan_next.add(agent)
+        # Teammates checked after this one avoid the evasive path, not the plan it leaves: two
+        # neighbours overriding at once, each against the other's abandoned plan, turned into each
+        # other in dense crowds. The path reaches them as a message.
+        self._evading[agent] = self._safety.paths(pose, evasive[None])[0]
         return evasive
+
+    def _re_evade(self, pose: Poses, seen: Seen) -> dict[str, np.ndarray]:
+        """One more round for the agents that overrode: each answers the evasive paths of those after it too.
+
+        In the first round an agent only knew the evasions decided before its
+        own (by agent id); a neighbour evading after it could turn into it.
+        """
+        out = {}
+        for a in list(self._evading):
+            del self._evading[a]  # not its own obstacle
+            others = self._safety.others(
+                seen[a],
+                lambda n: self._intended(self._roster.names.get(n.id), self._safety.t),
+                lambda n, a=a: self.tracks.filtered(a, n.id) if n.noncoop else None,
+            )
+            out[a] = self._safety.evasive(pose[a], others)
+            self._evading[a] = self._safety.paths(pose[a], out[a][None])[0]
+        return out
+
+    def _intended(self, mate: str | None, t: np.ndarray) -> np.ndarray | None:
+        """A teammate's path for the safety check: its evasive path if it overrode this step, else its plan."""
+        path = self._evading.get(mate) if mate is not None else None
+        if path is not None:
+            self.accounting.message_bytes += path.nbytes
+            return path
+        return self.plans.positions(mate, self._step, t)
 
     def _require_reset(self) -> DarrmsConfig:
         if self._cfg is None:

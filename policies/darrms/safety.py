@@ -10,6 +10,9 @@ from darrms_env import ControlBounds, DarrmsConfig, step
 from policies.darrms.perception import Neighbour
 from policies.planning.plan import rollout
 
+URGENCY_M_S = 2.0
+"""Metres of clearance credited per second ahead when choosing an evasive control."""
+
 
 class SafetyCheck:
     """Checks an agent's next ``horizon_s`` against everyone it perceives.
@@ -42,6 +45,10 @@ class SafetyCheck:
         self.steps = max(1, int(round(horizon_s / cfg.dt)))
         self.t = np.arange(1, self.steps + 1) * cfg.dt
         self.limit_m = cfg.collision_distance + margin_m
+        # An evasive control is chosen by its clearance with later steps credited URGENCY_M_S per second:
+        # a brush 1.5 s ahead leaves replans to deal with it, one in 0.3 s does not. Scored flat, a crowd's
+        # far brushes outweighed the neighbour closing now.
+        self.urgency = URGENCY_M_S * self.t
         self.bounds = ControlBounds.from_config(cfg)
         self.candidates = np.array(
             [[a, w] for a in (cfg.a_min, 0.0, cfg.a_max) for w in (-cfg.omega_max, 0.0, cfg.omega_max)]
@@ -80,7 +87,11 @@ class SafetyCheck:
             mine = self.paths(pose, u[None])[0]
         if _min_gap(mine, others) >= self.limit_m:
             return None
-        clear = [_min_gap(p, others) for p in self.paths(pose, self.candidates)]
+        return self.evasive(pose, others)
+
+    def evasive(self, pose: np.ndarray, others: np.ndarray) -> np.ndarray:
+        """The candidate control whose path keeps the largest (urgency-credited) clearance from ``others``."""
+        clear = [_min_gap(p, others, self.urgency) for p in self.paths(pose, self.candidates)]
         return self.candidates[int(np.argmax(clear))]
 
     def paths(self, pose: np.ndarray, controls: np.ndarray) -> np.ndarray:
@@ -94,6 +105,7 @@ class SafetyCheck:
         return np.ascontiguousarray(states[1:, :, :2].transpose(1, 0, 2))
 
 
-def _min_gap(path: np.ndarray, others: np.ndarray) -> float:
-    """Smallest distance between ``path`` ``(steps, 2)`` and any of ``others`` ``(m, steps, 2)``."""
-    return float(np.min(np.linalg.norm(others - path[None], axis=-1)))
+def _min_gap(path: np.ndarray, others: np.ndarray, credit: np.ndarray | float = 0.0) -> float:
+    """Smallest distance between ``path`` ``(steps, 2)`` and any of ``others`` ``(m, steps, 2)``, each step's
+    plus its ``credit`` (metres)."""
+    return float(np.min(np.linalg.norm(others - path[None], axis=-1) + credit))
