@@ -463,7 +463,7 @@ def incremental_order(
         search, method = False, "incremental_unsearched"
     if search and n > 1:
         capped = budget.exhausted
-        root = 0.0 if capped else sum(tree.plan((), j).cost for j in range(n))
+        root = 0.0 if capped else sum(tree.node_cost((), j) for j in range(n))
         if not capped and root < cost * (1.0 - min_gain):
             bnb = _BranchAndBound(tree, node_cap, order, cost, False, budget)
             bnb.visit(())
