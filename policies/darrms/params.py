@@ -47,7 +47,13 @@ class DarrmsParams(ParamSet):
     exhaustive_max: int = param(3, "-", "most followers searched exhaustively; branch and bound beyond", 0)
     node_cap: int = param(64, "-", "branch-and-bound expansions per decision", 1)
     safety_horizon_s: float = param(2.0, "s", "look-ahead of the every-step safety check (0: off)", 0.0)
-    safety_margin_m: float = param(1.0, "m", "safety check threshold beyond the env's collision distance", 0.0)
+    safety_margin_m: float = param(
+        1.5,
+        "m",
+        "safety check threshold beyond the env's collision distance: more than one step at v_max (1.2 m), "
+        "so a pair closing head-on is caught a step before contact",
+        0.0,
+    )
     # --- decisions that stay cheap (DESIGN §4b); fixed and darrms share them all ---
     join_margin_m: float = param(
         0.0, "m", "a teammate joins the interaction set inside radius - this; once linked it stays while perceived", 0.0
