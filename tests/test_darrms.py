@@ -474,3 +474,18 @@ def test_agents_are_where_their_standing_plans_say_through_repairs():
         obs, _, _, _, infos = env.step(actions)
     assert checked > 500 and repairs > 0
     assert worst < 0.1
+
+
+def test_a_slacked_re_solve_among_kept_plans_calls_for_a_full_decision():
+    """Kept plans that box a re-solved player into slack must not stand: the policy re-decides the set."""
+    from dataclasses import replace
+
+    from policies.darrms.policy import _slacked_around_kept
+    from policies.planning import Plan
+
+    ok = Plan(np.zeros((3, 4)), np.zeros((2, 2)), 0.2, 1.0, True)
+    slacked = replace(ok, max_slack=0.5)
+    warm = {0: ok}
+    assert _slacked_around_kept({0: ok, 1: slacked}, warm)
+    assert not _slacked_around_kept({0: ok, 1: replace(ok)}, warm)  # nothing slacked
+    assert not _slacked_around_kept({0: replace(ok), 1: slacked}, warm)  # nothing kept: a full decision already

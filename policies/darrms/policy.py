@@ -258,6 +258,21 @@ class DarrmsPolicy:
                     standing=standing if keeps else None,
                     keep_tolerance_m=p.keep_tolerance_m,
                 )
+                if keeps and _slacked_around_kept(result.plans, warm) and budget.remaining_solves >= len(specs):
+                    # A re-solve boxed in by kept plans had to slack: let every player move instead,
+                    # when the budget can pay for it.
+                    result = choose_order(
+                        planner,
+                        specs,
+                        leaders,
+                        warm=warm,
+                        cache=cache,
+                        context=context,
+                        budget=budget,
+                        min_gain=p.reorder_min_gain,
+                        exhaustive_max=p.exhaustive_max,
+                        node_cap=p.node_cap,
+                    )
         except Exception as exc:  # noqa: BLE001 - a solve that raises must not end the episode
             status = f"exception: {type(exc).__name__}: {exc}"
             for a, spec in zip(members, specs, strict=True):
@@ -348,6 +363,12 @@ class DarrmsPolicy:
         if self._planner is None:
             raise RuntimeError(f"{type(self).__name__}.act() called before reset(env_config)")
         return self._planner
+
+
+def _slacked_around_kept(plans: dict, warm: dict) -> bool:
+    """Whether a decision kept some standing plans and a plan it solved needed safety slack."""
+    kept = [i for i, q in plans.items() if q is warm.get(i)]
+    return bool(kept) and any(q.max_slack > 1e-6 for i, q in plans.items() if q is not warm.get(i))
 
 
 class FixedRadiusPolicy(DarrmsPolicy):
