@@ -25,6 +25,8 @@ change any decision (``tests/test_darrms.py`` checks this).
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 
 from darrms_env import ControlBounds, DarrmsConfig, from_physical, goal_seeking_controls
@@ -244,7 +246,8 @@ class DarrmsPolicy:
             if order is not None:
                 result = repair_order(planner, specs, order, standing, leaders, warm)
             else:
-                result = choose_order(
+                decide = partial(
+                    choose_order,
                     planner,
                     specs,
                     leaders,
@@ -255,24 +258,12 @@ class DarrmsPolicy:
                     context=context,
                     budget=budget,
                     min_gain=p.reorder_min_gain,
-                    standing=standing if keeps else None,
-                    keep_tolerance_m=p.keep_tolerance_m,
                 )
+                result = decide(standing=standing if keeps else None, keep_tolerance_m=p.keep_tolerance_m)
                 if keeps and _slacked_around_kept(result.plans, warm) and budget.remaining_solves >= len(specs):
                     # A re-solve boxed in by kept plans had to slack: let every player move instead,
                     # when the budget can pay for it.
-                    result = choose_order(
-                        planner,
-                        specs,
-                        leaders,
-                        warm=warm,
-                        cache=cache,
-                        context=context,
-                        budget=budget,
-                        min_gain=p.reorder_min_gain,
-                        exhaustive_max=p.exhaustive_max,
-                        node_cap=p.node_cap,
-                    )
+                    result = decide()
         except Exception as exc:  # noqa: BLE001 - a solve that raises must not end the episode
             status = f"exception: {type(exc).__name__}: {exc}"
             for a, spec in zip(members, specs, strict=True):
