@@ -302,13 +302,8 @@ class DarrmsPolicy:
             u = goal_seeking_controls(pose[None], goal[None], cfg.v_max, self._bounds)[0]
         if not seen or not self._safety.enabled:
             return u
-        t = self._safety.t
-        others = self._safety.others(
-            seen,
-            lambda n: self._intended(self._roster.names.get(n.id), t),
-            lambda n: self.tracks.filtered(agent, n.id) if n.noncoop else None,
-        )
-        evasive = self._safety.override(pose, u, self.plans.positions(agent, self._step, t), others)
+        others = self._others(agent, seen)
+        evasive = self._safety.override(pose, u, self.plans.positions(agent, self._step, self._safety.t), others)
         if evasive is None:
             return u
         self.accounting.safety_overrides += 1
@@ -328,14 +323,17 @@ class DarrmsPolicy:
         out = {}
         for a in list(self._evading):
             del self._evading[a]  # not its own obstacle
-            others = self._safety.others(
-                seen[a],
-                lambda n: self._intended(self._roster.names.get(n.id), self._safety.t),
-                lambda n, a=a: self.tracks.filtered(a, n.id) if n.noncoop else None,
-            )
-            out[a] = self._safety.evasive(pose[a], others)
+            out[a] = self._safety.evasive(pose[a], self._others(a, seen[a]))
             self._evading[a] = self._safety.paths(pose[a], out[a][None])[0]
         return out
+
+    def _others(self, agent: str, seen: list[Neighbour]) -> np.ndarray:
+        """Everyone ``agent`` perceives, as the safety check's paths: teammates' intended paths, tracks filtered."""
+        return self._safety.others(
+            seen,
+            lambda n: self._intended(self._roster.names.get(n.id), self._safety.t),
+            lambda n: self.tracks.filtered(agent, n.id) if n.noncoop else None,
+        )
 
     def _intended(self, mate: str | None, t: np.ndarray) -> np.ndarray | None:
         """A teammate's path for the safety check: its evasive path if it overrode this step, else its plan."""

@@ -531,6 +531,7 @@ def _keep_standing(
     """Put the standing plans that may stay along ``order`` into the tree (see :func:`repair_order`)."""
     acct = tree.planner.accounting
     changed = False
+    earlier = list(tree.leaders)  # the leaders, then the plans along `order` as far as checks have needed them
     for i, j in enumerate(order):
         plan = standing.get(j)
         if plan is None:
@@ -539,7 +540,8 @@ def _keep_standing(
         if changed or (check_all and tolerance_m is not None):
             if tolerance_m is None:
                 continue
-            earlier = [*tree.leaders, *(tree.plan(order[:k], order[k]).trajectory() for k in range(i))]
+            for k in range(len(earlier) - len(tree.leaders), i):
+                earlier.append(tree.plan(order[:k], order[k]).trajectory())
             acct.plan_checks += 1
             acct.check_bytes += plan.positions().nbytes + sum(t.nbytes for t in earlier)
             if not _clears(tree.planner, plan, earlier, tolerance_m):

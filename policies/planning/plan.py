@@ -214,7 +214,7 @@ def advance_plan(plan: Plan, elapsed_s: float) -> Plan:
     tau = frac * plan.knot_dt_s
     coast = np.vstack([lo.controls, np.zeros((1, CONTROL_DIM))])  # the last knot coasts, as shift_plan's tail
     states = np.asarray(rk4(lo.states.T, coast.T, tau), dtype=float).T
-    controls = shift_plan(lo, 1).controls if frac >= 0.5 else lo.controls
+    controls = coast[1:] if frac >= 0.5 else lo.controls  # the next knot's controls, coasting at the end
     return dataclasses.replace(lo, states=states, controls=controls)
 
 
