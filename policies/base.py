@@ -43,9 +43,12 @@ class ComputeAccounting:
     check_bytes: int = 0
     """Bytes read by the standing-plan checks (plans and predictions compared)."""
     plan_checks: int = 0
-    """Standing plans checked against the latest predictions instead of a periodic re-solve."""
+    """Plans checked instead of solved: standing plans against the latest predictions, and game-tree
+    nodes against the obstacles their player's earlier plan was not solved against."""
     plans_kept: int = 0
     """Checked plans that kept their margin, so were not re-solved."""
+    nodes_reused: int = 0
+    """Game-tree nodes solved by a plan the player already had: the obstacles it was not solved against stay clear."""
     order_searches: int = 0
     """Order-of-play searches run: fresh sets, and re-decisions whose bound said a search could win."""
     decision_overruns: int = 0

@@ -83,8 +83,10 @@ def test_branch_and_bound_matches_exhaustive_with_fewer_solves(planner, n_follow
 def test_exhaustive_counts_every_node_once(planner):
     ((followers, leader),) = cases(3, 1, 5)
     ex, solves = counted(planner, exhaustive_order, followers, leader)
-    # 3 blind nodes (2 starts each) + 6 + 6 deeper nodes, shared prefixes solved once.
-    assert solves == 3 * 2 + 6 + 6
+    # 3 blind nodes (2 starts each) + 6 + 6 deeper nodes, shared prefixes solved once;
+    # a deeper node whose parent's plan already clears the new obstacle is not solved.
+    assert solves + planner.accounting.nodes_reused == 3 * 2 + 6 + 6
+    assert planner.accounting.plan_checks >= planner.accounting.nodes_reused
     assert ex.nodes_expanded == 1 + 3 + 6
     assert len(ex.order_costs) == 6
     assert sorted(ex.order) == [0, 1, 2] and set(ex.plans) == {0, 1, 2}
@@ -322,3 +324,51 @@ def test_order_costs_cover_all_permutations(planner):
     ex = exhaustive_order(planner, followers, leader)
     assert set(ex.order_costs) == set(itertools.permutations(range(3)))
     assert ex.total_cost == min(ex.order_costs.values())
+
+
+def test_a_node_whose_new_obstacle_stays_clear_reuses_its_parent_plan(planner):
+    """Lazy constraints: an earlier player far from j adds an inactive row, so j's plan stands, unsolved."""
+    ((followers, leader),) = cases(2, 1, 11)
+    far = FollowerSpec(id=99, x0=np.array([900.0, 900.0, 0.0, 0.0]), goal=np.array([950.0, 900.0]))
+    specs = [*followers, far]
+    planner.accounting = ComputeAccounting()
+    result = repair_order(planner, specs, (2, 0, 1), {}, leader)  # `far` plays first, then the pair
+    alone = exhaustive_order(planner, followers, leader)
+    assert planner.accounting.nodes_reused == 0  # a replayed order has no parents to reuse
+    planner.accounting = ComputeAccounting()
+    ex = exhaustive_order(planner, specs, leader)
+    assert planner.accounting.nodes_reused > 0
+    # Every order with `far` anywhere costs what the pair's order costs without it, plus far's own plan.
+    far_cost = ex.plans[2].cost
+    for order, cost in ex.order_costs.items():
+        pair = tuple(j for j in order if j != 2)
+        assert cost == pytest.approx(
+            alone.order_costs[pair] + far_cost, rel=1e-6
+        )  # one more row shifts IPOPT's last digits
+    assert result.total_cost == pytest.approx(ex.order_costs[(2, 0, 1)], rel=1e-4)
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_reused_nodes_solve_their_own_node(planner, seed):
+    """A reused plan meets its node's constraints (every obstacle of the node, not just its parent's) at its
+    parent's cost, and the tree reuses only where that holds."""
+    from policies.planning.ordering import _GameTree
+
+    reused = 0
+    for followers, leader in cases(4, 4, seed):
+        planner.accounting = ComputeAccounting()
+        tree = _GameTree(planner, followers, leader, None)
+        for order in itertools.permutations(range(4)):
+            tree.cost(order)
+        for (prefix, j), plan in tree.memo.items():
+            if not prefix:
+                continue
+            parent = tree.memo[(prefix[:-1], j)]
+            if not np.array_equal(plan.states, parent.states):
+                continue
+            reused += 1
+            assert plan.cost == parent.cost and plan.max_slack <= 1e-6
+            rows = planner.problem(followers[j].x0, followers[j].goal, list(tree.against[(prefix, j)].values()))
+            assert rows.obstacles.margins(plan.states).min() > 0.0
+        assert planner.accounting.nodes_reused <= planner.accounting.plan_checks
+    assert reused > 0

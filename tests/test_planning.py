@@ -362,3 +362,30 @@ def test_goal_seeking_rollout_respects_bounds_and_model():
     for k in range(100):
         env_states[k + 1] = step(env_states[k : k + 1], controls[k : k + 1], BOUNDS, 0.1)[0]
     np.testing.assert_allclose(env_states[:, :3], states[:, :3], atol=1e-9)
+
+
+def test_the_closed_form_cost_floor_never_exceeds_a_solved_cost(planner):
+    """The floor gates re-decisions without blind solves, so it must stay below every plan's true cost."""
+    rng = np.random.default_rng(5)
+    ratios = []
+    for _ in range(12):
+        x0 = np.array([*rng.uniform(-50, 50, 2), rng.uniform(0, ENV.v_max), rng.uniform(-np.pi, np.pi)])
+        goal = x0[:2] + rng.uniform(-150, 150, 2)
+        floor = planner.cost_floor(x0, goal)
+        for obstacles in ([], head_on(start_x=x0[0] + 40.0)):
+            plan = planner.solve(x0, goal, obstacles)
+            assert floor <= plan.cost * (1 + 1e-9)
+            ratios.append(floor / plan.cost)
+    assert np.mean(ratios) > 0.5  # tight enough to decide something
+
+
+def test_reuse_needs_the_changed_obstacles_strictly_clear(planner):
+    acct = planner.accounting = ComputeAccounting()
+    x0, goal = np.array([0.0, 0.0, 10.0, 0.0]), np.array([150.0, 0.0])
+    plan = planner.solve(x0, goal)
+    far = Trajectory(np.tile([0.0, 80.0], (N + 1, 1)), np.zeros(N + 1))
+    near = head_on()[0]
+    reused = planner.reuse(plan, [far], [far])
+    assert reused is not None and reused.cost == plan.cost and reused.min_clearance_m > 70.0
+    assert planner.reuse(plan, [far, near], [near]) is None
+    assert acct.plan_checks == 2 and acct.nodes_reused == 1 and acct.check_bytes > 0

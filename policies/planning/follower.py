@@ -19,6 +19,7 @@ into its :class:`~policies.base.ComputeAccounting`.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -35,6 +36,9 @@ from policies.planning.nlp import SCALARS, Compiled, Layout, ObstacleRows, compi
 from policies.planning.plan import Plan, Trajectory, model_step, rollout
 
 Duals = tuple[np.ndarray, np.ndarray]
+
+REUSE_CLEARANCE_M = 1e-3
+"""How far outside its band an obstacle must stay for its row to count as inactive (:meth:`FollowerPlanner.reuse`)."""
 
 
 @dataclass(frozen=True)
@@ -157,6 +161,47 @@ class FollowerPlanner:
     ) -> Plan:
         """The counted fallback plan without a solve: for a caller whose solve raised."""
         return self._fallback(self.problem(x0, goal_xy, obstacles), status)
+
+    def cost_floor(self, x0: np.ndarray, goal_xy: np.ndarray) -> float:
+        """A lower bound on the cost of any plan from ``x0``, with or without obstacles, in closed form (no solve).
+
+        No plan gets nearer the goal by knot ``k`` than the distance it could
+        cover by then at full acceleration up to ``v_max`` (the model's RK4
+        step moves a unicycle at most the trapezoid of its knot speeds), nor
+        keeps its speed nearer ``v_max`` than that; effort and slack cost at
+        least nothing. So a calm set proves, for free, that no reorder can win.
+        """
+        c, b, n = self.cfg, self.bounds, self.cfg.n_knots
+        t = np.arange(n + 1) * c.knot_dt_s
+        v0 = max(float(x0[V]), 0.0)
+        v = np.minimum(b.v_max, v0 + b.a_max * t)
+        v[0] = v0  # the start is not bound by v_max
+        covered = np.concatenate([[0.0], np.cumsum((v[:-1] + v[1:]) * 0.5 * c.knot_dt_s)])
+        gap = np.maximum(float(np.hypot(*(np.asarray(goal_xy) - x0[:2]))) - covered[1:], 0.0)
+        huber = np.sqrt(gap**2 + c.goal_delta_m**2) - c.goal_delta_m
+        return float(c.w_goal * huber.sum() + c.w_terminal * huber[-1] + c.w_speed * ((b.v_max - v[1:]) ** 2).sum())
+
+    def reuse(self, plan: Plan, obstacles: Sequence[Trajectory], changed: Sequence[Trajectory]) -> Plan | None:
+        """``plan`` as the solution against ``obstacles``, if it keeps strictly clear of every ``changed`` one.
+
+        ``changed`` are the obstacles that ``plan``'s own problem and this one
+        do not share. Clear of them by ``REUSE_CLEARANCE_M`` at every knot,
+        their rows are inactive, so ``plan`` meets this problem's optimality
+        conditions with the same cost: no solve is needed. Returns it with its
+        clearance figures against ``obstacles``, or ``None``. The check is
+        counted (``plan_checks``, ``check_bytes``; ``nodes_reused`` on success).
+        """
+        acct = self.accounting
+        acct.plan_checks += 1
+        acct.check_bytes += plan.positions().nbytes + sum(t.nbytes for t in changed)
+        pos, c = plan.positions()[1:], self.cfg
+        for t in changed:
+            gap = np.linalg.norm(pos - t.positions[1:], axis=1) - (c.d_safe_m + c.kappa * t.sigma[1:])
+            if not np.all(gap > REUSE_CLEARANCE_M):
+                return None
+        acct.nodes_reused += 1
+        clearance, margin = self._obstacle_rows(obstacles).clearance(plan.states)
+        return dataclasses.replace(plan, min_clearance_m=clearance, min_margin_m=margin)
 
     def problem(self, x0: np.ndarray, goal_xy: np.ndarray, obstacles: Sequence[Trajectory] = ()) -> Problem:
         """The checked problem of one solve (its parameter vector filled by name)."""

@@ -189,6 +189,8 @@ class _GameTree:
         self.followers = list(followers)
         self.warm = _warm_by_index(followers, warm)
         self.memo: dict[tuple[tuple[int, ...], int], Plan] = {}
+        self.against: dict[tuple[tuple[int, ...], int], dict[object, Trajectory]] = {}
+        """The obstacles each solved node's plan was solved against, by key (:meth:`_obstacle_items`)."""
         self.floor: dict[int, float] = {}
         self.kept_cost: dict[tuple[tuple[int, ...], int], float] = {}
         """Standing plans kept in a node, costed in today's problem (their own cost is from when they were solved)."""
@@ -197,17 +199,42 @@ class _GameTree:
         """Follower ``j``'s plan against the leader and the followers in ``prefix``, in that order."""
         key = (prefix, j)
         if key not in self.memo:
-            f = self.followers[j]
-            plan = self.planner.solve(
-                f.x0,
-                f.goal,
-                self._obstacles(prefix, j),
-                self._candidates(prefix, j) or None,
-                n_starts=self._starts(prefix, j),
-            )
-            self.memo[key] = plan
+            obstacles = self._obstacle_items(prefix, j)
+            starts = self._candidates(prefix, j)  # a fresh search solves the parent and the root here
+            plan = self._reuse(prefix, j, obstacles)
+            if plan is None:
+                f = self.followers[j]
+                plan = self.planner.solve(
+                    f.x0, f.goal, list(obstacles.values()), starts or None, n_starts=self._starts(prefix, j)
+                )
+            self.memo[key], self.against[key] = plan, obstacles
             self.floor[j] = min(self.floor.get(j, math.inf), plan.cost)
         return self.memo[key]
+
+    def _reuse(self, prefix: tuple[int, ...], j: int, obstacles: dict[object, Trajectory]) -> Plan | None:
+        """``j``'s plan at the parent prefix or at the root, when it also solves this node (lazy constraints).
+
+        A node's problem is its parent's plus one obstacle (or, with more
+        players than slots, a different pick of them). A plan solved without
+        slack that keeps strictly clear of every obstacle the two problems do
+        not share meets this node's conditions with those rows inactive: it is
+        a solution here too, at the same cost, so no solve is made. In a dense
+        set most later players never come near most earlier ones. Each check
+        is counted (``plan_checks``, ``check_bytes``; ``nodes_reused``).
+        """
+        if not prefix:
+            return None  # a blind node carries the search's bound: it needs its own solve, not any KKT point
+        for q in dict.fromkeys((prefix[:-1], ())):
+            plan, had = self.memo.get((q, j)), self.against.get((q, j))
+            if plan is None or had is None or plan.fallback or plan.max_slack > 1e-6:
+                continue
+            differ = [t for k, t in obstacles.items() if k not in had] + [
+                t for k, t in had.items() if k not in obstacles
+            ]
+            reused = self.planner.reuse(plan, list(obstacles.values()), differ)
+            if reused is not None:
+                return reused
+        return None
 
     def _candidates(self, prefix: tuple[int, ...], j: int) -> list[Plan]:
         parents = [prefix[:-1], ()] if prefix[:-1] else [()]
@@ -235,7 +262,7 @@ class _GameTree:
     def keep(self, prefix: tuple[int, ...], j: int, plan: Plan) -> None:
         """Place ``j``'s standing plan at this node, costed against the node's obstacles now (no solve)."""
         f = self.followers[j]
-        inst = self.planner.problem(f.x0, f.goal, self._obstacles(prefix, j))
+        inst = self.planner.problem(f.x0, f.goal, list(self._obstacle_items(prefix, j).values()))
         states = plan.states.copy()
         states[0] = f.x0
         self.memo[(prefix, j)] = plan
@@ -257,8 +284,9 @@ class _GameTree:
             method=method,
         )
 
-    def _obstacles(self, prefix: tuple[int, ...], j: int) -> list[Trajectory]:
-        """The earlier players ``j`` avoids: all of them, or the ``max_obstacles`` that come closest.
+    def _obstacle_items(self, prefix: tuple[int, ...], j: int) -> dict[object, Trajectory]:
+        """The earlier players ``j`` avoids, keyed by who they are: all of them, or the ``max_obstacles``
+        that come closest. Leader ``i`` is ``("leader", i)``; a follower is its own node ``(prefix, id)``.
 
         Leaders and earlier followers compete for the slots alike, by how far
         inside its band (``d_safe_m + kappa*sigma``) each comes to ``j``'s
@@ -267,14 +295,18 @@ class _GameTree:
         had weighed against each other set off most safety overrides in dense
         crossings).
         """
-        trajs = [*self.leaders, *(self.plan(prefix[:i], prefix[i]).trajectory() for i in range(len(prefix)))]
+        items: dict[object, Trajectory] = {("leader", i): lead for i, lead in enumerate(self.leaders)}
+        for i in range(len(prefix)):
+            items[(prefix[:i], prefix[i])] = self.plan(prefix[:i], prefix[i]).trajectory()
         cfg = self.planner.cfg
-        if len(trajs) > cfg.max_obstacles:
+        if len(items) > cfg.max_obstacles:
             ref = self._reference(j)
-            gaps = [float(np.min(np.linalg.norm(t.positions - ref, axis=1) - cfg.kappa * t.sigma)) for t in trajs]
-            keep = sorted(np.argsort(gaps, kind="stable")[: cfg.max_obstacles])
-            trajs = [trajs[i] for i in keep]
-        return trajs
+            keys = list(items)
+            gaps = [
+                float(np.min(np.linalg.norm(t.positions - ref, axis=1) - cfg.kappa * t.sigma)) for t in items.values()
+            ]
+            items = {keys[i]: items[keys[i]] for i in sorted(np.argsort(gaps, kind="stable")[: cfg.max_obstacles])}
+        return items
 
     def _reference(self, j: int) -> np.ndarray:
         """``j``'s path without the others, to rank obstacles by: its blind plan if solved, else its warm
@@ -456,6 +488,8 @@ def incremental_order(
     for new in (j for j in range(n) if j not in order):
         order = _insert(tree, order, new, min_gain, budget)
     cost, capped, expanded, method = tree.cost(order), False, 0, "incremental" if search else "kept"
+    if search and sum(planner.cost_floor(f.x0, f.goal) for f in tree.followers) >= cost * (1.0 - min_gain):
+        search = False  # not even the closed-form floor leaves a reorder room to gain: no blind solves
     blind_unsolved = sum(((), j) not in tree.memo for j in range(n))
     if search and n > 1 and blind_unsolved > budget.remaining_solves:
         # The bound alone would overrun the budget: deferring would only re-solve the order
@@ -482,6 +516,9 @@ def _insert(tree: _GameTree, order: tuple[int, ...], new: int, min_gain: float, 
     best = (*order, new)
     best_cost = tree.cost(best)
     old = tree.cost(order)  # the players of `order` along it: already solved by the line above
+    f = tree.followers[new]
+    if old + tree.planner.cost_floor(f.x0, f.goal) >= best_cost * (1.0 - min_gain):
+        return best  # the closed-form floor already says so: no blind solve
     if old + tree.plan((), new).cost >= best_cost * (1.0 - min_gain):
         return best  # no place can win: `new` costs at least its blind cost anywhere
     for k in reversed(range(len(order))):  # the longest shared prefix first: fewest new solves
