@@ -149,6 +149,26 @@ def test_the_evasive_choice_answers_the_imminent_threat_first():
     assert early[flat] < darrms_env.DarrmsConfig().collision_distance < check.limit_m <= early[c]
 
 
+def test_two_teammates_evading_each_other_choose_together():
+    """Answering each other in turn, two teammates can mirror each other's swerve; chosen together, the
+    pair takes the best joint clearance, at least as good as the turn-by-turn answer."""
+    from policies.darrms.safety import SafetyCheck
+
+    check = SafetyCheck(darrms_env.DarrmsConfig(), 2.0, 1.5)
+    a, b = np.array([0.0, 0.0, 10.0, 0.0]), np.array([16.0, 1.0, 10.0, np.pi])
+    none = np.zeros((0, check.steps, 2))
+    ua, ub = check.joint(a, none, b, none)
+    pa, pb = check.paths(a, ua[None])[0], check.paths(b, ub[None])[0]
+    joint_gap = np.min(np.linalg.norm(pa - pb, axis=1) + check.urgency)
+    first = check.evasive(a, check.paths(b, np.zeros((1, 2))))  # a answers b's straight line
+    second = check.evasive(b, check.paths(a, first[None]))  # then b answers a's evasion
+    turn_gap = np.min(
+        np.linalg.norm(check.paths(a, first[None])[0] - check.paths(b, second[None])[0], axis=1) + check.urgency
+    )
+    assert joint_gap >= turn_gap
+    assert np.min(np.linalg.norm(pa - pb, axis=1)) > darrms_env.DarrmsConfig().collision_distance
+
+
 def test_teammates_evading_at_once_see_each_others_evasion():
     """A teammate that overrides after another avoids that one's evasive path, and both are re-answered."""
     env = darrms_env.parallel_env(n_coop=8, n_noncoop=2, max_steps=400)
@@ -456,8 +476,8 @@ def test_agents_are_where_their_standing_plans_say_through_repairs():
     """
     env = darrms_env.parallel_env(n_coop=8, n_noncoop=2, max_steps=260)
     policy = make_policy("darrms")
-    obs, infos = env.reset(seed=3)
-    policy.reset(env.config, 3)
+    obs, infos = env.reset(seed=2)  # a seed whose crossing overrides (repairs follow)
+    policy.reset(env.config, 2)
     worst, checked, repairs = 0.0, 0, 0
     while env.agents:
         flagged = set(policy.interaction.replan_next)  # overridden or deferred last step: off their plans

@@ -338,3 +338,25 @@ def test_filtered_state_matches_the_prediction_and_leaves_the_filter_alone(kind:
     np.testing.assert_allclose(p.filtered()[0], pred.position)
     with pytest.raises(RuntimeError, match="update"):
         make_predictor(kind).filtered()
+
+
+@pytest.mark.parametrize(("noise", "turn", "expect_turning"), [(0.5, 1.0, True), (0.5, 0.0, False), (5.0, 0.0, False)])
+def test_a_track_measures_its_targets_turn_rate_above_its_noise(noise, turn, expect_turning) -> None:
+    """The safety check extrapolates a turning driver along its arc; noise alone must not bend the line."""
+    from policies.base import ComputeAccounting
+    from policies.darrms.perception import Neighbour
+    from policies.darrms.tracks import Tracks
+
+    rng = np.random.default_rng(1)
+    tracks = Tracks("cv", noise, 0.1, (20, 0.2), ComputeAccounting(), vel_std_m_s=noise)
+    pos, heading, speed = np.zeros(2), 0.0, 10.0
+    for step in range(40):
+        vel = speed * np.array([np.cos(heading), np.sin(heading)])
+        seen = Neighbour(7, pos + rng.normal(0, noise, 2), vel + rng.normal(0, noise, 2), True)
+        tracks.update(step, ["a"], {"a": [seen]})
+        pos, heading = pos + 0.1 * vel, heading + 0.1 * turn
+    _, _, omega = tracks.motion("a", 7)
+    if expect_turning:
+        assert 0.3 < omega <= 1.2
+    else:
+        assert abs(omega) < 0.3

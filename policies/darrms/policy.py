@@ -303,7 +303,8 @@ class DarrmsPolicy:
         if not seen or not self._safety.enabled:
             return u
         others = self._others(agent, seen)
-        evasive = self._safety.override(pose, u, self.plans.positions(agent, self._step, self._safety.t), others)
+        mine = self.plans.positions(agent, self._step, self._safety.t)
+        evasive = self._safety.override(pose, u, mine, others)
         if evasive is None:
             return u
         self.accounting.safety_overrides += 1
@@ -319,20 +320,46 @@ class DarrmsPolicy:
 
         In the first round an agent only knew the evasions decided before its
         own (by agent id); a neighbour evading after it could turn into it.
+        Two evading teammates whose evasions still meet choose their controls
+        together (:meth:`SafetyCheck.joint`): answering each other in turn, a
+        pair in a 32-agent crossing mirrored each other's swerves into contact.
         """
-        out = {}
+        out: dict[str, np.ndarray] = {}
         for a in list(self._evading):
-            del self._evading[a]  # not its own obstacle
-            out[a] = self._safety.evasive(pose[a], self._others(a, seen[a]))
+            if a in out:
+                continue
+            b = self._partner(a, seen[a], out)
+            if b is None:
+                del self._evading[a]  # not its own obstacle
+                out[a] = self._safety.evasive(pose[a], self._others(a, seen[a]))
+            else:
+                del self._evading[a], self._evading[b]
+                ids = {self._roster.ids[a], self._roster.ids[b]}
+                others = [self._others(x, [n for n in seen[x] if n.id not in ids]) for x in (a, b)]
+                out[a], out[b] = self._safety.joint(pose[a], others[0], pose[b], others[1])
+                self.accounting.message_bytes += 2 * self._safety.candidate_paths_nbytes  # the pair's candidate paths
+                self._evading[b] = self._safety.paths(pose[b], out[b][None])[0]
             self._evading[a] = self._safety.paths(pose[a], out[a][None])[0]
         return out
+
+    def _partner(self, agent: str, seen: list[Neighbour], answered: dict) -> str | None:
+        """The evading teammate ``agent`` perceives whose evasive path comes nearest its own, if within the limit."""
+        mine, best, best_gap = self._evading[agent], None, self._safety.limit_m
+        for n in seen:
+            mate = self._roster.names.get(n.id)
+            if n.noncoop or mate is None or mate == agent or mate in answered or mate not in self._evading:
+                continue
+            gap = float(np.min(np.linalg.norm(self._evading[mate] - mine, axis=-1)))
+            if gap < best_gap:
+                best, best_gap = mate, gap
+        return best
 
     def _others(self, agent: str, seen: list[Neighbour]) -> np.ndarray:
         """Everyone ``agent`` perceives, as the safety check's paths: teammates' intended paths, tracks filtered."""
         return self._safety.others(
             seen,
             lambda n: self._intended(self._roster.names.get(n.id), self._safety.t),
-            lambda n: self.tracks.filtered(agent, n.id) if n.noncoop else None,
+            lambda n: self.tracks.motion(agent, n.id) if n.noncoop else None,
         )
 
     def _intended(self, mate: str | None, t: np.ndarray) -> np.ndarray | None:

@@ -37,6 +37,9 @@ class SafetyCheck:
     the constant control among {brake, hold, accelerate} x {left, straight,
     right} that keeps the largest clearance takes over; braking alone would
     leave the agent in the way of a non-cooperative agent that drives at it.
+    A tracked agent that is turning is extrapolated along its arc (its track's
+    turn rate, shrunk by its noise): along the straight line, an erratic driver
+    that kept turning ran into the gap the evasion had picked.
     """
 
     def __init__(self, cfg: DarrmsConfig, horizon_s: float, margin_m: float) -> None:
@@ -53,17 +56,18 @@ class SafetyCheck:
         self.candidates = np.array(
             [[a, w] for a in (cfg.a_min, 0.0, cfg.a_max) for w in (-cfg.omega_max, 0.0, cfg.omega_max)]
         )
+        self.omega_max = cfg.omega_max  # every agent of the world is a unicycle of the same bounds
 
     def others(
         self,
         seen: list[Neighbour],
         planned: Callable[[Neighbour], np.ndarray | None],
-        tracked: Callable[[Neighbour], tuple[np.ndarray, np.ndarray] | None],
+        tracked: Callable[[Neighbour], tuple[np.ndarray, np.ndarray, float] | None],
     ) -> np.ndarray:
         """Everyone's expected path ``(m, steps, 2)`` at :attr:`t`, metres.
 
         ``planned(n)``: a teammate's planned positions at :attr:`t` (a message), or ``None``;
-        ``tracked(n)``: the agent's filtered position and velocity of ``n`` this step, or ``None``.
+        ``tracked(n)``: the agent's filtered position, velocity and turn rate of ``n`` this step, or ``None``.
         """
         paths = np.empty((len(seen), self.steps, 2))
         for i, n in enumerate(seen):
@@ -72,12 +76,17 @@ class SafetyCheck:
                 paths[i] = plan
                 continue
             est = tracked(n)
-            pos, vel = est if est is not None else (n.pos, n.vel)
-            paths[i] = pos + self.t[:, None] * vel
+            pos, vel, omega = est if est is not None else (n.pos, n.vel, 0.0)
+            omega = float(np.clip(omega, -self.omega_max, self.omega_max))
+            paths[i] = _arc(pos, vel, omega, self.t) if omega else pos + self.t[:, None] * vel
         return paths
 
     def override(
-        self, pose: np.ndarray, u: np.ndarray, mine: np.ndarray | None, others: np.ndarray
+        self,
+        pose: np.ndarray,
+        u: np.ndarray,
+        mine: np.ndarray | None,
+        others: np.ndarray,
     ) -> np.ndarray | None:
         """``None`` if the path keeps clear of ``others`` ``(m, steps, 2)``; else the best evasive control.
 
@@ -90,9 +99,31 @@ class SafetyCheck:
         return self.evasive(pose, others)
 
     def evasive(self, pose: np.ndarray, others: np.ndarray) -> np.ndarray:
-        """The candidate control whose path keeps the largest (urgency-credited) clearance from ``others``."""
-        clear = [_min_gap(p, others, self.urgency) for p in self.paths(pose, self.candidates)]
-        return self.candidates[int(np.argmax(clear))]
+        """The candidate control whose path keeps the largest urgency-credited clearance from ``others``."""
+        return self.candidates[int(np.argmax(self._clearances(self.paths(pose, self.candidates), others)))]
+
+    def joint(
+        self, pose_a: np.ndarray, others_a: np.ndarray, pose_b: np.ndarray, others_b: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Two agents' evasive controls chosen together: the pair of candidates whose worst clearance, from
+        each other and from everyone else (urgency-credited), is largest. ``others_*`` leave the partner out."""
+        paths_a, paths_b = self.paths(pose_a, self.candidates), self.paths(pose_b, self.candidates)
+        mutual = (np.linalg.norm(paths_a[:, None] - paths_b[None], axis=-1) + self.urgency).min(axis=-1)
+        score = np.minimum(mutual, self._clearances(paths_a, others_a)[:, None])
+        score = np.minimum(score, self._clearances(paths_b, others_b)[None, :])
+        i, j = np.unravel_index(int(np.argmax(score)), score.shape)
+        return self.candidates[i], self.candidates[j]
+
+    @property
+    def candidate_paths_nbytes(self) -> int:
+        """Bytes of one agent's candidate paths, as a pair choosing jointly exchanges them."""
+        return len(self.candidates) * self.steps * 2 * 8
+
+    def _clearances(self, paths: np.ndarray, others: np.ndarray) -> np.ndarray:
+        """``(c,)`` each candidate path's smallest urgency-credited distance to ``others`` (``inf``: no one)."""
+        if not len(others):
+            return np.full(len(paths), np.inf)
+        return np.array([_min_gap(p, others, self.urgency) for p in paths])
 
     def paths(self, pose: np.ndarray, controls: np.ndarray) -> np.ndarray:
         """``(c, steps, 2)`` positions holding each of ``c`` controls, through the shared dynamics."""
@@ -103,6 +134,13 @@ class SafetyCheck:
             lambda s, u: (u, step(s, u, self.bounds, self.dt_s)),
         )
         return np.ascontiguousarray(states[1:, :, :2].transpose(1, 0, 2))
+
+
+def _arc(pos: np.ndarray, vel: np.ndarray, omega: float, t: np.ndarray) -> np.ndarray:
+    """``(len(t), 2)`` positions of a unicycle at ``pos`` moving at ``vel`` and turning at ``omega`` (rad/s)."""
+    v, theta = float(np.hypot(*vel)), float(np.arctan2(vel[1], vel[0]))
+    turn = theta + omega * t
+    return pos + (v / omega) * np.stack([np.sin(turn) - np.sin(theta), np.cos(theta) - np.cos(turn)], axis=1)
 
 
 def _min_gap(path: np.ndarray, others: np.ndarray, credit: np.ndarray | float = 0.0) -> float:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from collections import deque
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -11,11 +13,20 @@ from policies.darrms.perception import Neighbour
 from policies.planning import Trajectory
 from policies.prediction import Prediction, Predictor, make_predictor
 
+TURN_BASELINE_STEPS = 5
+"""Steps between the two filtered headings a track's turn rate is measured from (0.5 s at dt = 0.1 s)."""
+
 
 @dataclass
 class _Track:
     predictor: Predictor
     last_step: int
+    headings: deque = field(default_factory=lambda: deque(maxlen=TURN_BASELINE_STEPS + 1))
+    """``(step, heading, speed)`` of the filtered velocity at the last updates."""
+
+
+HEADING_NBYTES = 3 * 8
+"""Bytes a track keeps per update for its turn rate: step, heading and speed."""
 
 
 class Tracks:
@@ -62,11 +73,13 @@ class Tracks:
             self._tracks[key] = track
         try:
             track.predictor.update(n.pos, (self.step - track.last_step) * self.dt_s, velocity_xy=n.vel)
+            _, vel = track.predictor.filtered()
         except Exception:  # noqa: BLE001 - a failing filter (e.g. LinAlgError) must not end the episode
             self._drop(key)
             return
         track.last_step = self.step
-        self.accounting.prediction_bytes += track.predictor.state_nbytes + n.pos.nbytes + n.vel.nbytes
+        track.headings.append((self.step, math.atan2(vel[1], vel[0]), math.hypot(vel[0], vel[1])))
+        self.accounting.prediction_bytes += track.predictor.state_nbytes + n.pos.nbytes + n.vel.nbytes + HEADING_NBYTES
 
     def prediction(self, agent: str, target: int) -> Prediction | None:
         """``agent``'s prediction of ``target`` this step, if it tracks it now."""
@@ -99,6 +112,26 @@ class Tracks:
             self._drop((agent, target))
             return None
         return est
+
+    def motion(self, agent: str, target: int) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """``agent``'s filtered position, velocity and turn rate (rad/s) of ``target`` this step, if tracked now.
+
+        The turn rate is the filtered heading's change over the last
+        ``TURN_BASELINE_STEPS``, shrunk toward 0 by twice the spread the
+        sensor's velocity noise gives it: at 5 m/s of noise it is 0 (a straight
+        line), at 0.5 m/s an erratic driver's 1 rad/s turn shows.
+        """
+        est = self.filtered(agent, target)
+        if est is None:
+            return None
+        headings = self._tracks[(agent, target)].headings
+        (s0, th0, v0), (s1, th1, v1) = headings[0], headings[-1]
+        span_s, speed = (s1 - s0) * self.dt_s, min(v0, v1)
+        if span_s <= 0.0 or speed < 1.0:
+            return (*est, 0.0)
+        omega = (math.remainder(th1 - th0, math.tau)) / span_s
+        noise = 2.0 * math.sqrt(2.0) * self.vel_std_m_s / speed / span_s
+        return (*est, math.copysign(max(abs(omega) - noise, 0.0), omega))
 
     def _drop(self, key: tuple[str, int]) -> None:
         """Forget a track whose predictor failed (counted): the next reading starts a fresh one."""
