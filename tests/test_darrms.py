@@ -344,6 +344,22 @@ def test_standing_plans_are_kept_while_they_keep_their_margin():
     assert not plans.keeps_margin(["a"], {"a": np.array([25.0, 0.0, 10.0, 0.0])}, [far], 25, rule)[0]  # too short
 
 
+def test_a_plan_near_its_end_still_says_where_its_agent_goes():
+    """A kept plan ends within the safety check's look-ahead; past its end the agent goes on as it ends."""
+    from policies.darrms.plans import TeamPlans
+    from policies.planning import Plan
+
+    n, dt = 20, 0.2
+    t = np.arange(n + 1) * dt
+    states = np.zeros((n + 1, 4))
+    states[:, 0], states[:, 2] = 10.0 * t, 10.0
+    plans = TeamPlans(0.1)
+    plans.store("a", Plan(states=states, controls=np.zeros((n, 2)), knot_dt_s=dt, cost=1.0, success=True), 0)
+    ahead = np.array([0.5, 1.0, 2.0])
+    np.testing.assert_allclose(plans.positions("a", 30, ahead)[:, 0], [35.0, 40.0, 50.0])  # 3 s in: 1 s left
+    assert plans.positions("b", 30, ahead) is None
+
+
 def test_checks_keeps_and_budget_are_counted_and_deterministic():
     env = darrms_env.parallel_env(n_coop=6, n_noncoop=1)
 

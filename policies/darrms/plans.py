@@ -64,17 +64,29 @@ class TeamPlans:
         return plan.controls[k] if k < plan.n_knots else None  # a fallback plan is flown like any other
 
     def positions(self, agent: str | None, step: int, t: np.ndarray) -> np.ndarray | None:
-        """An agent's planned positions ``t`` seconds from now, or ``None`` without a live plan."""
+        """An agent's planned positions ``t`` seconds from now, or ``None`` without a plan.
+
+        Past the plan's end the agent is taken on at its last knot's speed and
+        heading. A kept plan is up to ``keep_horizon_s`` from its end at a
+        replan, so a check looking ``safety_horizon_s`` ahead used to find no
+        plan for the rest of that period: its agent was then judged by holding
+        this step's control (a turn, held for 2 s, is a circle) and by its
+        teammates from a noisy reading, which set off most overrides among
+        linked teammates in dense crossings.
+        """
         entry = self._plans.get(agent) if agent is not None else None
         if entry is None:
             return None
         plan, start = entry
         knots = np.arange(plan.n_knots + 1) * plan.knot_dt_s
         when = (step - start) * self.dt_s + t
-        if when[-1] > knots[-1]:
-            return None
         pos = plan.positions()
-        return np.column_stack([np.interp(when, knots, pos[:, 0]), np.interp(when, knots, pos[:, 1])])
+        out = np.column_stack([np.interp(when, knots, pos[:, 0]), np.interp(when, knots, pos[:, 1])])
+        beyond = when > knots[-1]
+        if beyond.any():
+            v, theta = plan.states[-1, 2], plan.states[-1, THETA]
+            out[beyond] += np.outer(when[beyond] - knots[-1], v * np.array([np.cos(theta), np.sin(theta)]))
+        return out
 
     def keeps_margin(
         self, members: list[str], pose: dict[str, np.ndarray], leaders: list, step: int, rule: KeepRule
