@@ -303,8 +303,7 @@ class DarrmsPolicy:
         if not seen or not self._safety.enabled:
             return u
         others = self._others(agent, seen)
-        mine = self.plans.positions(agent, self._step, self._safety.t)
-        evasive = self._safety.override(pose, u, mine, others)
+        evasive = self._safety.override(pose, u, self.plans.positions(agent, self._step, self._safety.t), others)
         if evasive is None:
             return u
         self.accounting.safety_overrides += 1

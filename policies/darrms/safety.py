@@ -82,11 +82,7 @@ class SafetyCheck:
         return paths
 
     def override(
-        self,
-        pose: np.ndarray,
-        u: np.ndarray,
-        mine: np.ndarray | None,
-        others: np.ndarray,
+        self, pose: np.ndarray, u: np.ndarray, mine: np.ndarray | None, others: np.ndarray
     ) -> np.ndarray | None:
         """``None`` if the path keeps clear of ``others`` ``(m, steps, 2)``; else the best evasive control.
 

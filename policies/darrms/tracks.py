@@ -129,7 +129,7 @@ class Tracks:
         span_s, speed = (s1 - s0) * self.dt_s, min(v0, v1)
         if span_s <= 0.0 or speed < 1.0:
             return (*est, 0.0)
-        omega = (math.remainder(th1 - th0, math.tau)) / span_s
+        omega = math.remainder(th1 - th0, math.tau) / span_s
         noise = 2.0 * math.sqrt(2.0) * self.vel_std_m_s / speed / span_s
         return (*est, math.copysign(max(abs(omega) - noise, 0.0), omega))
 
