@@ -181,6 +181,11 @@ class FollowerPlanner:
         huber = np.sqrt(gap**2 + c.goal_delta_m**2) - c.goal_delta_m
         return float(c.w_goal * huber.sum() + c.w_terminal * huber[-1] + c.w_speed * ((b.v_max - v[1:]) ** 2).sum())
 
+    def band_gaps(self, positions: np.ndarray, obstacle: Trajectory) -> np.ndarray:
+        """``(N+1,)`` how far outside ``obstacle``'s band (``d_safe_m + kappa*sigma``) each knot of ``positions`` is."""
+        c = self.cfg
+        return np.linalg.norm(positions - obstacle.positions, axis=1) - (c.d_safe_m + c.kappa * obstacle.sigma)
+
     def reuse(self, plan: Plan, obstacles: Sequence[Trajectory], changed: Sequence[Trajectory]) -> Plan | None:
         """``plan`` as the solution against ``obstacles``, if it keeps strictly clear of every ``changed`` one.
 
@@ -191,14 +196,11 @@ class FollowerPlanner:
         clearance figures against ``obstacles``, or ``None``. The check is
         counted (``plan_checks``, ``check_bytes``; ``nodes_reused`` on success).
         """
-        acct = self.accounting
+        acct, pos = self.accounting, plan.positions()
         acct.plan_checks += 1
-        acct.check_bytes += plan.positions().nbytes + sum(t.nbytes for t in changed)
-        pos, c = plan.positions()[1:], self.cfg
-        for t in changed:
-            gap = np.linalg.norm(pos - t.positions[1:], axis=1) - (c.d_safe_m + c.kappa * t.sigma[1:])
-            if not np.all(gap > REUSE_CLEARANCE_M):
-                return None
+        acct.check_bytes += pos.nbytes + sum(t.nbytes for t in changed)
+        if not all(np.all(self.band_gaps(pos, t)[1:] > REUSE_CLEARANCE_M) for t in changed):
+            return None
         acct.nodes_reused += 1
         clearance, margin = self._obstacle_rows(obstacles).clearance(plan.states)
         return dataclasses.replace(plan, min_clearance_m=clearance, min_margin_m=margin)

@@ -592,11 +592,8 @@ def _clears(planner: FollowerPlanner, plan: Plan, earlier: Sequence[Trajectory],
     """Whether a solved, unslacked plan keeps ``d_safe_m + kappa*sigma - tolerance_m`` from each trajectory."""
     if plan.fallback or plan.max_slack > 1e-6:
         return False
-    cfg, pos = planner.cfg, plan.positions()
-    return all(
-        bool(np.all(np.linalg.norm(pos - t.positions, axis=1) >= cfg.d_safe_m + cfg.kappa * t.sigma - tolerance_m))
-        for t in earlier
-    )
+    pos = plan.positions()
+    return all(bool(np.all(planner.band_gaps(pos, t) >= -tolerance_m)) for t in earlier)
 
 
 def choose_order(
