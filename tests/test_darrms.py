@@ -525,29 +525,3 @@ def test_a_slacked_re_solve_among_kept_plans_calls_for_a_full_decision():
     assert _slacked_around_kept({0: ok, 1: slacked}, warm)
     assert not _slacked_around_kept({0: ok, 1: replace(ok)}, warm)  # nothing slacked
     assert not _slacked_around_kept({0: replace(ok), 1: slacked}, warm)  # nothing kept: a full decision already
-
-
-def test_a_freed_re_decision_that_did_not_help_waits_a_period(monkeypatch):
-    """Re-deciding a set with every player free costs a solve per player; when it leaves the slack as it
-    was, the same set does not pay for it again before the next period."""
-    from policies.darrms import policy as module
-
-    monkeypatch.setattr(module, "_slacked_around_kept", lambda plans, warm: True)  # every decision asks
-    monkeypatch.setattr(module, "_worst_slack", lambda plans: 0.0)  # and freeing never helps
-    freed: list[tuple[int, tuple]] = []
-    real = module.choose_order
-
-    def spy(planner, specs, *args, **kwargs):
-        if kwargs.get("standing") is None and "keep_tolerance_m" not in kwargs:
-            freed.append((policy._step, (frozenset(s.id for s in specs), kwargs["context"])))
-        return real(planner, specs, *args, **kwargs)
-
-    monkeypatch.setattr(module, "choose_order", spy)
-    env = darrms_env.parallel_env(n_coop=8, n_noncoop=2, max_steps=300)
-    policy = DarrmsPolicy()
-    _episode(policy, env, seed=2)
-    assert freed
-    last: dict[frozenset, int] = {}
-    for step, ids in freed:
-        assert step - last.get(ids, -(10**9)) >= policy.params.replan_period
-        last[ids] = step

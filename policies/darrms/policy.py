@@ -94,7 +94,6 @@ class DarrmsPolicy:
         self._roster = Roster({}, {})
         self._deferred: set[str] = set()
         self._evading: dict[str, np.ndarray] = {}  # this step's evasive paths, by agent
-        self._futile: dict[tuple, int] = {}  # sets whose freed re-decision did not help: not before this step
         d_safe = p.planner.d_safe_m
         self._link_rule = LinkRule(p.join_margin_m, d_safe + p.recede_margin_m)
         self._keep_rule = KeepRule(p.keep_horizon_s, p.keep_drift_m, d_safe, p.planner.kappa, p.keep_tolerance_m)
@@ -202,7 +201,7 @@ class DarrmsPolicy:
             # an agent whose plan was overridden re-solves alone, in its place in the order.
             forced = self.interaction.replan_next.intersection(members)
             if forced or not self._keep(members, pose, leaders, key):
-                self._play(members, pose, goal, leaders, key, budget, forced)
+                self._play(members, pose, goal, leaders, key[1], budget, forced)
         inter.settle(done, linked, seen, keys, self._step)
 
     def _keep(self, members: list[str], pose: Poses, leaders: list[Trajectory], key: tuple) -> bool:
@@ -221,12 +220,11 @@ class DarrmsPolicy:
         pose: Poses,
         goal: Poses,
         leaders: list[Trajectory],
-        key: tuple,
+        context: tuple[int, ...],
         budget: SolveBudget,
         forced: set[str] = frozenset(),
     ) -> None:
         """One component's game: order of play and plans; counts the messages it takes."""
-        context = key[1]
         specs, warm = [], {}
         for i, a in enumerate(members):
             specs.append(FollowerSpec(id=self._roster.ids[a], x0=self.plans.start_state(a, pose[a]), goal=goal[a]))
@@ -262,20 +260,10 @@ class DarrmsPolicy:
                     min_gain=p.reorder_min_gain,
                 )
                 result = decide(standing=standing if keeps else None, keep_tolerance_m=p.keep_tolerance_m)
-                if (
-                    keeps
-                    and _slacked_around_kept(result.plans, warm)
-                    and budget.remaining_solves >= len(specs)
-                    and self._step >= self._futile.get(key, 0)
-                ):
+                if keeps and _slacked_around_kept(result.plans, warm) and budget.remaining_solves >= len(specs):
                     # A re-solve boxed in by kept plans had to slack: let every player move instead,
-                    # when the budget can pay for it. If that leaves the slack as it was (the player is
-                    # boxed in by something else), not again for a period: a 16-player set re-solved
-                    # all 16 every step for the same slack.
-                    freed = decide()
-                    if _worst_slack(freed.plans) >= _worst_slack(result.plans) - 1e-3:
-                        self._futile[key] = self._step + p.replan_period
-                    result = freed
+                    # when the budget can pay for it.
+                    result = decide()
         except Exception as exc:  # noqa: BLE001 - a solve that raises must not end the episode
             status = f"exception: {type(exc).__name__}: {exc}"
             for a, spec in zip(members, specs, strict=True):
@@ -396,10 +384,6 @@ def _slacked_around_kept(plans: dict, warm: dict) -> bool:
     """Whether a decision kept some standing plans and a plan it solved needed safety slack."""
     kept = [i for i, q in plans.items() if q is warm.get(i)]
     return bool(kept) and any(q.max_slack > 1e-6 for i, q in plans.items() if q is not warm.get(i))
-
-
-def _worst_slack(plans: dict) -> float:
-    return max((q.max_slack for q in plans.values()), default=0.0)
 
 
 class FixedRadiusPolicy(DarrmsPolicy):
