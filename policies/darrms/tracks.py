@@ -15,18 +15,16 @@ from policies.prediction import Prediction, Predictor, make_predictor
 
 TURN_BASELINE_STEPS = 5
 """Steps between the two filtered headings a track's turn rate is measured from (0.5 s at dt = 0.1 s)."""
+HEADING_NBYTES = 3 * 8
+"""Bytes a track keeps per update for its turn rate: step, heading and speed."""
 
 
 @dataclass
 class _Track:
     predictor: Predictor
     last_step: int
-    headings: deque = field(default_factory=lambda: deque(maxlen=TURN_BASELINE_STEPS + 1))
+    headings: deque[tuple[int, float, float]] = field(default_factory=lambda: deque(maxlen=TURN_BASELINE_STEPS + 1))
     """``(step, heading, speed)`` of the filtered velocity at the last updates."""
-
-
-HEADING_NBYTES = 3 * 8
-"""Bytes a track keeps per update for its turn rate: step, heading and speed."""
 
 
 class Tracks:
