@@ -49,6 +49,8 @@ class ComputeAccounting:
     """Checked plans that kept their margin, so were not re-solved."""
     nodes_reused: int = 0
     """Game-tree nodes solved by a plan the player already had: the obstacles it was not solved against stay clear."""
+    starts_skipped: int = 0
+    """Extra starts of a multi-start solve not made: its plan kept clear of every obstacle (no side to choose)."""
     order_searches: int = 0
     """Order-of-play searches run: fresh sets, and re-decisions whose bound said a search could win."""
     decision_overruns: int = 0

@@ -84,8 +84,10 @@ def test_exhaustive_counts_every_node_once(planner):
     ((followers, leader),) = cases(3, 1, 5)
     ex, solves = counted(planner, exhaustive_order, followers, leader)
     # 3 blind nodes (2 starts each) + 6 + 6 deeper nodes, shared prefixes solved once;
-    # a deeper node whose parent's plan already clears the new obstacle is not solved.
-    assert solves + planner.accounting.nodes_reused == 3 * 2 + 6 + 6
+    # a deeper node whose parent's plan already clears the new obstacle is not solved,
+    # nor a blind node's second start when its first plan clears the leader.
+    acct = planner.accounting
+    assert solves + acct.nodes_reused + acct.starts_skipped == 3 * 2 + 6 + 6
     assert planner.accounting.plan_checks >= planner.accounting.nodes_reused
     assert ex.nodes_expanded == 1 + 3 + 6
     assert len(ex.order_costs) == 6

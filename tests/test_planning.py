@@ -389,3 +389,14 @@ def test_reuse_needs_the_changed_obstacles_strictly_clear(planner):
     assert reused is not None and reused.cost == plan.cost and reused.min_clearance_m > 70.0
     assert planner.reuse(plan, [far, near], [near]) is None
     assert acct.plan_checks == 2 and acct.nodes_reused == 1 and acct.check_bytes > 0
+
+
+def test_a_second_start_is_skipped_only_when_no_obstacle_binds(planner):
+    acct = planner.accounting = ComputeAccounting()
+    x0, goal = np.array([0.0, 0.0, 10.0, 0.0]), np.array([150.0, 0.0])
+    far = Trajectory(np.tile([0.0, 80.0], (N + 1, 1)), np.zeros(N + 1))
+    planner.solve(x0, goal, [far], n_starts=2)
+    assert (acct.solves, acct.starts_skipped) == (1, 1)
+    plan = planner.solve(x0, goal, head_on(), n_starts=2)  # the leader sits on the straight path: pick a side
+    assert (acct.solves, acct.starts_skipped) == (3, 1)
+    assert plan.min_margin_m > -1e-6

@@ -360,3 +360,16 @@ def test_a_track_measures_its_targets_turn_rate_above_its_noise(noise, turn, exp
         assert 0.3 < omega <= 1.2
     else:
         assert abs(omega) < 0.3
+
+
+def test_cv_horizon_sigma_is_the_full_predictions_sigma() -> None:
+    """The radius reads the closed form instead of a prediction: it must be the same figure, for less work."""
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        p = make_predictor("cv", meas_std_m=rng.uniform(0.1, 5.0), vel_std_m_s=rng.uniform(0.1, 5.0))
+        feed(p, int(rng.integers(1, 40)), omega=float(rng.uniform(-1, 1)), seed=int(rng.integers(1000)))
+        h, step_s = int(rng.integers(1, 30)), float(rng.uniform(0.05, 0.5))
+        pred = p.predict(h, step_s)
+        sigma, nbytes = p.horizon_sigma(h, step_s)
+        assert sigma == pytest.approx(pred.sigma, rel=1e-12)
+        assert 0 < nbytes < pred.nbytes or h < 4  # two covariances against h means and covariances

@@ -162,9 +162,9 @@ class DarrmsPolicy:
         return out
 
     def _tracked(self, agent: str, n: Neighbour) -> Neighbour:
-        """A non-cooperative neighbour with its track's filtered velocity, when it has a prediction."""
-        pred = self.tracks.prediction(agent, n.id) if n.noncoop else None
-        return n if pred is None else Neighbour(n.id, n.pos, pred.velocity, True)
+        """A non-cooperative neighbour with its track's filtered velocity, when tracked (no prediction made)."""
+        est = self.tracks.filtered(agent, n.id) if n.noncoop else None
+        return n if est is None else Neighbour(n.id, n.pos, est[1], True)
 
     def _replan(
         self, agents: list[str], pose: Poses, goal: Poses, seen: Seen, triggered: set[str], urgent: set[str]
@@ -290,8 +290,8 @@ class DarrmsPolicy:
         if not self.radius.adapts:
             return
         for a in agents:
-            preds = [self.tracks.prediction(a, n.id) for n in seen[a] if n.noncoop]
-            self.radius.update(a, pose[a], seen[a], preds, a in self.interaction.interacting)
+            sigmas = [s for s in (self.tracks.sigma(a, n.id) for n in seen[a] if n.noncoop) if s is not None]
+            self.radius.update(a, pose[a], seen[a], sigmas, a in self.interaction.interacting)
 
     # --- acting and the safety check ---------------------------------------------------
     def _checked_control(self, agent: str, pose: np.ndarray, goal: np.ndarray, seen: list[Neighbour]) -> np.ndarray:

@@ -12,7 +12,6 @@ import numpy as np
 from darrms_env import THETA, DarrmsConfig, V
 from darrms_env.checks import fail
 from policies.darrms.perception import Neighbour
-from policies.prediction import Prediction
 from policies.radius import RadiusWeights, SafetyTerms, choose_radius
 
 
@@ -37,10 +36,13 @@ class RadiusStrategy:
         agent: str,
         pose: np.ndarray,
         seen: list[Neighbour],
-        predictions: list[Prediction | None],
+        sigmas: list[float],
         interacting: bool,
     ) -> None:
-        """Re-optimise the agent's radius (every replanning period); constant strategies keep it."""
+        """Re-optimise the agent's radius (every replanning period); constant strategies keep it.
+
+        ``sigmas``: the horizon sigma (:attr:`~policies.prediction.Prediction.sigma`) of each
+        non-cooperative agent it tracks now."""
 
 
 class FixedRadius(RadiusStrategy):
@@ -82,12 +84,11 @@ class AdaptiveRadius(RadiusStrategy):
         agent: str,
         pose: np.ndarray,
         seen: list[Neighbour],
-        predictions: list[Prediction | None],
+        sigmas: list[float],
         interacting: bool,
     ) -> None:
         cfg = self.cfg
         v_close = max((closing_speed(pose, n) for n in seen), default=0.0)
-        sigmas = [p.sigma for p in predictions if p is not None]
         result = choose_radius(
             self.weights,
             self.planner,

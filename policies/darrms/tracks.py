@@ -97,6 +97,30 @@ class Tracks:
             self._predictions[key] = pred
         return self._predictions[key]
 
+    def sigma(self, agent: str, target: int) -> float | None:
+        """``agent``'s horizon sigma of ``target`` this step (:attr:`Prediction.sigma`), if it tracks it now.
+
+        From this step's prediction when one was made; else from the
+        predictor's ``horizon_sigma`` when it has one (the CV filter's closed
+        form, counted by what it processes), rather than a full prediction.
+        """
+        key = (agent, target)
+        track = self._tracks.get(key)
+        if key in self._predictions or track is None or not hasattr(track.predictor, "horizon_sigma"):
+            pred = self.prediction(agent, target)
+            return None if pred is None else pred.sigma
+        if track.last_step != self.step:
+            return None
+        try:
+            sigma, nbytes = track.predictor.horizon_sigma(self.n_knots, self.knot_dt_s)
+        except Exception:  # noqa: BLE001 - see _fuse
+            sigma, nbytes = math.nan, 0
+        if not math.isfinite(sigma):
+            self._drop(key)
+            return None
+        self.accounting.prediction_bytes += nbytes
+        return sigma
+
     def filtered(self, agent: str, target: int) -> tuple[np.ndarray, np.ndarray] | None:
         """``agent``'s filtered position and velocity of ``target`` this step (no prediction made), if it tracks it now."""
         track = self._tracks.get((agent, target))

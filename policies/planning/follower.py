@@ -136,7 +136,10 @@ class FollowerPlanner:
         :func:`~policies.planning.plan.shift_plan`) or several; the solver starts
         from the cheapest of them and of its own goal-seeking seeds.
         ``n_starts > 1`` solves from that many of the cheapest starts and keeps
-        the best plan, a guard against local optima (each start is one counted solve).
+        the best plan, a guard against passing an obstacle on its dearer side
+        (each start is one counted solve). A plan without slack that keeps
+        clear of every obstacle's band has no side to choose: the later
+        starts are skipped (the check is counted).
 
         Raises ``ValueError`` for bad inputs (NaN, wrong shapes, too many
         obstacles). A solver failure or exception never raises: it returns a
@@ -146,12 +149,17 @@ class FollowerPlanner:
         inst = self.problem(x0, goal_xy, obstacles)
         best: Plan | None = None
         failure, failed_iters = "", 0
-        for guess, duals in self._starts(inst, warm)[:n_starts]:
+        starts = self._starts(inst, warm)[:n_starts]
+        for k, (guess, duals) in enumerate(starts):
             plan, failure_now, iters = self._solve_from(inst, guess, duals)
             if plan is None:
                 failure, failed_iters = failure_now, failed_iters + iters
-            elif best is None or plan.cost < best.cost:
+                continue
+            if best is None or plan.cost < best.cost:
                 best = plan
+            if k + 1 < len(starts) and plan.max_slack <= 1e-6 and self._inactive(plan, obstacles):
+                self.accounting.starts_skipped += len(starts) - k - 1
+                break  # no obstacle binds: no side of one to choose, so another start finds nothing cheaper
         if best is None:
             return self._fallback(inst, failure, failed_iters)
         return best
@@ -196,14 +204,19 @@ class FollowerPlanner:
         clearance figures against ``obstacles``, or ``None``. The check is
         counted (``plan_checks``, ``check_bytes``; ``nodes_reused`` on success).
         """
-        acct, pos = self.accounting, plan.positions()
-        acct.plan_checks += 1
-        acct.check_bytes += pos.nbytes + sum(t.nbytes for t in changed)
-        if not all(np.all(self.band_gaps(pos, t)[1:] > REUSE_CLEARANCE_M) for t in changed):
+        if not self._inactive(plan, changed):
             return None
-        acct.nodes_reused += 1
+        self.accounting.nodes_reused += 1
         clearance, margin = self._obstacle_rows(obstacles).clearance(plan.states)
         return dataclasses.replace(plan, min_clearance_m=clearance, min_margin_m=margin)
+
+    def _inactive(self, plan: Plan, obstacles: Sequence[Trajectory]) -> bool:
+        """Whether ``plan`` keeps strictly clear (``REUSE_CLEARANCE_M``) of every obstacle's band: their rows are
+        inactive. The check is counted (``plan_checks``, ``check_bytes``)."""
+        pos = plan.positions()
+        self.accounting.plan_checks += 1
+        self.accounting.check_bytes += pos.nbytes + sum(t.nbytes for t in obstacles)
+        return all(np.all(self.band_gaps(pos, t)[1:] > REUSE_CLEARANCE_M) for t in obstacles)
 
     def problem(self, x0: np.ndarray, goal_xy: np.ndarray, obstacles: Sequence[Trajectory] = ()) -> Problem:
         """The checked problem of one solve (its parameter vector filled by name)."""

@@ -86,6 +86,24 @@ class ConstantVelocityPredictor:
             means[k], covs[k] = x[:2], p[:2, :2]
         return Prediction(means, covs, self._kf.x[2:4], self._kf.x[:2], self._kf.P[:2, :2], self._kf.P[2:, 2:])
 
+    def horizon_sigma(self, horizon_steps: int, step_s: float) -> tuple[float, int]:
+        """:attr:`Prediction.sigma` of :meth:`predict` without rolling the means: ``(sigma, bytes processed)``.
+
+        The radius needs only this. Continuous white-noise acceleration
+        composes exactly, so knot ``k``'s covariance is one transition of
+        ``k * step_s``; its position trace is convex in time (``a + 2bt + ct^2
+        + (2q/3)t^3`` with ``c, q >= 0``), so the worst knot is the first or
+        the last: two 4x4 propagations instead of ``horizon_steps``.
+        """
+        h, step_s = check_horizon(horizon_steps, step_s)
+        require_initialized(self)
+        p = self._kf.P
+        traces = []
+        for t_s in (step_s, h * step_s):
+            f, q = self._transition(t_s)
+            traces.append(float(np.trace((f @ p @ f.T + q)[:2, :2])))
+        return float(np.sqrt(max(traces))), int(p.nbytes * 3)  # P read, two covariances made
+
     @property
     def n_updates(self) -> int:
         """Readings fused since the last reset."""
