@@ -37,6 +37,7 @@ from darrms_env.dynamics import (
 from darrms_env.env import INFO_KEYS, DarrmsParallelEnv
 from darrms_env.factories import env, parallel_env, raw_env
 from darrms_env.fingerprint import source_fingerprint
+from darrms_env.kernels import hold_controls
 from darrms_env.noncoop import (
     NoncoopBehavior,
     get_noncoop_behavior,
@@ -106,6 +107,7 @@ __all__ = [
     "casadi_law",
     "goal_seeking_control",
     "goal_seeking_controls",
+    "hold_controls",
     "make_config",
     "noncoop_behavior_names",
     "scenario_names",

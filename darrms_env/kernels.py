@@ -85,6 +85,14 @@ if ENABLED:  # numba compiles each kernel at its first call (or loads it from it
         return np.ascontiguousarray(nxt.T)
 
     @kernel
+    def _hold(states, controls, n_steps, bounds, dt_s):
+        out = np.empty((n_steps + 1, states.shape[0], 4))
+        out[0] = states
+        for k in range(n_steps):
+            out[k + 1] = _advance(out[k], controls, bounds, dt_s)
+        return out
+
+    @kernel
     def _check(old, new, collision_distance):
         g, m = new.shape[0], new.shape[1]
         min_sep = np.full((g, m), np.inf)
@@ -296,6 +304,25 @@ def compiled_step(states: np.ndarray, controls: np.ndarray, bounds: ControlBound
     """:func:`darrms_env.dynamics.step` for states ``(..., 4)`` and controls ``(..., 2)``."""
     out = _advance(states.reshape(-1, 4), controls.reshape(-1, 2), bounds, dt_s)
     return out.reshape(states.shape)
+
+
+def hold_controls(
+    states: np.ndarray, controls: np.ndarray, n_steps: int, bounds: ControlBounds, dt_s: float
+) -> np.ndarray:
+    """``(n_steps + 1, c, 4)`` states of ``c`` agents from ``states`` ``(c, 4)``, each holding its control ``(c, 2)``.
+
+    :func:`darrms_env.dynamics.step` ``n_steps`` times, in one compiled call when numba is on: a policy's
+    every-step safety check rolls its candidate controls out with it (20 numpy steps cost ~0.5 ms).
+    """
+    states = np.ascontiguousarray(states, dtype=np.float64)
+    controls = np.ascontiguousarray(controls, dtype=np.float64)
+    if ENABLED:
+        return _hold(states, controls, int(n_steps), bounds, float(dt_s))
+    out = np.empty((n_steps + 1, *states.shape))
+    out[0] = states
+    for k in range(n_steps):
+        out[k + 1] = dynamics.step(out[k], controls, bounds, dt_s)
+    return out
 
 
 def compiled_check(

@@ -109,6 +109,21 @@ def test_compiled_dynamics_compile_the_single_source_and_equal_numpy():
     assert ((got[:, 3] > -np.pi) & (got[:, 3] <= np.pi)).all() and (got[:, 2] >= 0).all()
 
 
+def test_held_controls_roll_out_as_repeated_numpy_steps(monkeypatch):
+    """The safety check's candidate paths: one compiled call, the same states as stepping numpy, and the fallback."""
+    cfg = darrms_env.make_config()
+    bounds = dynamics.ControlBounds.from_config(cfg)
+    rng = np.random.default_rng(6)
+    states = np.column_stack([rng.uniform(-50, 50, (9, 2)), rng.uniform(0, cfg.v_max, 9), rng.uniform(-3, 3, 9)])
+    controls = rng.uniform(-8, 8, (9, 2))
+    ref = [states]
+    for _ in range(20):
+        ref.append(dynamics.step(ref[-1], controls, bounds, cfg.dt))
+    _close(darrms_env.hold_controls(states, controls, 20, bounds, cfg.dt), np.array(ref))
+    monkeypatch.setattr(kernels, "ENABLED", False)
+    _close(darrms_env.hold_controls(states, controls, 20, bounds, cfg.dt), np.array(ref))
+
+
 def test_compiled_actuation_and_clip_equal_numpy():
     cfg = darrms_env.make_config(n_coop=4, n_noncoop=1)
     rng = np.random.default_rng(5)

@@ -6,9 +6,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from darrms_env import ControlBounds, DarrmsConfig, step
+from darrms_env import ControlBounds, DarrmsConfig, hold_controls
 from policies.darrms.perception import Neighbour
-from policies.planning.plan import rollout
 
 URGENCY_M_S = 2.0
 """Metres of clearance credited per second ahead when choosing an evasive control."""
@@ -123,11 +122,8 @@ class SafetyCheck:
 
     def paths(self, pose: np.ndarray, controls: np.ndarray) -> np.ndarray:
         """``(c, steps, 2)`` positions holding each of ``c`` controls, through the shared dynamics."""
-        states, _ = rollout(
-            np.repeat(pose[None], len(controls), axis=0),
-            lambda _k, _s: controls,
-            self.steps,
-            lambda s, u: (u, step(s, u, self.bounds, self.dt_s)),
+        states = hold_controls(
+            np.repeat(pose[None], len(controls), axis=0), controls, self.steps, self.bounds, self.dt_s
         )
         return np.ascontiguousarray(states[1:, :, :2].transpose(1, 0, 2))
 
