@@ -373,3 +373,28 @@ def test_cv_horizon_sigma_is_the_full_predictions_sigma() -> None:
         sigma, nbytes = p.horizon_sigma(h, step_s)
         assert sigma == pytest.approx(pred.sigma, rel=1e-12)
         assert 0 < nbytes < pred.nbytes or h < 4  # two covariances against h means and covariances
+
+
+@pytest.mark.parametrize("kind", ["cv", "imm"])
+def test_a_tracks_sigma_matches_its_prediction_and_costs_no_more(kind: str) -> None:
+    """``Tracks.sigma`` (the radius's read) is the prediction's sigma; a CV track gets it without predicting."""
+    from policies.base import ComputeAccounting
+    from policies.darrms.perception import Neighbour
+    from policies.darrms.tracks import Tracks
+
+    def tracked() -> Tracks:
+        tracks = Tracks(kind, 2.0, 0.1, (20, 0.2), ComputeAccounting(), vel_std_m_s=2.0)
+        rng = np.random.default_rng(3)
+        for step in range(15):
+            reading = Neighbour(7, np.array([step * 1.0, 0.0]) + rng.normal(0, 2, 2), np.array([10.0, 0.0]), True)
+            tracks.update(step, ["a"], {"a": [reading]})
+        return tracks
+
+    by_sigma, by_prediction = tracked(), tracked()
+    before = by_sigma.accounting.prediction_bytes
+    sigma = by_sigma.sigma("a", 7)
+    pred = by_prediction.prediction("a", 7)
+    assert sigma == pytest.approx(pred.sigma, rel=1e-12)
+    spent = by_sigma.accounting.prediction_bytes - before
+    assert spent < pred.nbytes if kind == "cv" else spent == pred.nbytes
+    assert by_sigma.sigma("a", 8) is None  # not tracked

@@ -106,13 +106,14 @@ class Tracks:
         """
         key = (agent, target)
         track = self._tracks.get(key)
-        if key in self._predictions or track is None or not hasattr(track.predictor, "horizon_sigma"):
+        closed_form = getattr(track.predictor, "horizon_sigma", None) if track is not None else None
+        if key in self._predictions or closed_form is None:
             pred = self.prediction(agent, target)
             return None if pred is None else pred.sigma
         if track.last_step != self.step:
             return None
         try:
-            sigma, nbytes = track.predictor.horizon_sigma(self.n_knots, self.knot_dt_s)
+            sigma, nbytes = closed_form(self.n_knots, self.knot_dt_s)
         except Exception:  # noqa: BLE001 - see _fuse
             sigma, nbytes = math.nan, 0
         if not math.isfinite(sigma):
