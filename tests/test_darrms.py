@@ -528,42 +528,35 @@ def test_a_slacked_re_solve_among_kept_plans_calls_for_a_full_decision():
 
 
 def test_a_freed_re_decision_is_flown_only_when_it_costs_less(monkeypatch):
-    """Letting every player move after a slacked re-solve among kept plans is a second opinion, not an order.
-
-    In boxed-in 8-agent crowds it cost more than the kept-plan decision about
-    half the time; flown anyway it set off an override, hence another forced
-    re-solve, at every step for 2 s. When the kept plans win, the box is not
-    theirs, and the set does not try again before the next period.
-    """
+    """Letting every player move after a slacked re-solve among kept plans is a second opinion, not an order:
+    in a boxed-in 8-agent crowd it cost more than the kept-plan decision about half the time, and flying it
+    anyway set off an override, hence another forced re-solve, at every step for 2 s."""
     import policies.darrms.policy as darrms_policy
     from benchmarks.episode import run_episode
     from benchmarks.tasks import make_tasks
 
-    calls, tries = [], []
+    calls, outcomes = [], []
     real_choose, real_play = darrms_policy.choose_order, darrms_policy.DarrmsPolicy._play
 
     def choose(*args, **kwargs):
         calls.append(real_choose(*args, **kwargs))
         return calls[-1]
 
-    def play(self, members, pose, goal, leaders, key, *args, **kwargs):
+    def play(self, members, *args, **kwargs):
         calls.clear()
-        real_play(self, members, pose, goal, leaders, key, *args, **kwargs)
+        real_play(self, members, *args, **kwargs)
         if len(calls) == 2:  # the decision among kept plans, then the freed one
             kept, freed = calls
-            flown, other = (freed, kept) if freed.total_cost < kept.total_cost else (kept, freed)
+            flown = freed if freed.total_cost < kept.total_cost else kept
+            other = kept if flown is freed else freed
             stored = [self.plans.plan(a) for a in members]
             assert any(q is stored[i] for i, q in flown.plans.items())  # its re-solved plans fly
             assert not any(q is stored[i] for i, q in other.plans.items() if q is not flown.plans.get(i))
-            tries.append((self._step, key, flown is freed))
+            outcomes.append(flown is freed)
 
     monkeypatch.setattr(darrms_policy, "choose_order", choose)
     monkeypatch.setattr(darrms_policy.DarrmsPolicy, "_play", play)
-    task = make_tasks(["darrms"], 16, 0, {"n_coop": 8, "n_noncoop": 2})[15]
+    task = make_tasks(["darrms"], 28, 0, {"n_coop": 8, "n_noncoop": 2})[27]
     record = run_episode(task)
     assert record["collisions"] == 0
-    period = darrms_policy.DarrmsParams().replan_period
-    assert {won for *_, won in tries} == {True, False}  # both happen: the comparison decides
-    for step, key, won in tries:
-        if not won:  # lost: the set waits for the next period
-            assert not any(key == k and step < s < step + period for s, k, _ in tries)
+    assert True in outcomes and False in outcomes  # both happen: the comparison decides

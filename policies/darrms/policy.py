@@ -94,7 +94,6 @@ class DarrmsPolicy:
         self._roster = Roster({}, {})
         self._deferred: set[str] = set()
         self._evading: dict[str, np.ndarray] = {}  # this step's evasive paths, by agent
-        self._futile: dict[tuple, int] = {}  # sets whose freed re-decision lost: not tried again before this step
         d_safe = p.planner.d_safe_m
         self._link_rule = LinkRule(p.join_margin_m, d_safe + p.recede_margin_m)
         self._keep_rule = KeepRule(p.keep_horizon_s, p.keep_drift_m, d_safe, p.planner.kappa, p.keep_tolerance_m)
@@ -177,7 +176,6 @@ class DarrmsPolicy:
         if triggered.issuperset(agents):
             inter.interacting = set()  # a full replan re-derives who interacts
         budget = SolveBudget(self.accounting, p.decision_budget_solves, p.decision_budget_ms)
-        self._futile = {k: until for k, until in self._futile.items() if until > self._step}
         keys, done = set(), set()
         self._deferred = set()
         parts = sorted(components(agents, ids, linked), key=lambda c: not urgent.intersection(c[0]))
@@ -203,7 +201,7 @@ class DarrmsPolicy:
             # an agent whose plan was overridden re-solves alone, in its place in the order.
             forced = self.interaction.replan_next.intersection(members)
             if forced or not self._keep(members, pose, leaders, key):
-                self._play(members, pose, goal, leaders, key, budget, forced)
+                self._play(members, pose, goal, leaders, key[1], budget, forced)
         inter.settle(done, linked, seen, keys, self._step)
 
     def _keep(self, members: list[str], pose: Poses, leaders: list[Trajectory], key: tuple) -> bool:
@@ -222,13 +220,11 @@ class DarrmsPolicy:
         pose: Poses,
         goal: Poses,
         leaders: list[Trajectory],
-        key: tuple,
+        context: tuple[int, ...],
         budget: SolveBudget,
         forced: set[str] = frozenset(),
     ) -> None:
-        """One component's game (``key``: its members' ids and leaders'): order of play and plans; counts the
-        messages it takes."""
-        context = key[1]
+        """One component's game: order of play and plans; counts the messages it takes."""
         specs, warm = [], {}
         for i, a in enumerate(members):
             specs.append(FollowerSpec(id=self._roster.ids[a], x0=self.plans.start_state(a, pose[a]), goal=goal[a]))
@@ -264,21 +260,11 @@ class DarrmsPolicy:
                     min_gain=p.reorder_min_gain,
                 )
                 result = decide(standing=standing if keeps else None, keep_tolerance_m=p.keep_tolerance_m)
-                if (
-                    keeps
-                    and _slacked_around_kept(result.plans, warm)
-                    and budget.remaining_solves >= len(specs)
-                    and self._step >= self._futile.get(key, 0)
-                ):
+                if keeps and _slacked_around_kept(result.plans, warm) and budget.remaining_solves >= len(specs):
                     # A re-solve boxed in by kept plans had to slack: let every player move instead,
-                    # when the budget can pay for it, and fly whichever decision costs less. When the
-                    # kept plans win, the box is not theirs: the set does not pay for it again before
-                    # the next period (8 players re-solved at every step for 2.5 s for the same slack).
+                    # when the budget can pay for it, and fly whichever decision costs less.
                     freed = decide()
-                    if freed.total_cost < result.total_cost:
-                        result = freed
-                    else:
-                        self._futile[key] = self._step + p.replan_period
+                    result = freed if freed.total_cost < result.total_cost else result
         except Exception as exc:  # noqa: BLE001 - a solve that raises must not end the episode
             status = f"exception: {type(exc).__name__}: {exc}"
             for a, spec in zip(members, specs, strict=True):
