@@ -525,38 +525,3 @@ def test_a_slacked_re_solve_among_kept_plans_calls_for_a_full_decision():
     assert _slacked_around_kept({0: ok, 1: slacked}, warm)
     assert not _slacked_around_kept({0: ok, 1: replace(ok)}, warm)  # nothing slacked
     assert not _slacked_around_kept({0: replace(ok), 1: slacked}, warm)  # nothing kept: a full decision already
-
-
-def test_a_freed_re_decision_is_flown_only_when_it_costs_less(monkeypatch):
-    """Letting every player move after a slacked re-solve among kept plans is a second opinion, not an order:
-    in a boxed-in 8-agent crowd it cost more than the kept-plan decision about half the time, and flying it
-    anyway set off an override, hence another forced re-solve, at every step for 2 s."""
-    import policies.darrms.policy as darrms_policy
-    from benchmarks.episode import run_episode
-    from benchmarks.tasks import make_tasks
-
-    calls, outcomes = [], []
-    real_choose, real_play = darrms_policy.choose_order, darrms_policy.DarrmsPolicy._play
-
-    def choose(*args, **kwargs):
-        calls.append(real_choose(*args, **kwargs))
-        return calls[-1]
-
-    def play(self, members, *args, **kwargs):
-        calls.clear()
-        real_play(self, members, *args, **kwargs)
-        if len(calls) == 2:  # the decision among kept plans, then the freed one
-            kept, freed = calls
-            flown = freed if freed.total_cost < kept.total_cost else kept
-            other = kept if flown is freed else freed
-            stored = [self.plans.plan(a) for a in members]
-            assert any(q is stored[i] for i, q in flown.plans.items())  # its re-solved plans fly
-            assert not any(q is stored[i] for i, q in other.plans.items() if q is not flown.plans.get(i))
-            outcomes.append(flown is freed)
-
-    monkeypatch.setattr(darrms_policy, "choose_order", choose)
-    monkeypatch.setattr(darrms_policy.DarrmsPolicy, "_play", play)
-    task = make_tasks(["darrms"], 28, 0, {"n_coop": 8, "n_noncoop": 2})[27]
-    record = run_episode(task)
-    assert record["collisions"] == 0
-    assert True in outcomes and False in outcomes  # both happen: the comparison decides

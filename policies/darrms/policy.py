@@ -262,9 +262,8 @@ class DarrmsPolicy:
                 result = decide(standing=standing if keeps else None, keep_tolerance_m=p.keep_tolerance_m)
                 if keeps and _slacked_around_kept(result.plans, warm) and budget.remaining_solves >= len(specs):
                     # A re-solve boxed in by kept plans had to slack: let every player move instead,
-                    # when the budget can pay for it, and fly whichever decision costs less.
-                    freed = decide()
-                    result = freed if freed.total_cost < result.total_cost else result
+                    # when the budget can pay for it.
+                    result = decide()
         except Exception as exc:  # noqa: BLE001 - a solve that raises must not end the episode
             status = f"exception: {type(exc).__name__}: {exc}"
             for a, spec in zip(members, specs, strict=True):
