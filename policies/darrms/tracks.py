@@ -82,8 +82,8 @@ class Tracks:
     def prediction(self, agent: str, target: int) -> Prediction | None:
         """``agent``'s prediction of ``target`` this step, if it tracks it now."""
         key = (agent, target)
-        track = self._tracks.get(key)
-        if track is None or track.last_step != self.step:
+        track = self._live(key)
+        if track is None:
             return None
         if key not in self._predictions:
             try:
@@ -105,13 +105,11 @@ class Tracks:
         form, counted by what it processes), rather than a full prediction.
         """
         key = (agent, target)
-        track = self._tracks.get(key)
+        track = self._live(key)
         closed_form = getattr(track.predictor, "horizon_sigma", None) if track is not None else None
         if key in self._predictions or closed_form is None:
             pred = self.prediction(agent, target)
             return None if pred is None else pred.sigma
-        if track.last_step != self.step:
-            return None
         try:
             sigma, nbytes = closed_form(self.n_knots, self.knot_dt_s)
         except Exception:  # noqa: BLE001 - see _fuse
@@ -124,8 +122,8 @@ class Tracks:
 
     def filtered(self, agent: str, target: int) -> tuple[np.ndarray, np.ndarray] | None:
         """``agent``'s filtered position and velocity of ``target`` this step (no prediction made), if it tracks it now."""
-        track = self._tracks.get((agent, target))
-        if track is None or track.last_step != self.step:
+        track = self._live((agent, target))
+        if track is None:
             return None
         try:
             est = track.predictor.filtered()
@@ -155,6 +153,11 @@ class Tracks:
         omega = math.remainder(th1 - th0, math.tau) / span_s
         noise = 2.0 * math.sqrt(2.0) * self.vel_std_m_s / speed / span_s
         return (*est, math.copysign(max(abs(omega) - noise, 0.0), omega))
+
+    def _live(self, key: tuple[str, int]) -> _Track | None:
+        """The track of ``key`` if it was updated this step (a reading now), else ``None``."""
+        track = self._tracks.get(key)
+        return track if track is not None and track.last_step == self.step else None
 
     def _drop(self, key: tuple[str, int]) -> None:
         """Forget a track whose predictor failed (counted): the next reading starts a fresh one."""
