@@ -17,6 +17,8 @@ class TeamPlans:
     def __init__(self, dt_s: float) -> None:
         self.dt_s = dt_s
         self._plans: dict[str, tuple[Plan, int]] = {}
+        self._read: dict[str, tuple[int, np.ndarray, np.ndarray]] = {}
+        """Each agent's last :meth:`positions` answer (step, times, path): every neighbour's safety check asks it."""
 
     def plan(self, agent: str | None) -> Plan | None:
         entry = self._plans.get(agent) if agent is not None else None
@@ -24,9 +26,11 @@ class TeamPlans:
 
     def store(self, agent: str, plan: Plan, step: int) -> None:
         self._plans[agent] = (plan, step)
+        self._read.pop(agent, None)
 
     def drop(self, agent: str) -> None:
         self._plans.pop(agent, None)
+        self._read.pop(agent, None)
 
     def start_state(self, agent: str, pose: np.ndarray) -> np.ndarray:
         """The pose with its heading unwrapped near the previous plan's, so warm starts stay close."""
@@ -73,10 +77,16 @@ class TeamPlans:
         this step's control (a turn, held for 2 s, is a circle) and by its
         teammates from a noisy reading, which set off most overrides among
         linked teammates in dense crossings.
+
+        The answer is read-only, and asked again for the same step and the
+        same ``t`` array it is the same array.
         """
         entry = self._plans.get(agent) if agent is not None else None
         if entry is None:
             return None
+        last = self._read.get(agent)
+        if last is not None and last[0] == step and last[1] is t:
+            return last[2]
         plan, start = entry
         knots = np.arange(plan.n_knots + 1) * plan.knot_dt_s
         when = (step - start) * self.dt_s + t
@@ -86,6 +96,8 @@ class TeamPlans:
         if beyond.any():
             v, theta = plan.states[-1, 2], plan.states[-1, THETA]
             out[beyond] += np.outer(when[beyond] - knots[-1], v * np.array([np.cos(theta), np.sin(theta)]))
+        out.flags.writeable = False
+        self._read[agent] = (step, t, out)
         return out
 
     def keeps_margin(

@@ -301,10 +301,9 @@ class _GameTree:
         cfg = self.planner.cfg
         if len(items) > cfg.max_obstacles:
             ref = self._reference(j)
-            keys = list(items)
-            gaps = [
-                float(np.min(np.linalg.norm(t.positions - ref, axis=1) - cfg.kappa * t.sigma)) for t in items.values()
-            ]
+            keys, trajs = list(items), list(items.values())
+            pos, sigma = np.stack([t.positions for t in trajs]), np.stack([t.sigma for t in trajs])
+            gaps = (np.linalg.norm(pos - ref, axis=-1) - cfg.kappa * sigma).min(axis=1)
             items = {keys[i]: items[keys[i]] for i in sorted(np.argsort(gaps, kind="stable")[: cfg.max_obstacles])}
         return items
 

@@ -11,6 +11,7 @@ import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -84,7 +85,12 @@ class Plan:
         return self.states[:, :2]
 
     def trajectory(self) -> Trajectory:
-        """The plan as an obstacle for later players (sigma 0)."""
+        """The plan as an obstacle for later players (sigma 0), built once: a plan never changes, and a
+        dense set's decision asks for each earlier player's trajectory at every later node."""
+        return self._trajectory
+
+    @cached_property
+    def _trajectory(self) -> Trajectory:
         return Trajectory.certain(self.positions())
 
     @property
