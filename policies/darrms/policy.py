@@ -129,12 +129,13 @@ class DarrmsPolicy:
         self._evading = {}
         controls = {a: self._checked_control(a, pose[a], goal[a], seen[a]) for a in agents}
         controls.update(self._re_evade(pose, seen))
-        for a in agents:
-            u = controls[a]
-            if not np.isfinite(u).all():  # never hand the env a NaN
-                u = brake(self._bounds)
-                self.accounting.input_faults += 1
-            actions[a] = from_physical(u[0], u[1], self.radius.radius(a), cfg)
+        u = np.array([controls[a] for a in agents], dtype=float)
+        bad = ~np.isfinite(u).all(axis=1)
+        if bad.any():  # never hand the env a NaN
+            u[bad] = brake(self._bounds)
+            self.accounting.input_faults += int(bad.sum())
+        out = from_physical(u[:, 0], u[:, 1], np.array([self.radius.radius(a) for a in agents]), cfg)
+        actions.update(zip(agents, out, strict=True))  # one conversion for the team, not one per agent
         self.accounting.agent_steps += len(agents)
         self.accounting.interacting_agent_steps += sum(a in self.interaction.interacting for a in agents)
         self._step += 1
