@@ -360,6 +360,30 @@ def test_a_plan_near_its_end_still_says_where_its_agent_goes():
     assert plans.positions("b", 30, ahead) is None
 
 
+def test_a_plan_is_read_once_per_step_and_afresh_after_a_new_one():
+    """Every neighbour's safety check asks for a teammate's path: the same step and times give the same
+    read-only array, a later step or a new plan a fresh one."""
+    from policies.darrms.plans import TeamPlans
+    from policies.planning import Plan
+
+    n, dt = 20, 0.2
+    t = np.arange(n + 1) * dt
+    states = np.zeros((n + 1, 4))
+    states[:, 0], states[:, 2] = 10.0 * t, 10.0
+    plan = Plan(states=states, controls=np.zeros((n, 2)), knot_dt_s=dt, cost=1.0, success=True)
+    assert plan.trajectory() is plan.trajectory()  # built once: a plan never changes
+    plans = TeamPlans(0.1)
+    plans.store("a", plan, 0)
+    ahead = np.array([0.5, 1.0])
+    first = plans.positions("a", 10, ahead)
+    assert plans.positions("a", 10, ahead) is first and not first.flags.writeable
+    np.testing.assert_allclose(plans.positions("a", 20, ahead)[:, 0], [25.0, 30.0])
+    still = states.copy()
+    still[:, 0], still[:, 2] = 0.0, 0.0
+    plans.store("a", Plan(states=still, controls=np.zeros((n, 2)), knot_dt_s=dt, cost=1.0, success=True), 20)
+    np.testing.assert_allclose(plans.positions("a", 20, ahead)[:, 0], [0.0, 0.0])
+
+
 def test_checks_keeps_and_budget_are_counted_and_deterministic():
     env = darrms_env.parallel_env(n_coop=6, n_noncoop=1)
 
