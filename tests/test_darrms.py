@@ -536,29 +536,16 @@ def test_agents_are_where_their_standing_plans_say_through_repairs():
     assert worst < 0.1
 
 
-def test_a_slacked_re_solve_pressed_against_a_kept_plan_calls_for_a_full_decision():
-    """Kept plans that box a re-solved player into slack must not stand: the policy re-decides the set.
-    Slack away from every kept plan (against a leader's band) does not: freeing the teammates would not
-    remove it, and the check's bytes are counted either way."""
+def test_a_slacked_re_solve_among_kept_plans_calls_for_a_full_decision():
+    """Kept plans that box a re-solved player into slack must not stand: the policy re-decides the set."""
     from dataclasses import replace
 
-    from policies.darrms.policy import _boxed_by_kept
-    from policies.planning import FollowerPlanner, Plan
+    from policies.darrms.policy import _slacked_around_kept
+    from policies.planning import Plan
 
-    planner = FollowerPlanner(darrms_env.DarrmsConfig())
-    d_safe = planner.cfg.d_safe_m
-
-    def along(y: float, **kw) -> Plan:
-        states = np.zeros((3, 4))
-        states[:, 0], states[:, 1] = [0.0, 2.0, 4.0], y
-        return Plan(states, np.zeros((2, 2)), 0.2, 1.0, True, **kw)
-
-    kept = along(0.0)
-    warm = {0: kept}
-    pressed, apart = along(d_safe + 0.2, max_slack=0.5), along(d_safe + 5.0, max_slack=0.5)
-    boxed, nbytes = _boxed_by_kept(planner, {0: kept, 1: pressed}, warm, 0.5)
-    assert boxed and nbytes > 0
-    boxed, nbytes = _boxed_by_kept(planner, {0: kept, 1: apart}, warm, 0.5)
-    assert not boxed and nbytes > 0  # slacked, but against something else
-    assert not _boxed_by_kept(planner, {0: kept, 1: replace(pressed, max_slack=0.0)}, warm, 0.5)[0]  # no slack
-    assert not _boxed_by_kept(planner, {0: along(0.0), 1: pressed}, warm, 0.5)[0]  # nothing kept: a full decision
+    ok = Plan(np.zeros((3, 4)), np.zeros((2, 2)), 0.2, 1.0, True)
+    slacked = replace(ok, max_slack=0.5)
+    warm = {0: ok}
+    assert _slacked_around_kept({0: ok, 1: slacked}, warm)
+    assert not _slacked_around_kept({0: ok, 1: replace(ok)}, warm)  # nothing slacked
+    assert not _slacked_around_kept({0: replace(ok), 1: slacked}, warm)  # nothing kept: a full decision already

@@ -261,9 +261,7 @@ class DarrmsPolicy:
                     min_gain=p.reorder_min_gain,
                 )
                 result = decide(standing=standing if keeps else None, keep_tolerance_m=p.keep_tolerance_m)
-                boxed, nbytes = _boxed_by_kept(planner, result.plans, warm, p.keep_tolerance_m) if keeps else (False, 0)
-                self.accounting.check_bytes += nbytes
-                if boxed and budget.remaining_solves >= len(specs):
+                if keeps and _slacked_around_kept(result.plans, warm) and budget.remaining_solves >= len(specs):
                     # A re-solve boxed in by kept plans had to slack: let every player move instead,
                     # when the budget can pay for it.
                     result = decide()
@@ -383,22 +381,10 @@ class DarrmsPolicy:
         return self._planner
 
 
-def _boxed_by_kept(planner: FollowerPlanner, plans: dict, warm: dict, touch_m: float) -> tuple[bool, int]:
-    """Whether a plan solved among kept ones needed safety slack while pressed against a kept one (within
-    ``touch_m`` of its band), and the bytes the check read.
-
-    Only then can freeing the kept players help: slack against a leader's band alone stays when the
-    teammates move (8+2 crowds re-decided every player at every step for that, at the same slack).
-    """
-    kept = [q.trajectory() for i, q in plans.items() if q is warm.get(i)]
-    slacked = [q.positions() for i, q in plans.items() if q is not warm.get(i) and q.max_slack > 1e-6]
-    nbytes = 0
-    for pos in slacked:
-        for lane in kept:
-            nbytes += pos.nbytes + lane.positions.nbytes
-            if np.min(planner.band_gaps(pos, lane)[1:]) <= touch_m:
-                return True, nbytes
-    return False, nbytes
+def _slacked_around_kept(plans: dict, warm: dict) -> bool:
+    """Whether a decision kept some standing plans and a plan it solved needed safety slack."""
+    kept = [i for i, q in plans.items() if q is warm.get(i)]
+    return bool(kept) and any(q.max_slack > 1e-6 for i, q in plans.items() if q is not warm.get(i))
 
 
 class FixedRadiusPolicy(DarrmsPolicy):
