@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from filterpy.common import Q_continuous_white_noise
 from filterpy.kalman import KalmanFilter
@@ -91,18 +93,19 @@ class ConstantVelocityPredictor:
 
         The radius needs only this. Continuous white-noise acceleration
         composes exactly, so knot ``k``'s covariance is one transition of
-        ``k * step_s``; its position trace is convex in time (``a + 2bt + ct^2
-        + (2q/3)t^3`` with ``c, q >= 0``), so the worst knot is the first or
-        the last: two 4x4 propagations instead of ``horizon_steps``.
+        ``k * step_s``, and its position trace is ``a + 2bt + ct^2 + (2q/3)t^3``
+        in ``t = k * step_s``: ``a``, ``b`` and ``c`` are the traces of the
+        filter covariance's position, position-velocity and velocity blocks,
+        ``q`` the acceleration's spectral density. With ``c, q >= 0`` it is
+        convex in time, so the worst knot is the first or the last: six
+        entries of ``P`` read, and no covariance made.
         """
         h, step_s = check_horizon(horizon_steps, step_s)
         require_initialized(self)
         p = self._kf.P
-        traces = []
-        for t_s in (step_s, h * step_s):
-            f, q = self._transition(t_s)
-            traces.append(float(np.trace((f @ p @ f.T + q)[:2, :2])))
-        return float(np.sqrt(max(traces))), int(p.nbytes * 3)  # P read, two covariances made
+        a, b, c = p[0, 0] + p[1, 1], p[0, 2] + p[1, 3], p[2, 2] + p[3, 3]
+        worst = max(a + 2 * b * t + c * t * t + 2 * self._accel_var * t**3 / 3 for t in (step_s, h * step_s))
+        return math.sqrt(max(float(worst), 0.0)), 6 * p.itemsize
 
     @property
     def n_updates(self) -> int:
