@@ -27,7 +27,8 @@ class ComputeAccounting:
 
     Bytes are the ``nbytes`` of arrays the pipeline really took in or made:
     attended observation entries, predictor states and outputs, teammates'
-    messages, and the NLP parameter and decision vectors of every solve.
+    messages, and the parameters and solution of every optimisation: each NLP
+    solve's vectors, and each radius update's (``planner_bytes``).
     """
 
     perception_bytes: int = 0

@@ -41,7 +41,7 @@ constrained minimiser by at least ``1 - mu/L`` and iterates never overshoot it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import lru_cache
 from typing import Protocol
 
@@ -240,7 +240,9 @@ class RadiusResult:
     the stopping test certified ``|radius_m - r*| <= tol`` (False when infeasible, since
     nothing is solved). ``feasible``: ``max(R_min, r_sigma) <= R_max``. ``iterates``: the
     start point then every iterate (read-only). ``lower_bound_m``: ``max(R_min, r_sigma)``,
-    which exceeds ``radius_m`` exactly when infeasible.
+    which exceeds ``radius_m`` exactly when infeasible. ``nbytes``: the problem's data, as a
+    solve's are counted (DESIGN §5): its cost parameters, feasible interval and warm start
+    taken in, and the radius made, 8 B each.
     """
 
     radius_m: float
@@ -249,6 +251,7 @@ class RadiusResult:
     feasible: bool
     iterates: np.ndarray = field(repr=False, compare=False)
     lower_bound_m: float
+    nbytes: int = 0
 
 
 def _check_solver_args(r_min: float, r_max: float, r0: float, r_sigma: float, max_iter: int, tol: float) -> tuple:
@@ -286,8 +289,9 @@ def optimise_radius(
         fail_type("cost", cost, "a RadiusCost")
     r_min, r_max, r0, r_sigma, max_iter, tol = _check_solver_args(r_min, r_max, r0, r_sigma, max_iter, tol)
     lower = max(r_min, r_sigma)
+    nbytes = 8 * (len(fields(cost)) + 4)  # the parameters, [lower, r_max], r0 in; the radius out
     if lower > r_max:
-        return RadiusResult(r_max, 0, False, False, _frozen([r_max]), lower)
+        return RadiusResult(r_max, 0, False, False, _frozen([r_max]), lower, nbytes)
 
     eta = 1.0 / cost.L
     error_per_step = cost.L / cost.mu - 1.0
@@ -302,7 +306,7 @@ def optimise_radius(
         if error_per_step * step <= tol:
             converged = True
             break
-    return RadiusResult(x, len(iterates) - 1, converged, True, _frozen(iterates), lower)
+    return RadiusResult(x, len(iterates) - 1, converged, True, _frozen(iterates), lower, nbytes)
 
 
 def _frozen(values: list[float]) -> np.ndarray:

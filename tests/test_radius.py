@@ -502,3 +502,19 @@ def test_convergence_time_grows_with_sensor_noise_and_lifts_the_lower_bound() ->
     assert pr.predict(1, 0.1).estimation_sigma(w.horizon_opt_s) <= w.sigma_max_m
     with pytest.raises(ValueError, match="convergence_s"):
         w.lower_bound(planner, 10.0, 12.0, -1.0)
+
+
+def test_a_radius_update_counts_its_problem_and_a_constant_radius_none():
+    """The radius optimisation is counted as a solve is (DESIGN §5): its parameters, interval and warm
+    start in, the radius out. Only the adaptive radius solves one; the fixed radius reads nothing."""
+    import darrms_env
+    from policies.darrms.radius_strategy import RADIUS_STRATEGIES
+
+    cfg = darrms_env.DarrmsConfig()
+    pose = np.array([0.0, 0.0, 10.0, 0.0])
+    adaptive, fixed = (RADIUS_STRATEGIES[m](cfg, DarrmsParams()) for m in ("adaptive", "fixed"))
+    for strategy in (adaptive, fixed):
+        strategy.radius("a")
+    n_cost = len(dataclasses.fields(RadiusCost))
+    assert adaptive.update("a", pose, [], [2.0], False) == 8 * (n_cost + 4)
+    assert fixed.update("a", pose, [], [2.0], False) == 0

@@ -292,7 +292,9 @@ class DarrmsPolicy:
             return
         for a in agents:
             sigmas = [s for s in (self.tracks.sigma(a, n.id) for n in seen[a] if n.noncoop) if s is not None]
-            self.radius.update(a, pose[a], seen[a], sigmas, a in self.interaction.interacting)
+            self.accounting.planner_bytes += self.radius.update(
+                a, pose[a], seen[a], sigmas, a in self.interaction.interacting
+            )
 
     # --- acting and the safety check ---------------------------------------------------
     def _checked_control(self, agent: str, pose: np.ndarray, goal: np.ndarray, seen: list[Neighbour]) -> np.ndarray:

@@ -38,11 +38,12 @@ class RadiusStrategy:
         seen: list[Neighbour],
         sigmas: list[float],
         interacting: bool,
-    ) -> None:
+    ) -> int:
         """Re-optimise the agent's radius (every replanning period); constant strategies keep it.
 
         ``sigmas``: the horizon sigma (:attr:`~policies.prediction.Prediction.sigma`) of each
-        non-cooperative agent it tracks now."""
+        non-cooperative agent it tracks now. Returns the bytes of the problem solved (0: none)."""
+        return 0
 
 
 class FixedRadius(RadiusStrategy):
@@ -86,7 +87,7 @@ class AdaptiveRadius(RadiusStrategy):
         seen: list[Neighbour],
         sigmas: list[float],
         interacting: bool,
-    ) -> None:
+    ) -> int:
         cfg = self.cfg
         v_close = max((closing_speed(pose, n) for n in seen), default=0.0)
         result = choose_radius(
@@ -104,6 +105,7 @@ class AdaptiveRadius(RadiusStrategy):
             convergence_s=self.convergence_s,
         )
         self.radii[agent] = result.radius_m
+        return result.nbytes
 
 
 def closing_speed(pose: np.ndarray, n: Neighbour) -> float:
