@@ -549,3 +549,39 @@ def test_a_slacked_re_solve_among_kept_plans_calls_for_a_full_decision():
     assert _slacked_around_kept({0: ok, 1: slacked}, warm)
     assert not _slacked_around_kept({0: ok, 1: replace(ok)}, warm)  # nothing slacked
     assert not _slacked_around_kept({0: replace(ok), 1: slacked}, warm)  # nothing kept: a full decision already
+
+
+def test_a_freeing_that_did_not_help_is_not_repeated_while_the_squeeze_is_no_tighter():
+    """Freeing every player of a boxed set costs a solve each; when it left the slack where it was, the
+    next step's kept plans are that freeing's plans, so freeing again buys nothing until the squeeze tightens."""
+    from dataclasses import replace
+
+    from policies.planning import OrderResult, Plan
+
+    ok = Plan(np.zeros((3, 4)), np.zeros((2, 2)), 0.2, 1.0, True)
+    warm = {0: ok}
+
+    def result(slack: float) -> OrderResult:
+        return OrderResult((0, 1), {0: ok, 1: replace(ok, max_slack=slack)}, 0.0, 0)
+
+    policy = DarrmsPolicy()
+    policy.reset(darrms_env.parallel_env().config, 0)
+    calls: list[float] = []
+
+    def decide(slack: float):
+        return lambda: calls.append(slack) or result(slack)
+
+    key = (frozenset({1, 2}), (9,))
+    policy._step = 10
+    freed = policy._free_boxed(result(0.5), warm, key, decide(0.5))  # freeing left the slack: futile
+    assert calls == [0.5] and freed.plans[1].max_slack == 0.5
+    policy._step = 11
+    boxed = result(0.5)
+    assert policy._free_boxed(boxed, warm, key, decide(0.0)) is boxed and calls == [0.5]  # not freed again
+    policy._step = 12
+    assert policy._free_boxed(result(0.9), warm, key, decide(0.0)).plans[1].max_slack == 0.0  # tighter: freed
+    policy._step = 13
+    assert policy._free_boxed(result(0.5), warm, key, decide(0.0)).plans[1].max_slack == 0.0  # it helped: freed
+    policy._step = 14
+    policy._free_boxed(result(0.5), warm, (frozenset({1, 3}), (9,)), decide(0.5))  # another set: its own memory
+    assert calls == [0.5, 0.0, 0.0, 0.5]

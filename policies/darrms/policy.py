@@ -25,6 +25,7 @@ change any decision (``tests/test_darrms.py`` checks this).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import partial
 
 import numpy as np
@@ -47,7 +48,15 @@ from policies.darrms.plans import KeepRule, TeamPlans
 from policies.darrms.radius_strategy import RADIUS_STRATEGIES, RadiusStrategy
 from policies.darrms.safety import SafetyCheck
 from policies.darrms.tracks import Tracks
-from policies.planning import FollowerPlanner, FollowerSpec, SolveBudget, Trajectory, choose_order, repair_order
+from policies.planning import (
+    FollowerPlanner,
+    FollowerSpec,
+    OrderResult,
+    SolveBudget,
+    Trajectory,
+    choose_order,
+    repair_order,
+)
 
 Poses = dict[str, np.ndarray]
 Seen = dict[str, list[Neighbour]]
@@ -94,6 +103,7 @@ class DarrmsPolicy:
         self._roster = Roster({}, {})
         self._deferred: set[str] = set()
         self._evading: dict[str, np.ndarray] = {}  # this step's evasive paths, by agent
+        self._futile: dict[tuple, tuple[int, float]] = {}  # set -> (step, slack) of a freeing that did not help
         d_safe = p.planner.d_safe_m
         self._link_rule = LinkRule(p.join_margin_m, d_safe + p.recede_margin_m)
         self._keep_rule = KeepRule(p.keep_horizon_s, p.keep_drift_m, d_safe, p.planner.kappa, p.keep_tolerance_m)
@@ -263,8 +273,9 @@ class DarrmsPolicy:
                 result = decide(standing=standing if keeps else None, keep_tolerance_m=p.keep_tolerance_m)
                 if keeps and _slacked_around_kept(result.plans, warm) and budget.remaining_solves >= len(specs):
                     # A re-solve boxed in by kept plans had to slack: let every player move instead,
-                    # when the budget can pay for it.
-                    result = decide()
+                    # when the budget can pay for it, unless freeing them did not help this set a step
+                    # ago and its squeeze is no tighter now (the kept plans are that freeing's plans).
+                    result = self._free_boxed(result, warm, (frozenset(members), context), decide)
         except Exception as exc:  # noqa: BLE001 - a solve that raises must not end the episode
             status = f"exception: {type(exc).__name__}: {exc}"
             for a, spec in zip(members, specs, strict=True):
@@ -277,6 +288,18 @@ class DarrmsPolicy:
         self._count_messages(members, goal, leaders, new)
         for i, plan in new.items():
             self.plans.store(members[i], plan, self._step)
+
+    def _free_boxed(self, boxed: OrderResult, warm: dict, key: tuple, decide: Callable[[], OrderResult]) -> OrderResult:
+        """The decision re-solved with every player free, or ``boxed`` while freeing is futile for ``key``."""
+        slack = _max_new_slack(boxed.plans, warm)
+        futile = self._futile.get(key)
+        if futile is not None and futile[0] == self._step - 1 and slack <= futile[1] + 1e-3:
+            self._futile[key] = (self._step, futile[1])
+            return boxed
+        freed = decide()
+        if _max_new_slack(freed.plans, warm) >= slack - 1e-3:
+            self._futile[key] = (self._step, slack)
+        return freed
 
     def _count_messages(self, members: list[str], goal: Poses, leaders: list[Trajectory], new: dict) -> None:
         """Every member receives each new plan (with its sender's goal); the leaders' predictions go from
@@ -381,6 +404,11 @@ class DarrmsPolicy:
         if self._planner is None:
             raise RuntimeError(f"{type(self).__name__}.act() called before reset(env_config)")
         return self._planner
+
+
+def _max_new_slack(plans: dict, warm: dict) -> float:
+    """The largest safety slack among the plans a decision solved (not those it kept)."""
+    return max((q.max_slack for i, q in plans.items() if q is not warm.get(i)), default=0.0)
 
 
 def _slacked_around_kept(plans: dict, warm: dict) -> bool:
