@@ -413,8 +413,7 @@ def _max_new_slack(plans: dict, warm: dict) -> float:
 
 def _slacked_around_kept(plans: dict, warm: dict) -> bool:
     """Whether a decision kept some standing plans and a plan it solved needed safety slack."""
-    kept = [i for i, q in plans.items() if q is warm.get(i)]
-    return bool(kept) and any(q.max_slack > 1e-6 for i, q in plans.items() if q is not warm.get(i))
+    return any(q is warm.get(i) for i, q in plans.items()) and _max_new_slack(plans, warm) > 1e-6
 
 
 class FixedRadiusPolicy(DarrmsPolicy):
