@@ -400,3 +400,31 @@ def test_a_second_start_is_skipped_only_when_no_obstacle_binds(planner):
     plan = planner.solve(x0, goal, head_on(), n_starts=2)  # the leader sits on the straight path: pick a side
     assert (acct.solves, acct.starts_skipped) == (3, 1)
     assert plan.min_margin_m > -1e-6
+
+
+@pytest.mark.parametrize("n_knots", [20, 9, 7])
+def test_keeps_clear_is_exact_and_reads_only_the_runs_that_come_near(n_knots):
+    """The box broad phase gives the knot-by-knot answer on every pair, and a far pair costs its boxes only."""
+    from policies.planning.plan import keeps_clear
+
+    rng = np.random.default_rng(3)
+
+    def walk(start):
+        steps = rng.normal(0.0, 2.0, (n_knots + 1, 2)).cumsum(axis=0)
+        return Trajectory(start + steps, rng.uniform(0.0, 3.0, n_knots + 1))
+
+    path = Trajectory.certain(walk(np.zeros(2)).positions)
+    for first in (0, 1):
+        for _ in range(200):
+            others = [walk(rng.uniform(-40.0, 40.0, 2)) for _ in range(3)]
+            brute = all(
+                np.all(np.linalg.norm(path.positions - t.positions, axis=1)[first:] > 6.0 + 1.0 * t.sigma[first:])
+                for t in others
+            )
+            assert keeps_clear(path, others, 6.0, 1.0, first)[0] == brute
+    far = Trajectory(path.positions + 500.0, np.ones(n_knots + 1))
+    boxes = path.boxes[:, :4].nbytes
+    assert keeps_clear(path, [far], 6.0, 1.0) == (True, boxes + far.nbytes)  # far's boxes built from one read
+    assert keeps_clear(path, [far], 6.0, 1.0) == (True, boxes + far.boxes.nbytes)  # then its boxes are enough
+    near = Trajectory(path.positions, np.zeros(n_knots + 1))
+    assert keeps_clear(path, [near], 6.0, 1.0) == (False, boxes + near.nbytes + path.positions.nbytes)

@@ -33,7 +33,7 @@ from policies.base import ComputeAccounting
 from policies.planning import backends
 from policies.planning.config import PlannerConfig
 from policies.planning.nlp import SCALARS, Compiled, Layout, ObstacleRows, compiled_problem
-from policies.planning.plan import Plan, Trajectory, model_step, rollout
+from policies.planning.plan import Plan, Trajectory, keeps_clear, model_step, rollout
 
 Duals = tuple[np.ndarray, np.ndarray]
 
@@ -189,10 +189,14 @@ class FollowerPlanner:
         huber = np.sqrt(gap**2 + c.goal_delta_m**2) - c.goal_delta_m
         return float(c.w_goal * huber.sum() + c.w_terminal * huber[-1] + c.w_speed * ((b.v_max - v[1:]) ** 2).sum())
 
-    def band_gaps(self, positions: np.ndarray, obstacle: Trajectory) -> np.ndarray:
-        """``(N+1,)`` how far outside ``obstacle``'s band (``d_safe_m + kappa*sigma``) each knot of ``positions`` is."""
+    def keeps_clear(self, plan: Plan, obstacles: Sequence[Trajectory], by_m: float, first_knot: int = 0) -> bool:
+        """Whether ``plan`` stays more than ``by_m`` outside each obstacle's band (``d_safe_m + kappa*sigma``)
+        at every knot from ``first_knot`` on; the bytes read are counted (``check_bytes``, see
+        :func:`~policies.planning.plan.keeps_clear`)."""
         c = self.cfg
-        return np.linalg.norm(positions - obstacle.positions, axis=1) - (c.d_safe_m + c.kappa * obstacle.sigma)
+        clear, nbytes = keeps_clear(plan.trajectory(), obstacles, c.d_safe_m + by_m, c.kappa, first_knot)
+        self.accounting.check_bytes += nbytes
+        return clear
 
     def reuse(self, plan: Plan, obstacles: Sequence[Trajectory], changed: Sequence[Trajectory]) -> Plan | None:
         """``plan`` as the solution against ``obstacles``, if it keeps strictly clear of every ``changed`` one.
@@ -213,10 +217,8 @@ class FollowerPlanner:
     def _inactive(self, plan: Plan, obstacles: Sequence[Trajectory]) -> bool:
         """Whether ``plan`` keeps strictly clear (``REUSE_CLEARANCE_M``) of every obstacle's band: their rows are
         inactive. The check is counted (``plan_checks``, ``check_bytes``)."""
-        pos = plan.positions()
         self.accounting.plan_checks += 1
-        self.accounting.check_bytes += pos.nbytes + sum(t.nbytes for t in obstacles)
-        return all(np.all(self.band_gaps(pos, t)[1:] > REUSE_CLEARANCE_M) for t in obstacles)
+        return self.keeps_clear(plan, obstacles, REUSE_CLEARANCE_M, first_knot=1)
 
     def problem(self, x0: np.ndarray, goal_xy: np.ndarray, obstacles: Sequence[Trajectory] = ()) -> Problem:
         """The checked problem of one solve (its parameter vector filled by name)."""

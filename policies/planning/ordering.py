@@ -579,7 +579,6 @@ def _keep_standing(
             for k in range(len(earlier) - len(tree.leaders), i):
                 earlier.append(tree.plan(order[:k], order[k]).trajectory())
             acct.plan_checks += 1
-            acct.check_bytes += plan.positions().nbytes + sum(t.nbytes for t in earlier)
             if not _clears(tree.planner, plan, earlier, tolerance_m):
                 changed = True
                 continue
@@ -591,8 +590,7 @@ def _clears(planner: FollowerPlanner, plan: Plan, earlier: Sequence[Trajectory],
     """Whether a solved, unslacked plan keeps ``d_safe_m + kappa*sigma - tolerance_m`` from each trajectory."""
     if plan.fallback or plan.max_slack > 1e-6:
         return False
-    pos = plan.positions()
-    return all(bool(np.all(planner.band_gaps(pos, t) >= -tolerance_m)) for t in earlier)
+    return planner.keeps_clear(plan, earlier, -tolerance_m)
 
 
 def choose_order(
