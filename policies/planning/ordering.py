@@ -293,7 +293,9 @@ class _GameTree:
         own blind path: a leader across the arena must not take the slot of a
         teammate about to cross ``j``'s path (teammates' plans that no solve
         had weighed against each other set off most safety overrides in dense
-        crossings).
+        crossings). The ranking reads every candidate whole (``check_bytes``):
+        a box bound (:func:`~policies.planning.plan.keeps_clear`) spared none
+        of them in 16+2 crossings, where the nearest 8 of 9-16 are wanted.
         """
         items: dict[object, Trajectory] = {("leader", i): lead for i, lead in enumerate(self.leaders)}
         for i in range(len(prefix)):
@@ -304,6 +306,7 @@ class _GameTree:
             keys, trajs = list(items), list(items.values())
             pos, sigma = np.stack([t.positions for t in trajs]), np.stack([t.sigma for t in trajs])
             gaps = (np.linalg.norm(pos - ref, axis=-1) - cfg.kappa * sigma).min(axis=1)
+            self.planner.accounting.check_bytes += pos.nbytes + sigma.nbytes + ref.nbytes
             items = {keys[i]: items[keys[i]] for i in sorted(np.argsort(gaps, kind="stable")[: cfg.max_obstacles])}
         return items
 
