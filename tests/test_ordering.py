@@ -220,16 +220,22 @@ def test_repair_keeps_later_players_whose_plans_still_clear(planner):
     assert planner.accounting.plans_kept == 0 and planner.accounting.solves == 3
 
 
-def test_a_settled_set_re_decided_keeps_every_plan_that_still_clears(planner):
+def test_a_settled_set_re_decided_keeps_every_plan_that_still_clears(planner, monkeypatch):
     """Event-triggered per player: re-deciding a settled set with its standing plans costs no solve while they clear."""
     ((followers, leader),) = cases(3, 1, 41)
     cache = OrderCache()
     first = choose_order(planner, followers, leader, cache=cache)
     planner.accounting = ComputeAccounting()
+    costed = []
+    cost = planner.cost
+    monkeypatch.setattr(planner, "cost", lambda *args: costed.append(1) or cost(*args))
     again = choose_order(planner, followers, leader, cache=cache, standing=first.plans, keep_tolerance_m=0.5)
     assert again.method == "cached" and planner.accounting.solves == 0
     assert planner.accounting.plans_kept == 3 and all(again.plans[j] is first.plans[j] for j in first.order)
+    assert not costed  # a repaired order is flown uncosted: costing reads every obstacle of every kept plan
     assert again.total_cost == pytest.approx(first.total_cost, rel=1e-6)  # kept plans costed afresh, same problem
+    assert again.total_cost and len(costed) == 3  # once asked, each kept plan is costed once
+    monkeypatch.undo()
     # one player leaves: the others keep their plans, no solve
     planner.accounting = ComputeAccounting()
     fewer = choose_order(planner, followers[:2], leader, cache=cache, standing=first.plans, keep_tolerance_m=0.5)

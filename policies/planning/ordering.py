@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -82,12 +82,21 @@ class OrderResult:
 
     order: tuple[int, ...]
     plans: dict[int, Plan]
-    total_cost: float
+    cost: float | Callable[[], float] = field(repr=False)
+    """The order's total cost, or how to cost it on first use (see :attr:`total_cost`)."""
     nodes_expanded: int
     capped: bool = False
     method: str = ""
     order_costs: dict[tuple[int, ...], float] = field(default_factory=dict)
     """Every order's total cost (exhaustive search only)."""
+
+    @property
+    def total_cost(self) -> float:
+        """Sum of the plan costs along the order. Evaluated when first asked: a policy flying a repaired
+        order never asks, and costing its kept plans reads every earlier player's trajectory again."""
+        if callable(self.cost):
+            self.cost = float(self.cost())
+        return self.cost
 
     @property
     def fallbacks(self) -> int:
@@ -192,8 +201,8 @@ class _GameTree:
         self.against: dict[tuple[tuple[int, ...], int], dict[object, Trajectory]] = {}
         """The obstacles each solved node's plan was solved against, by key (:meth:`_obstacle_items`)."""
         self.floor: dict[int, float] = {}
-        self.kept_cost: dict[tuple[tuple[int, ...], int], float] = {}
-        """Standing plans kept in a node, costed in today's problem (their own cost is from when they were solved)."""
+        self.kept_cost: dict[tuple[tuple[int, ...], int], float | None] = {}
+        """Standing plans kept in a node, costed in today's problem once asked (``None`` until then)."""
 
     def plan(self, prefix: tuple[int, ...], j: int) -> Plan:
         """Follower ``j``'s plan against the leader and the followers in ``prefix``, in that order."""
@@ -257,16 +266,30 @@ class _GameTree:
         return sum(self.node_cost(order[:i], order[i]) for i in range(len(order)))
 
     def node_cost(self, prefix: tuple[int, ...], j: int) -> float:
-        return self.kept_cost.get((prefix, j), self.plan(prefix, j).cost)
+        key = (prefix, j)
+        if key in self.kept_cost:
+            cost = self.kept_cost[key]
+            if cost is None:
+                cost = self.kept_cost[key] = self._kept_cost(prefix, j)
+            return cost
+        return self.plan(prefix, j).cost
 
     def keep(self, prefix: tuple[int, ...], j: int, plan: Plan) -> None:
-        """Place ``j``'s standing plan at this node, costed against the node's obstacles now (no solve)."""
-        f = self.followers[j]
+        """Place ``j``'s standing plan at this node (no solve); it is costed when a cost is first asked of it.
+
+        A settled set's repair flies its kept plans without asking what the
+        order costs; costing each would rank and read every earlier
+        player's trajectory at every node of a dense set."""
+        self.memo[(prefix, j)] = plan
+        self.kept_cost[(prefix, j)] = None
+
+    def _kept_cost(self, prefix: tuple[int, ...], j: int) -> float:
+        """A kept plan's cost in this node's problem (its own cost is from when it was solved)."""
+        f, plan = self.followers[j], self.memo[(prefix, j)]
         inst = self.planner.problem(f.x0, f.goal, list(self._obstacle_items(prefix, j).values()))
         states = plan.states.copy()
         states[0] = f.x0
-        self.memo[(prefix, j)] = plan
-        self.kept_cost[(prefix, j)] = self.planner.cost(inst, states, inst.shape.clip_controls(plan.controls))
+        return self.planner.cost(inst, states, inst.shape.clip_controls(plan.controls))
 
     def lower_bound(self, prefix: tuple[int, ...]) -> float:
         """Placed players' costs plus the unplaced players' cheapest costs seen (blind ones at first)."""
@@ -278,7 +301,7 @@ class _GameTree:
         return OrderResult(
             order=order,
             plans=plans,
-            total_cost=self.cost(order),
+            cost=lambda: self.cost(order),
             nodes_expanded=nodes,
             capped=capped,
             method=method,
