@@ -585,3 +585,4 @@ def test_a_freeing_that_did_not_help_is_not_repeated_while_the_squeeze_is_no_tig
     policy._step = 14
     policy._free_boxed(result(0.5), warm, (frozenset({1, 3}), (9,)), decide(0.5))  # another set: its own memory
     assert calls == [0.5, 0.0, 0.0, 0.5]
+    assert set(policy._futile) == {(frozenset({1, 3}), (9,))}  # the first set's memory of step 11 is gone

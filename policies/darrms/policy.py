@@ -292,6 +292,7 @@ class DarrmsPolicy:
     def _free_boxed(self, boxed: OrderResult, warm: dict, key: tuple, decide: Callable[[], OrderResult]) -> OrderResult:
         """The decision re-solved with every player free, or ``boxed`` while freeing is futile for ``key``."""
         slack = _max_new_slack(boxed.plans, warm)
+        self._futile = {k: v for k, v in self._futile.items() if v[0] >= self._step - 1}  # older: never asked again
         futile = self._futile.get(key)
         if futile is not None and futile[0] == self._step - 1 and slack <= futile[1] + 1e-3:
             self._futile[key] = (self._step, futile[1])
