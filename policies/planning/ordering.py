@@ -317,8 +317,9 @@ class _GameTree:
         teammate about to cross ``j``'s path (teammates' plans that no solve
         had weighed against each other set off most safety overrides in dense
         crossings). The ranking reads every candidate whole (``check_bytes``):
-        a box bound (:func:`~policies.planning.plan.keeps_clear`) spared none
-        of them in 16+2 crossings, where the nearest 8 of 9-16 are wanted.
+        pruning it by the boxes of :func:`~policies.planning.plan.keeps_clear`
+        read no fewer bytes in 16+2 crossings, where the nearest 8 of 9-16
+        are wanted.
         """
         items: dict[object, Trajectory] = {("leader", i): lead for i, lead in enumerate(self.leaders)}
         for i in range(len(prefix)):

@@ -91,37 +91,37 @@ def keeps_clear(
     needed.
     """
     n = path.positions.shape[0]
-    path_boxed = _boxed(path)
-    lo, hi = path.boxes[:, :2], path.boxes[:, 2:4]
+    boxes, path_boxed = _boxes(path)
+    lo, hi = boxes[:, :2], boxes[:, 2:4]
     read = np.zeros(n, dtype=bool)  # path's knots compared so far
     nbytes, clear = 0, True
     for other in others:
         if other.positions.shape[0] != n:
             fail("trajectory knots", other.positions.shape[0], f"the checked path's {n}")
-        other_boxed = _boxed(other)
-        gap = np.maximum(np.maximum(lo - other.boxes[:, 2:4], other.boxes[:, :2] - hi), 0.0)
-        near = np.hypot(gap[:, 0], gap[:, 1]) <= margin_m + kappa * other.boxes[:, 4]
+        theirs, other_boxed = _boxes(other)
+        gap = np.maximum(np.maximum(lo - theirs[:, 2:4], theirs[:, :2] - hi), 0.0)
+        near = np.hypot(gap[:, 0], gap[:, 1]) <= margin_m + kappa * theirs[:, 4]
         knots = np.flatnonzero(np.repeat(near, RUN_KNOTS)[:n])
         knots = knots[knots >= first_knot]
         read[knots] = True
         per_knot = other.positions.itemsize * 2 + other.sigma.itemsize
-        nbytes += other.boxes.nbytes + knots.size * per_knot if other_boxed else other.nbytes
+        nbytes += (theirs.nbytes + knots.size * per_knot) if other_boxed else other.nbytes
         dist = np.linalg.norm(path.positions[knots] - other.positions[knots], axis=1)
         if np.any(dist <= margin_m + kappa * other.sigma[knots]):
             clear = False
             break
     if path_boxed:
-        nbytes += path.boxes[:, :4].nbytes + int(read.sum()) * path.positions.itemsize * 2
+        nbytes += boxes[:, :4].nbytes + int(read.sum()) * path.positions.itemsize * 2
     else:
         nbytes += path.positions.nbytes
     return clear, nbytes
 
 
-def _boxed(t: Trajectory) -> bool:
-    """Whether ``t``'s boxes were built before (then reading them is enough); builds them if not."""
-    boxed = "boxes" in vars(t)
-    t.boxes  # noqa: B018 - built now from one read of its knots, which the caller counts
-    return boxed
+def _boxes(t: Trajectory) -> tuple[np.ndarray, bool]:
+    """``t``'s boxes, and whether they were built before (then reading them is enough; else they come from
+    one read of its knots, which the caller counts)."""
+    built = "boxes" in vars(t)
+    return t.boxes, built
 
 
 @dataclass(frozen=True)
