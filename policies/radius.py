@@ -254,6 +254,11 @@ class RadiusResult:
     nbytes: int = 0
 
 
+PROBLEM_NBYTES = 8 * (len(fields(RadiusCost)) + 4)
+"""One radius update's data (:attr:`RadiusResult.nbytes`): the cost's parameters, ``[lower, r_max]`` and ``r0``
+in, the radius out; the same at every update, so sized once."""
+
+
 def _check_solver_args(r_min: float, r_max: float, r0: float, r_sigma: float, max_iter: int, tol: float) -> tuple:
     r_min = real("r_min", r_min, 0.0)
     r_max = real("r_max", r_max, 0.0)
@@ -289,7 +294,7 @@ def optimise_radius(
         fail_type("cost", cost, "a RadiusCost")
     r_min, r_max, r0, r_sigma, max_iter, tol = _check_solver_args(r_min, r_max, r0, r_sigma, max_iter, tol)
     lower = max(r_min, r_sigma)
-    nbytes = 8 * (len(fields(cost)) + 4)  # the parameters, [lower, r_max], r0 in; the radius out
+    nbytes = PROBLEM_NBYTES
     if lower > r_max:
         return RadiusResult(r_max, 0, False, False, _frozen([r_max]), lower, nbytes)
 
