@@ -456,6 +456,32 @@ def test_a_nan_neighbour_slot_is_ignored_for_the_step():
     assert env.step_count < env.config.max_steps
 
 
+def test_the_team_is_perceived_in_one_batch_as_each_agent_alone():
+    from policies.darrms.perception import perceive, perceive_team
+
+    env = darrms_env.parallel_env(n_coop=4, n_noncoop=2)
+    obs, infos = env.reset(seed=3)
+    policy = make_policy("goal_seeking")
+    policy.reset(env.config)
+    for _ in range(100):  # toward the middle, attending all the sensor sees
+        actions = policy.act(obs, infos)
+        obs, *_, infos = env.step({a: np.array([*u[:2], 1.0], dtype=np.float32) for a, u in actions.items()})
+    infos[env.agents[0]]["neighbor_vel"][0] = np.nan  # one unsound slot, dropped and counted
+    seen, dropped = perceive_team(env.agents, obs, infos)
+    alone = {a: perceive(obs[a], infos[a]) for a in env.agents}
+    assert sum(len(s) for s in seen.values()) > 0
+    assert dropped == sum(d for _, d in alone.values())
+    for a in env.agents:
+        got, want = seen[a], alone[a][0]
+        assert [(n.id, n.noncoop) for n in got] == [(n.id, n.noncoop) for n in want]
+        assert all(
+            np.array_equal(g.pos, w.pos) and np.array_equal(g.vel, w.vel) for g, w in zip(got, want, strict=True)
+        )
+    obs[env.agents[1]] = obs[env.agents[1]][:-1]
+    with pytest.raises(ValueError, match="observations"):
+        perceive_team(env.agents, obs, infos)
+
+
 @pytest.mark.parametrize("key", ["x", "theta", "goal_y"])
 @pytest.mark.parametrize("name", ["darrms", "goal_seeking"])
 def test_a_nan_in_an_agents_own_info_makes_it_brake_never_a_nan_action(name, key):

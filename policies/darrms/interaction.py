@@ -57,23 +57,21 @@ class LinkRule:
     join_margin_m: float
     clear_m: float
 
-    def receding(self, pose: np.ndarray, n: Neighbour) -> bool:
-        rel = n.pos - pose[:2]
-        if float(rel @ rel) <= self.clear_m**2:
-            return False
-        own_vel = pose[2] * np.array([np.cos(pose[3]), np.sin(pose[3])])
-        return float(rel @ (n.vel - own_vel)) >= 0.0
-
     def links(self, pose: np.ndarray, radius_m: float, seen: list[Neighbour], was: frozenset[int]) -> list[Neighbour]:
-        """The perceived agents this agent interacts with (non-cooperative ones and linked teammates)."""
-        out = []
-        for n in seen:
-            if self.receding(pose, n):
-                continue
-            near = float(np.linalg.norm(n.pos - pose[:2])) <= radius_m - self.join_margin_m
-            if n.noncoop or n.id in was or near:
-                out.append(n)
-        return out
+        """The perceived agents this agent interacts with (non-cooperative ones and linked teammates).
+
+        All of ``seen`` is judged in one vectorised pass: one at a time, the
+        two-vector arithmetic was the most called code of a 32-agent step.
+        """
+        if not seen:
+            return []
+        rel = np.array([n.pos for n in seen]) - pose[:2]
+        own_vel = pose[2] * np.array([np.cos(pose[3]), np.sin(pose[3])])
+        d2 = np.einsum("ij,ij->i", rel, rel)
+        opening = np.einsum("ij,ij->i", rel, np.array([n.vel for n in seen]) - own_vel) >= 0.0
+        keep = ~((d2 > self.clear_m**2) & opening)  # not receding
+        near = np.sqrt(d2) <= radius_m - self.join_margin_m
+        return [n for n, k, c in zip(seen, keep, near, strict=True) if k and (n.noncoop or n.id in was or c)]
 
 
 @dataclass

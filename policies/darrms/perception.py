@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from darrms_env import decode
+from darrms_env.checks import fail
 
 
 @dataclass(frozen=True)
@@ -26,12 +27,33 @@ def perceive(obs: np.ndarray, info: dict[str, Any]) -> tuple[list[Neighbour], in
     A slot whose position or velocity is not finite is left out for the step; the count of those comes second.
     """
     view = decode(obs)
+    return _neighbours(view.present, view.noncoop, info)
+
+
+def perceive_team(
+    agents: list[str], observations: dict[str, np.ndarray], infos: dict[str, dict[str, Any]]
+) -> tuple[dict[str, list[Neighbour]], int]:
+    """:func:`perceive` for every agent, decoding the team's observations in one batch (one decode per step,
+    not one per agent); the second value counts the slots left out, over the team."""
+    obs = [np.asarray(observations[a]) for a in agents]
+    shapes = {o.shape for o in obs}
+    if len(shapes) > 1:
+        fail("observations", sorted(shapes), "one observation shape for the whole team")
+    view = decode(np.stack(obs))
+    seen, dropped = {}, 0
+    for i, a in enumerate(agents):
+        seen[a], d = _neighbours(view.present[i], view.noncoop[i], infos[a])
+        dropped += d
+    return seen, dropped
+
+
+def _neighbours(present_mask: np.ndarray, noncoop: np.ndarray, info: dict[str, Any]) -> tuple[list[Neighbour], int]:
+    present = np.flatnonzero(present_mask)
+    if not len(present):
+        return [], 0
     ids, pos, vel = info["neighbor_ids"], info["neighbor_pos"], info["neighbor_vel"]
-    present = np.flatnonzero(view.present)
     sound = np.isfinite(pos[present]).all(axis=1) & np.isfinite(vel[present]).all(axis=1)
-    neighbours = [
-        Neighbour(id=int(ids[k]), pos=pos[k], vel=vel[k], noncoop=bool(view.noncoop[k])) for k in present[sound]
-    ]
+    neighbours = [Neighbour(id=int(ids[k]), pos=pos[k], vel=vel[k], noncoop=bool(noncoop[k])) for k in present[sound]]
     return neighbours, int(len(present) - sound.sum())
 
 

@@ -43,7 +43,7 @@ from policies.base import (
 )
 from policies.darrms.interaction import InteractionState, LinkRule, components
 from policies.darrms.params import DarrmsParams
-from policies.darrms.perception import Neighbour, Roster, perceive
+from policies.darrms.perception import Neighbour, Roster, perceive_team
 from policies.darrms.plans import KeepRule, TeamPlans
 from policies.darrms.radius_strategy import RADIUS_STRATEGIES, RadiusStrategy
 from policies.darrms.safety import SafetyCheck
@@ -137,7 +137,8 @@ class DarrmsPolicy:
             self._update_radii(agents, pose, seen)
         self.interaction.replan_next = self._deferred
         self._evading = {}
-        controls = {a: self._checked_control(a, pose[a], goal[a], seen[a]) for a in agents}
+        planned = self._controls(agents, states, goals)
+        controls = {a: self._checked_control(a, pose[a], planned[a], seen[a]) for a in agents}
         controls.update(self._re_evade(pose, seen))
         u = np.array([controls[a] for a in agents], dtype=float)
         bad = ~np.isfinite(u).all(axis=1)
@@ -154,10 +155,9 @@ class DarrmsPolicy:
     # --- 1. observe ---------------------------------------------------------------
     def _observe(self, agents: list[str], observations: Observations, infos: Infos) -> Seen:
         self._roster = Roster.of(agents, infos)
-        seen = {}
+        seen, dropped = perceive_team(agents, observations, infos)
+        self.accounting.input_faults += dropped
         for a in agents:
-            seen[a], dropped = perceive(observations[a], infos[a])
-            self.accounting.input_faults += dropped
             self.radius.radius(a)
             self.accounting.perception_bytes += infos[a]["perception_bytes"]
         return seen
@@ -321,12 +321,18 @@ class DarrmsPolicy:
             )
 
     # --- acting and the safety check ---------------------------------------------------
-    def _checked_control(self, agent: str, pose: np.ndarray, goal: np.ndarray, seen: list[Neighbour]) -> np.ndarray:
-        """The planned (or goal-seeking) control, unless the safety check overrides it."""
-        cfg = self._require_reset()
-        u = self.plans.control(agent, self._step)
-        if u is None:
-            u = goal_seeking_controls(pose[None], goal[None], cfg.v_max, self._bounds)[0]
+    def _controls(self, agents: list[str], states: np.ndarray, goals: np.ndarray) -> dict[str, np.ndarray]:
+        """This step's planned control of each agent, goal seeking (gamma_opt) for those without a plan, in
+        one vectorised call for the team (one call per agent was a tenth of DARRMS's act() in the paper's runs)."""
+        planned = {a: self.plans.control(a, self._step) for a in agents}
+        free = [i for i, a in enumerate(agents) if planned[a] is None]
+        if free:
+            u = goal_seeking_controls(states[free], goals[free], self._require_reset().v_max, self._bounds)
+            planned.update((agents[i], row) for i, row in zip(free, u, strict=True))
+        return planned
+
+    def _checked_control(self, agent: str, pose: np.ndarray, u: np.ndarray, seen: list[Neighbour]) -> np.ndarray:
+        """``agent``'s control ``u`` (:meth:`_controls`), unless the safety check overrides it."""
         if not seen or not self._safety.enabled:
             return u
         others = self._others(agent, seen)

@@ -44,6 +44,7 @@ class ConstantVelocityPredictor:
         self._init_vel_var = check_positive("init_speed_std_m_s", init_speed_std_m_s) ** 2
         self._r4 = np.diag([self._r, self._r, self._rv, self._rv])
         self._r2 = self._r * np.eye(2)
+        self._transitions: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self.reset()
 
     def reset(self) -> None:
@@ -53,11 +54,19 @@ class ConstantVelocityPredictor:
         self._n_updates = 0
 
     def _transition(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
-        f = np.eye(4)
-        f[0, 2] = f[1, 3] = dt_s
-        # order_by_dim=False matches the [x, y, vx, vy] layout.
-        q = Q_continuous_white_noise(dim=2, dt=dt_s, spectral_density=self._accel_var, block_size=2, order_by_dim=False)
-        return f, q
+        """``(F, Q)`` over ``dt_s``, made once per step length (read-only): building Q was a quarter of an update."""
+        fq = self._transitions.get(dt_s)
+        if fq is None:
+            f = np.eye(4)
+            f[0, 2] = f[1, 3] = dt_s
+            # order_by_dim=False matches the [x, y, vx, vy] layout.
+            q = Q_continuous_white_noise(
+                dim=2, dt=dt_s, spectral_density=self._accel_var, block_size=2, order_by_dim=False
+            )
+            f.setflags(write=False)
+            q.setflags(write=False)
+            fq = self._transitions[dt_s] = (f, q)
+        return fq
 
     def update(self, position_xy: np.ndarray, elapsed_s: float, velocity_xy: np.ndarray | None = None) -> None:
         """Predict ``elapsed_s`` forward, then fuse the reading (the first call initialises)."""
