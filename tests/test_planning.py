@@ -428,3 +428,35 @@ def test_keeps_clear_is_exact_and_reads_only_the_runs_that_come_near(n_knots):
     assert keeps_clear(path, [far], 6.0, 1.0) == (True, boxes + far.boxes.nbytes)  # then its boxes are enough
     near = Trajectory(path.positions, np.zeros(n_knots + 1))
     assert keeps_clear(path, [near], 6.0, 1.0) == (False, boxes + near.nbytes + path.positions.nbytes)
+
+
+@pytest.mark.parametrize("n_knots", [20, 9])
+def test_nearest_picks_what_reading_everything_picks_and_reads_less(n_knots):
+    """The game tree's obstacle ranking, run by run from the nearest bound, selects exactly the candidates a
+    full read selects (ties to the lower index), and far candidates cost their boxes only."""
+    from policies.planning.plan import nearest
+
+    rng = np.random.default_rng(5)
+
+    def walk(start, spread=2.0):
+        steps = rng.normal(0.0, spread, (n_knots + 1, 2)).cumsum(axis=0)
+        return Trajectory(start + steps, rng.uniform(0.0, 2.0, n_knots + 1) * (rng.random() < 0.5))
+
+    for _ in range(300):
+        ref = Trajectory.certain(walk(np.zeros(2)).positions)
+        others = [walk(rng.uniform(-60.0, 60.0, 2)) for _ in range(int(rng.integers(2, 16)))]
+        others.append(Trajectory(others[0].positions, others[0].sigma))  # an exact tie
+        assert all(t.boxes.size for t in others[::2])  # some boxed before, some read whole
+        count, kappa = int(rng.integers(1, len(others) + 1)), float(rng.choice([0.0, 1.0]))
+        gaps = [float((np.linalg.norm(t.positions - ref.positions, axis=1) - kappa * t.sigma).min()) for t in others]
+        want = sorted(np.argsort(gaps, kind="stable")[:count].tolist())
+        assert nearest(ref, others, kappa, count)[0] == want
+    ref = Trajectory.certain(walk(np.zeros(2)).positions)
+    close = [Trajectory(ref.positions + d, np.zeros(n_knots + 1)) for d in (1.0, 2.0)]
+    far = [Trajectory(ref.positions + 400.0 + d, np.zeros(n_knots + 1)) for d in (1.0, 2.0, 3.0)]
+    assert all(t.boxes.size for t in (ref, *close, *far))
+    picked, nbytes = nearest(ref, [*far[:2], *close, far[2]], 1.0, 2)
+    assert picked == [2, 3]
+    knots = ref.positions.shape[0]
+    # every box, the close pair's knots (position and sigma) and the reference's knots once; no far knot
+    assert nbytes == 5 * far[0].boxes.nbytes + 2 * knots * 24 + ref.boxes[:, :4].nbytes + knots * 16

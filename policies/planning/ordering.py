@@ -42,7 +42,7 @@ import numpy as np
 from darrms_env.checks import choice, fail, fail_type, finite_array, integer
 from policies.planning.budget import SolveBudget
 from policies.planning.follower import FollowerPlanner
-from policies.planning.plan import Plan, Trajectory, rollout_goal_seeking
+from policies.planning.plan import Plan, Trajectory, nearest, rollout_goal_seeking
 
 BOUNDS = ("blind", "sibling")
 BLIND_STARTS = 2
@@ -316,32 +316,31 @@ class _GameTree:
         own blind path: a leader across the arena must not take the slot of a
         teammate about to cross ``j``'s path (teammates' plans that no solve
         had weighed against each other set off most safety overrides in dense
-        crossings). The ranking reads every candidate whole (``check_bytes``):
-        pruning it by the boxes of :func:`~policies.planning.plan.keeps_clear`
-        read no fewer bytes in 16+2 crossings, where the nearest 8 of 9-16
-        are wanted.
+        crossings). The ranking (:func:`~policies.planning.plan.nearest`, counted
+        in ``check_bytes``) reads the runs of knots its boxes cannot rule out,
+        not every candidate whole: on 2 crossings of 32+2 that cut the check
+        bytes by a fifth, and the pick is the same.
         """
         items: dict[object, Trajectory] = {("leader", i): lead for i, lead in enumerate(self.leaders)}
         for i in range(len(prefix)):
             items[(prefix[:i], prefix[i])] = self.plan(prefix[:i], prefix[i]).trajectory()
         cfg = self.planner.cfg
         if len(items) > cfg.max_obstacles:
-            ref = self._reference(j)
             keys, trajs = list(items), list(items.values())
-            pos, sigma = np.stack([t.positions for t in trajs]), np.stack([t.sigma for t in trajs])
-            gaps = (np.linalg.norm(pos - ref, axis=-1) - cfg.kappa * sigma).min(axis=1)
-            self.planner.accounting.check_bytes += pos.nbytes + sigma.nbytes + ref.nbytes
-            items = {keys[i]: items[keys[i]] for i in sorted(np.argsort(gaps, kind="stable")[: cfg.max_obstacles])}
+            picked, nbytes = nearest(self._reference(j), trajs, cfg.kappa, cfg.max_obstacles)
+            self.planner.accounting.check_bytes += nbytes
+            items = {keys[i]: trajs[i] for i in picked}
         return items
 
-    def _reference(self, j: int) -> np.ndarray:
+    def _reference(self, j: int) -> Trajectory:
         """``j``'s path without the others, to rank obstacles by: its blind plan if solved, else its warm
         plan, else goal seeking (never a solve of its own: in a 16-player set that was 7 extra solves)."""
         plan = self.memo.get(((), j)) or self.warm[j]
         if plan is not None:
-            return plan.positions()
+            return plan.trajectory()
         f, planner = self.followers[j], self.planner
-        return rollout_goal_seeking(f.x0, f.goal, planner.bounds, planner.cfg.knot_dt_s, planner.n_knots)[0][:, :2]
+        path = rollout_goal_seeking(f.x0, f.goal, planner.bounds, planner.cfg.knot_dt_s, planner.n_knots)[0]
+        return Trajectory.certain(path[:, :2])
 
 
 # --------------------------------------------------------------------------

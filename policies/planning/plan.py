@@ -92,15 +92,13 @@ def keeps_clear(
     """
     n = path.positions.shape[0]
     boxes, path_boxed = _boxes(path)
-    lo, hi = boxes[:, :2], boxes[:, 2:4]
     read = np.zeros(n, dtype=bool)  # path's knots compared so far
     nbytes, clear = 0, True
     for other in others:
         if other.positions.shape[0] != n:
             fail("trajectory knots", other.positions.shape[0], f"the checked path's {n}")
         theirs, other_boxed = _boxes(other)
-        gap = np.maximum(np.maximum(lo - theirs[:, 2:4], theirs[:, :2] - hi), 0.0)
-        near = np.hypot(gap[:, 0], gap[:, 1]) <= margin_m + kappa * theirs[:, 4]
+        near = _box_distance(boxes, theirs) <= margin_m + kappa * theirs[:, 4]
         knots = np.flatnonzero(np.repeat(near, RUN_KNOTS)[:n])
         knots = knots[knots >= first_knot]
         read[knots] = True
@@ -115,6 +113,69 @@ def keeps_clear(
     else:
         nbytes += path.positions.nbytes
     return clear, nbytes
+
+
+def nearest(ref: Trajectory, others: Sequence[Trajectory], kappa: float, count: int) -> tuple[list[int], int]:
+    """The indices, ascending, of the ``count`` of ``others`` whose bands come nearest ``ref``, and the bytes read.
+
+    Nearness is ``min_k |p_k - r_k| - kappa * sigma_k`` over the knots, ties to
+    the lower index: the game tree keeps these as a player's obstacles when
+    there are more earlier players than slots. Each run's boxes bound the
+    nearness of its knots from below. Reading the runs whose bound is below
+    the ``count``-th nearest candidate's gives gaps whose ``count``-th
+    smallest, ``u``, is an upper bound of the answer's; once every run below
+    ``u`` is read too, no unread run can bring a candidate within ``u``, so
+    the answer is that of reading everything. Counted as :func:`keeps_clear`
+    counts: a trajectory not boxed yet is read whole, a boxed one costs its
+    boxes and the runs read; ``ref``'s knots count once.
+    """
+    n, m = ref.positions.shape[0], len(others)
+    if m <= count:
+        return list(range(m)), 0
+    for other in others:
+        if other.positions.shape[0] != n:
+            fail("trajectory knots", other.positions.shape[0], f"the reference's {n}")
+    ref_boxes, ref_boxed = _boxes(ref)
+    built = [_boxes(t) for t in others]
+    boxes = np.stack([b for b, _ in built])
+    bounds = _box_distance(ref_boxes, boxes) - kappa * boxes[..., 4]  # (m, runs)
+    exact = np.full(m, np.inf)
+    read = np.zeros(n, dtype=bool)  # ref's knots compared so far
+    nbytes = 0
+    whole = [i for i, (_, was_boxed) in enumerate(built) if not was_boxed]
+    if whole:  # read whole (their boxes come from this read): every run at once
+        bounds[whole] = -np.inf
+    per_knot = 3 * ref.positions.itemsize  # a candidate knot's position and sigma
+
+    def read_runs(below: float) -> None:
+        nonlocal nbytes
+        for i in np.flatnonzero((bounds <= below).any(axis=1)).tolist():
+            knots = np.repeat(bounds[i] <= below, RUN_KNOTS)[:n]
+            other = others[i]
+            near = np.linalg.norm(other.positions[knots] - ref.positions[knots], axis=-1) - kappa * other.sigma[knots]
+            exact[i] = min(exact[i], float(near.min()))
+            nbytes += int(knots.sum()) * per_knot
+            read[knots] = True
+            bounds[i, bounds[i] <= below] = np.inf  # read
+
+    read_runs(-np.inf)  # the trajectories read whole
+    nbytes += sum(boxes[i].nbytes for i, (_, was_boxed) in enumerate(built) if was_boxed)
+    read_runs(float(np.partition(np.minimum(bounds.min(axis=1), exact), count - 1)[count - 1]))
+    u = float(np.partition(exact, count - 1)[count - 1])
+    read_runs(u)
+    known = np.flatnonzero(exact <= u)
+    picked = sorted(known[np.lexsort((known, exact[known]))][:count].tolist())
+    nbytes += (
+        ref_boxes[:, :4].nbytes + int(read.sum()) * ref.positions.itemsize * 2 if ref_boxed else ref.positions.nbytes
+    )
+    return picked, nbytes
+
+
+def _box_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Run by run, the distance between boxes ``a`` and ``b`` (lowest x, y, highest x, y first): 0 where they
+    overlap, and never more than any knot distance of the two runs."""
+    gap = np.maximum(np.maximum(a[..., :2] - b[..., 2:4], b[..., :2] - a[..., 2:4]), 0.0)
+    return np.hypot(gap[..., 0], gap[..., 1])
 
 
 def _boxes(t: Trajectory) -> tuple[np.ndarray, bool]:
