@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import importlib
 import json
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -178,6 +179,8 @@ def make_tasks(
     """
     overrides = dict(env_overrides or {})
     sections = {s: dict(v) for s, v in (policy_overrides or {}).items() if v}
+    if layouts is None:
+        overrides = grown_horizon(overrides)
     cfg = make_config(**overrides)
     _check_run(cfg, policy_names, n_scenarios)
     darrms_params(sections)  # unknown sections, names or values raise here
@@ -198,6 +201,26 @@ def make_tasks(
         for i in range(n_scenarios)
         for p in policy_names
     ]
+
+
+def grown_horizon(overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """The world's overrides with ``max_steps`` grown as the layout grows (``layout_scale``), unless it is given.
+
+    A team above ``density_reference_agents`` gets a layout ``layout_scale``
+    times wider, so the paper's density of starts holds; its distances grow
+    by that factor too, and so must the time to cover them. With the paper's
+    1200 steps, a 32+4 ``symmetric`` crossing's corner agents had 1273 m to
+    fly at 12 m/s (106 s of the 120), and neither policy brought the team
+    home. The env itself keeps ``max_steps`` as given (PettingZoo's
+    ``max_cycles``); only the benchmark's default grows.
+    """
+    out = dict(overrides)
+    if "max_steps" in out or "max_cycles" in out:
+        return out
+    cfg = make_config(**out)
+    if cfg.layout_scale > 1.0:
+        out["max_steps"] = math.ceil(cfg.max_steps * cfg.layout_scale)
+    return out
 
 
 def _weights_hashes(policy_names: Sequence[str], cfg: DarrmsConfig) -> dict[str, str]:
@@ -275,6 +298,7 @@ __all__ = [
     "env_version",
     "check_weights",
     "load_policy",
+    "grown_horizon",
     "make_tasks",
     "planner_version",
     "policy_problem",

@@ -71,6 +71,20 @@ def test_layouts_grow_as_sqrt_n_so_the_area_density_of_starts_stays():
         DarrmsConfig(density_reference_agents=0)
 
 
+def test_a_grown_layout_gets_a_grown_episode_unless_max_steps_is_given():
+    """The benchmark's horizon grows with the layout, so the paper's time per metre holds at every N."""
+    paper = make_tasks(["fixed"], 1, 0)[0].config
+    assert paper.max_steps == DarrmsConfig().max_steps  # 3 + 1: the paper's run is unchanged
+    for family in FAMILIES:
+        big = make_tasks(["fixed"], 1, 0, {"n_coop": 32, "n_noncoop": 4, "scenario": family})[0].config
+        assert big.max_steps == math.ceil(paper.max_steps * big.layout_scale)
+        starts, goals = get_scenario(family).layout(big, np.random.default_rng(0))
+        farthest_s = np.linalg.norm(starts[:, :2] - goals, axis=1).max() / big.v_max
+        assert farthest_s < 0.8 * big.max_steps * big.dt  # a straight flight leaves room for detours
+    given = make_tasks(["fixed"], 1, 0, {"n_coop": 32, "n_noncoop": 4, "max_steps": 500})[0].config
+    assert given.max_steps == 500
+
+
 @pytest.mark.parametrize("family", FAMILIES)
 @pytest.mark.parametrize(("n_coop", "n_noncoop"), [(8, 2), (32, 4)])
 def test_every_family_runs_32_plus_4_and_never_starts_overlapped(family, n_coop, n_noncoop):
