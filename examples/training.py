@@ -3,7 +3,7 @@
 The examples train on observations multiplied by a fixed per-feature scale (one
 over the Box bound, the bound capped at twice R_max so the goal distance keeps
 its resolution) and save it as the file's ``obs_scale``, so the weights run on
-the raw observation. The table is :func:`benchmarks.evaluate_learned`: the
+the raw observation. The table is :func:`benchmarks.evaluate.evaluate_learned`: the
 paired benchmark, the same as ``darrms-bench run --policies fixed,darrms,learned:PATH``.
 """
 
