@@ -61,7 +61,7 @@ class LinkRule:
         """The perceived agents this agent interacts with (non-cooperative ones and linked teammates).
 
         All of ``seen`` is judged in one vectorised pass: one at a time, the
-        two-vector arithmetic was the most called code of a 32-agent step.
+        two-vector arithmetic was among the most called code of a 32-agent step (cProfile).
         """
         if not seen:
             return []

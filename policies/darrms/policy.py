@@ -323,7 +323,7 @@ class DarrmsPolicy:
     # --- acting and the safety check ---------------------------------------------------
     def _controls(self, agents: list[str], states: np.ndarray, goals: np.ndarray) -> dict[str, np.ndarray]:
         """This step's planned control of each agent, goal seeking (gamma_opt) for those without a plan, in
-        one vectorised call for the team (one call per agent was a tenth of DARRMS's act() in the paper's runs)."""
+        one vectorised call for the team (one call per agent was a tenth of DARRMS's act() under cProfile, paper scenario)."""
         planned = {a: self.plans.control(a, self._step) for a in agents}
         free = [i for i, a in enumerate(agents) if planned[a] is None]
         if free:
