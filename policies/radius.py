@@ -347,7 +347,8 @@ class RadiusWeights(ParamSet):
     - ``kappa`` = ``kappa_gain *`` the planner's ``kappa`` (2 sigma).
 
     With ``v_max = 12 m/s`` and ``R in [10, 150] m`` the defaults give about 23 m when calm
-    (nothing closing, ``n = 1``), 34 m at full speed from the unseen-risk bound, and
+    (nothing closing, ``n = 1``), 34 m at full speed from the unseen-risk bound (70 m while
+    boxed in by a teammate, ``boxed_in_s``), and
     110-135 m for a head-on closing at 20-24 m/s with sigma of a few metres while
     interacting. ``w_risk / (2 alpha n_eff)`` caps the radius (``J' > 0`` beyond it): 500 m
     for ``n = 1``, 125 m for ``n = 4``.
@@ -366,6 +367,12 @@ class RadiusWeights(ParamSet):
     d_buffer_m: float = param(2.0, "m", "radius safety distance beyond the planner's: d_safe_m = planner's + this", 0.0)
     kappa_gain: float = param(2.0, "-", "radius kappa as a multiple of the planner's kappa", 0.0)
     sigma_max_m: float = param(10.0, "m", "Sigma_max, the unseen risk tolerated", 0.0)
+    boxed_in_s: float = param(
+        1.5,
+        "s",
+        "unseen-risk look-ahead added while a teammate boxes the agent in: it must make room first (0: off)",
+        0.0,
+    )
 
     def d_safe_m(self, planner: SafetyTerms) -> float:
         """Safety distance added to ``d_req`` and to the unseen reach: the planner's plus ``d_buffer_m``."""
@@ -379,16 +386,28 @@ class RadiusWeights(ParamSet):
         """The strategy's look-ahead: the planner's horizon if interacting (gamma*), else ``horizon_opt_s``."""
         return planner.horizon_s if interacting else self.horizon_opt_s
 
-    def lower_bound(self, planner: SafetyTerms, v_self: float, v_max: float, convergence_s: float = 0.0) -> float:
+    def lower_bound(
+        self,
+        planner: SafetyTerms,
+        v_self: float,
+        v_max: float,
+        convergence_s: float = 0.0,
+        boxed_in: bool = False,
+    ) -> float:
         """``r_sigma`` for these weights: unseen-risk horizon ``horizon_opt_s`` plus the track's convergence time.
 
         An agent first seen at ``r`` closes at up to ``v_max + v_self`` while its
         new track converges (``convergence_s``, :func:`convergence_time_s`) and
         then over the reaction look-ahead, so ``r >= (v_max + v_self) *
         (convergence_s + horizon_opt_s) + d_safe - sigma_max``.
+
+        ``boxed_in`` (a teammate leaves no room to sidestep) adds ``boxed_in_s``
+        to the look-ahead: the agent can evade only once the teammate has moved.
+        With 1.5 s of warning, agents flying abreast in a 32-agent ``symmetric``
+        crossing were grazed by a driver they saw in time but could not dodge.
         """
         convergence_s = real("convergence_s", convergence_s, 0.0)
-        horizon_s = self.horizon_opt_s + convergence_s
+        horizon_s = self.horizon_opt_s + convergence_s + (self.boxed_in_s if flag("boxed_in", boxed_in) else 0.0)
         return radius_lower_bound(self.sigma_max_m, v_self, v_max, horizon_s, self.d_safe_m(planner))
 
     def convergence_s(self, predictor: str, pos_noise_std: float, vel_noise_std: float, dt_s: float) -> float:
@@ -450,14 +469,16 @@ def choose_radius(
     r_max: float,
     r_prev: float,
     convergence_s: float = 0.0,
+    boxed_in: bool = False,
     max_iter: int = 200,
     tol: float = 1e-6,
 ) -> RadiusResult:
     """:func:`radius_cost` + :meth:`RadiusWeights.lower_bound` + :func:`optimise_radius`, warm-started at ``r_prev``.
 
     ``convergence_s``: the time a new track needs to converge at the sensor's noise
-    (:meth:`RadiusWeights.convergence_s`), added to the lower bound's look-ahead.
+    (:meth:`RadiusWeights.convergence_s`), added to the lower bound's look-ahead;
+    ``boxed_in``: a teammate leaves the agent no room to sidestep (:meth:`RadiusWeights.lower_bound`).
     """
     cost = radius_cost(weights, planner, v_close=v_close, sigma=sigma, n=n, interacting=interacting)
-    r_sigma = weights.lower_bound(planner, v_self, v_max, convergence_s)
+    r_sigma = weights.lower_bound(planner, v_self, v_max, convergence_s, boxed_in)
     return optimise_radius(cost, r_min, r_max, r_prev, r_sigma=r_sigma, max_iter=max_iter, tol=tol)

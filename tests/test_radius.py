@@ -518,3 +518,47 @@ def test_a_radius_update_counts_its_problem_and_a_constant_radius_none():
     n_cost = len(dataclasses.fields(RadiusCost))
     assert adaptive.update("a", pose, [], [2.0], False) == 8 * (n_cost + 4)
     assert fixed.update("a", pose, [], [2.0], False) == 0
+
+
+def test_a_teammate_that_boxes_the_agent_in_lifts_the_lower_bound_by_boxed_in_s():
+    """Flying abreast of a teammate, an agent cannot sidestep a driver until the teammate has moved: the
+    unseen-risk look-ahead grows by ``boxed_in_s``. A teammate crossing by, or as near only ahead in time,
+    frees the room by itself and changes nothing."""
+    import darrms_env
+    from policies.darrms.perception import Neighbour
+    from policies.darrms.radius_strategy import RADIUS_STRATEGIES, boxed_in
+
+    cfg = darrms_env.DarrmsConfig()
+    p = DarrmsParams()
+    w, planner = p.radius, p.planner
+    assert w.lower_bound(planner, 10.0, 12.0, 0.0, True) - w.lower_bound(planner, 10.0, 12.0) == pytest.approx(
+        22.0 * w.boxed_in_s
+    )
+    pose = np.array([0.0, 0.0, 10.0, 0.0])
+    reach, horizon = 2.0 * cfg.collision_distance, w.horizon_opt_s
+
+    def mate(pos, vel, noncoop=False):
+        return Neighbour(7, np.array(pos, float), np.array(vel, float), noncoop)
+
+    abreast = mate([0.0, 6.0], [10.0, 0.0])
+    crossing = mate([0.0, 6.0], [0.0, 10.0])  # 6 m away now, 21 m in 1.5 s
+    closing = mate([20.0, 0.0], [0.0, 0.0])  # near only later: nothing to wait for yet
+    assert boxed_in(pose, [abreast], reach, horizon)
+    assert not boxed_in(pose, [crossing], reach, horizon)
+    assert not boxed_in(pose, [closing], reach, horizon)
+    assert not boxed_in(pose, [mate([0.0, 6.0], [10.0, 0.0], noncoop=True)], reach, horizon)
+    assert not boxed_in(pose, [], reach, horizon)
+
+    radii = {}
+    for name, seen in (("free", [crossing]), ("boxed", [abreast, crossing])):
+        strategy = RADIUS_STRATEGIES["adaptive"](cfg, p)
+        strategy.radius("a")
+        for _ in range(30):  # converge from r_max
+            strategy.update("a", pose, seen, [], False)
+        radii[name] = strategy.radius("a")
+    assert radii["boxed"] == pytest.approx(radii["free"] + 22.0 * w.boxed_in_s, abs=0.05), radii
+    off = RADIUS_STRATEGIES["adaptive"](cfg, p.replace(radius=w.replace(boxed_in_s=0.0)))
+    off.radius("a")
+    for _ in range(30):
+        off.update("a", pose, [abreast, crossing], [], False)
+    assert off.radius("a") == pytest.approx(radii["free"], abs=0.05)

@@ -67,7 +67,11 @@ class SensorRadius(RadiusStrategy):
 
 
 class AdaptiveRadius(RadiusStrategy):
-    """DARRMS: start wide, then minimise ``J(r)`` every period (:func:`policies.radius.choose_radius`)."""
+    """DARRMS: start wide, then minimise ``J(r)`` every period (:func:`policies.radius.choose_radius`).
+
+    The lower bound allows for the track's convergence at the sensor's noise and,
+    while a teammate boxes the agent in (:func:`boxed_in`), for the time it takes to make room.
+    """
 
     adapts = True
 
@@ -90,6 +94,7 @@ class AdaptiveRadius(RadiusStrategy):
     ) -> int:
         cfg = self.cfg
         v_close = max((closing_speed(pose, n) for n in seen), default=0.0)
+        boxed = boxed_in(pose, seen, 2.0 * cfg.collision_distance, self.weights.horizon_opt_s)
         result = choose_radius(
             self.weights,
             self.planner,
@@ -103,6 +108,7 @@ class AdaptiveRadius(RadiusStrategy):
             r_max=cfg.r_max,
             r_prev=self.radii[agent],
             convergence_s=self.convergence_s,
+            boxed_in=boxed,
         )
         self.radii[agent] = result.radius_m
         return result.nbytes
@@ -114,6 +120,25 @@ def closing_speed(pose: np.ndarray, n: Neighbour) -> float:
     dist = float(np.linalg.norm(d))
     own_vel = pose[V] * np.array([math.cos(pose[THETA]), math.sin(pose[THETA])])
     return 0.0 if dist == 0 else float(-(n.vel - own_vel) @ d / dist)
+
+
+def boxed_in(pose: np.ndarray, seen: list[Neighbour], reach_m: float, horizon_s: float) -> bool:
+    """Whether a perceived teammate stays within ``reach_m`` of the agent for the next ``horizon_s``.
+
+    ``reach_m`` is twice the collision distance: a sidestep of one collision
+    distance clears a driver coming head-on, and toward a teammate that close it
+    would bring contact, so the agent must wait for the teammate to make room.
+    A teammate that only passes by (crossing, or left behind) frees the room by
+    itself. Relative motion is taken straight, so the distance is convex in time
+    and checking both ends of the horizon is exact.
+    """
+    mates = [n for n in seen if not n.noncoop]
+    if not mates:
+        return False
+    rel = np.array([n.pos for n in mates]) - pose[:2]
+    own_vel = pose[V] * np.array([math.cos(pose[THETA]), math.sin(pose[THETA])])
+    later = rel + horizon_s * (np.array([n.vel for n in mates]) - own_vel)
+    return bool(np.any((np.hypot(*rel.T) <= reach_m) & (np.hypot(*later.T) <= reach_m)))
 
 
 RADIUS_STRATEGIES = {
