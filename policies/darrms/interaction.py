@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from policies.darrms.perception import Neighbour
+from policies.darrms.perception import Neighbour, own_velocity
 from policies.planning import OrderCache
 
 Component = tuple[list[str], list[int]]
@@ -66,9 +66,8 @@ class LinkRule:
         if not seen:
             return []
         rel = np.array([n.pos for n in seen]) - pose[:2]
-        own_vel = pose[2] * np.array([np.cos(pose[3]), np.sin(pose[3])])
         d2 = np.einsum("ij,ij->i", rel, rel)
-        opening = np.einsum("ij,ij->i", rel, np.array([n.vel for n in seen]) - own_vel) >= 0.0
+        opening = np.einsum("ij,ij->i", rel, np.array([n.vel for n in seen]) - own_velocity(pose)) >= 0.0
         keep = ~((d2 > self.clear_m**2) & opening)  # not receding
         near = np.sqrt(d2) <= radius_m - self.join_margin_m
         return [n for n, k, c in zip(seen, keep, near, strict=True) if k and (n.noncoop or n.id in was or c)]

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from darrms_env import decode
+from darrms_env import THETA, V, decode
 from darrms_env.checks import fail
 
 
@@ -55,6 +56,11 @@ def _neighbours(present_mask: np.ndarray, noncoop: np.ndarray, info: dict[str, A
     sound = np.isfinite(pos[present]).all(axis=1) & np.isfinite(vel[present]).all(axis=1)
     neighbours = [Neighbour(id=int(ids[k]), pos=pos[k], vel=vel[k], noncoop=bool(noncoop[k])) for k in present[sound]]
     return neighbours, int(len(present) - sound.sum())
+
+
+def own_velocity(pose: np.ndarray) -> np.ndarray:
+    """The agent's world-frame velocity from its pose ``(x, y, v, theta)``: what its readings of others are relative to."""
+    return pose[V] * np.array([math.cos(pose[THETA]), math.sin(pose[THETA])])
 
 
 @dataclass(frozen=True)

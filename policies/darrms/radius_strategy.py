@@ -5,13 +5,11 @@ Adding a mode is a class here and one entry in :data:`RADIUS_STRATEGIES`.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from darrms_env import THETA, DarrmsConfig, V
+from darrms_env import DarrmsConfig, V
 from darrms_env.checks import fail
-from policies.darrms.perception import Neighbour
+from policies.darrms.perception import Neighbour, own_velocity
 from policies.radius import RadiusWeights, SafetyTerms, choose_radius
 
 
@@ -118,8 +116,7 @@ def closing_speed(pose: np.ndarray, n: Neighbour) -> float:
     """How fast ``n`` closes on the agent (m/s; negative when opening)."""
     d = n.pos - pose[:2]
     dist = float(np.linalg.norm(d))
-    own_vel = pose[V] * np.array([math.cos(pose[THETA]), math.sin(pose[THETA])])
-    return 0.0 if dist == 0 else float(-(n.vel - own_vel) @ d / dist)
+    return 0.0 if dist == 0 else float(-(n.vel - own_velocity(pose)) @ d / dist)
 
 
 def boxed_in(pose: np.ndarray, seen: list[Neighbour], reach_m: float, horizon_s: float) -> bool:
@@ -136,8 +133,7 @@ def boxed_in(pose: np.ndarray, seen: list[Neighbour], reach_m: float, horizon_s:
     if not mates:
         return False
     rel = np.array([n.pos for n in mates]) - pose[:2]
-    own_vel = pose[V] * np.array([math.cos(pose[THETA]), math.sin(pose[THETA])])
-    later = rel + horizon_s * (np.array([n.vel for n in mates]) - own_vel)
+    later = rel + horizon_s * (np.array([n.vel for n in mates]) - own_velocity(pose))
     return bool(np.any((np.hypot(*rel.T) <= reach_m) & (np.hypot(*later.T) <= reach_m)))
 
 
