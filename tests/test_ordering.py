@@ -186,6 +186,24 @@ def test_budget_caps_a_search_and_leaves_it_unsettled(planner):
         SolveBudget(planner.accounting, limit_solves=0)
 
 
+def test_a_search_cut_twice_in_a_row_settles_on_its_best_order(planner):
+    """Anytime, but not forever: a continuation starts again from the blind nodes with the same budget, so
+    one cut again would be cut at every step. The second cut settles the best order found; the set's next
+    decision flies it (cached) instead of searching again."""
+    ((followers, leader),) = cases(5, 1, 37)
+    planner.accounting = ComputeAccounting()
+    cache = OrderCache()
+    ids = frozenset(f.id for f in followers)
+    first = choose_order(planner, followers, leader, cache=cache, budget=SolveBudget(planner.accounting, 14))
+    assert first.capped and cache.cut(followers) and not cache.settled(ids)
+    second = choose_order(planner, followers, leader, cache=cache, budget=SolveBudget(planner.accounting, 14))
+    assert second.capped and second.method.startswith("incremental")
+    assert cache.settled(ids) and not cache.cut(followers) and cache.get(followers) == second.order
+    third = choose_order(planner, followers, leader, cache=cache, budget=SolveBudget(planner.accounting, 14))
+    assert third.method == "cached" and third.order == second.order and not third.capped
+    assert planner.accounting.decision_overruns == 2
+
+
 def test_repair_solves_from_the_first_replaced_player_on(planner):
     ((followers, leader),) = cases(3, 1, 41)
     first = exhaustive_order(planner, followers, leader)

@@ -281,7 +281,7 @@ class DarrmsPolicy:
             for a, spec in zip(members, specs, strict=True):
                 self.plans.store(a, planner.fallback(spec.x0, spec.goal, leaders, status), self._step)
             return
-        if result.capped and budget.exhausted:
+        if result.capped and budget.exhausted and not cache.settled(frozenset(s.id for s in specs), context):
             self._deferred.update(members)  # the search goes on next step, from the best order found
         # A standing plan kept in its place is not stored again: it keeps the step it started at.
         new = {i: q for i, q in result.plans.items() if q is not warm.get(i)}

@@ -113,7 +113,8 @@ class OrderCache:
 
     Keys are the follower ids plus a caller's ``context`` (the leaders' ids).
     An entry is ``settled`` once a search finished; one cut by its budget
-    stays unsettled and the next decision continues from it. :meth:`incumbent`
+    stays unsettled and the next decision continues from it, and one cut
+    twice in a row settles on the best order found (:func:`choose_order`). :meth:`incumbent`
     finds the entry a changed set grew from (most shared ids), so a set that
     gains or loses a player keeps its order; :meth:`retain` drops sets
     dissolved for longer than ``memory`` (in the caller's time unit), so a
@@ -157,6 +158,11 @@ class OrderCache:
         self, followers: Sequence[FollowerSpec], order: tuple[int, ...], context: object = None, settled: bool = True
     ) -> None:
         self.orders[(frozenset(_ids(followers)), context)] = (tuple(followers[i].id for i in order), settled)
+
+    def cut(self, followers: Sequence[FollowerSpec], context: object = None) -> bool:
+        """Whether this very set's last search was cut by its budget (an unsettled entry of the same ids and context)."""
+        entry = self.orders.get((frozenset(_ids(followers)), context))
+        return entry is not None and not entry[1]
 
     def settled(self, ids: frozenset[int], context: object = None) -> bool:
         """Whether the set ``ids`` under ``context`` has an order whose search finished."""
@@ -644,11 +650,16 @@ def choose_order(
     without a cache: exhaustive search up to ``exhaustive_max`` followers,
     branch and bound beyond. A decision cut by ``budget`` is ``capped``,
     cached unsettled (the next decision continues it) and counted in the
-    accounting's ``decision_overruns``.
+    accounting's ``decision_overruns``; a continuation cut again is cached
+    settled. A continuation restarts from the blind nodes of a new step with
+    the same budget, so it gets no further than the cut search: in a 6+2
+    ``symmetric`` ring the same search was cut at five steps running (100
+    solves) while the agents met at the centre.
     """
     exhaustive_max = integer("exhaustive_max", exhaustive_max, 0)
     acct = planner.accounting
     cached = cache.get(followers, context) if cache is not None else None
+    continuing = cache is not None and cache.cut(followers, context)
     incumbent = cache.incumbent(followers, context) if cache is not None and cached is None else None
     if cached is not None:
         assert cache is not None
@@ -671,7 +682,9 @@ def choose_order(
     acct.order_searches += result.method == "incremental_search"
     acct.decision_overruns += result.capped and budget is not None and budget.exhausted
     if cache is not None:
-        cache.put(followers, result.order, context, settled=not result.capped)
+        # A search cut twice in a row stops: each step it starts again from the blind nodes
+        # with the same budget, so it gets no further than the last one (the best order stands).
+        cache.put(followers, result.order, context, settled=not result.capped or continuing)
     return result
 
 
