@@ -10,7 +10,7 @@ import numpy as np
 from darrms_env import DarrmsConfig, V
 from darrms_env.checks import fail
 from policies.darrms.perception import Neighbour, own_velocity
-from policies.radius import RadiusWeights, SafetyTerms, choose_radius
+from policies.radius import RadiusWeights, SafetyTerms, choose_calm_radius, choose_radius
 
 
 class RadiusStrategy:
@@ -91,6 +91,18 @@ class AdaptiveRadius(RadiusStrategy):
         interacting: bool,
     ) -> int:
         cfg = self.cfg
+        if not seen:  # nothing perceived: J has no data, and its minimiser is known (no solve)
+            result = choose_calm_radius(
+                self.weights,
+                self.planner,
+                v_self=float(pose[V]),
+                v_max=cfg.v_max,
+                r_min=cfg.r_min,
+                r_max=cfg.r_max,
+                convergence_s=self.convergence_s,
+            )
+            self.radii[agent] = result.radius_m
+            return result.nbytes
         v_close = max((closing_speed(pose, n) for n in seen), default=0.0)
         boxed = boxed_in(pose, seen, 2.0 * cfg.collision_distance, self.weights.horizon_opt_s)
         result = choose_radius(
