@@ -485,15 +485,16 @@ def choose_radius(
 
 
 CALM_NBYTES = 8 * 3
-"""A calm update's data (:func:`choose_calm_radius`): the agent's speed and the calm radius in, the radius out."""
+"""A calm update's data (:func:`choose_calm_radius`) with no one perceived: the agent's speed and the calm radius in,
+the radius out; with others perceived, their number ``n`` is read too (8 B more)."""
 
 
-@lru_cache(maxsize=16)
-def calm_radius(weights: RadiusWeights, planner: SafetyTerms, r_min: float, r_max: float) -> float:
-    """The minimiser of ``J`` on ``[r_min, r_max]`` with no data (n = 1, nothing closing, sigma 0), to 1e-9 m.
+@lru_cache(maxsize=256)
+def calm_radius(weights: RadiusWeights, planner: SafetyTerms, r_min: float, r_max: float, n: int = 1) -> float:
+    """The minimiser of ``J`` on ``[r_min, r_max]`` with nothing closing and no sigma, for ``n`` agents, to 1e-9 m.
 
-    It depends on the weights alone, so it is solved once per weights, not at every update."""
-    cost = radius_cost(weights, planner, v_close=0.0, sigma=0.0, n=1, interacting=False)
+    It depends on the weights and ``n`` alone, so it is solved once for each, not at every update."""
+    cost = radius_cost(weights, planner, v_close=0.0, sigma=0.0, n=n, interacting=False)
     return optimise_radius(cost, r_min, r_max, r_min, max_iter=100_000, tol=1e-9).radius_m
 
 
@@ -501,23 +502,28 @@ def choose_calm_radius(
     weights: RadiusWeights,
     planner: SafetyTerms = DEFAULT_PLANNER,
     *,
+    n: int = 1,
     v_self: float,
     v_max: float,
     r_min: float,
     r_max: float,
     convergence_s: float = 0.0,
+    boxed_in: bool = False,
 ) -> RadiusResult:
-    """:func:`choose_radius` for an agent that perceives no one, without a solve.
+    """:func:`choose_radius` when nothing closes on the agent and it tracks no one (``sigma = 0``), without a solve.
 
-    ``J`` then has no data (``n = 1``, nothing closing, ``sigma = 0``), so its
-    minimiser is :func:`calm_radius`, one number for the weights; ``J`` is
+    ``J`` then depends on ``n`` alone (the horizon multiplies a closing speed of
+    0), so its minimiser is :func:`calm_radius`, one number per ``n``; ``J`` is
     strongly convex, so its minimiser on ``[max(R_min, r_sigma), R_max]`` is
     that number's projection, and only the lower bound moves, with the agent's
-    own speed. The radius is the solver's, to the solver's tolerance; the
-    update reads the speed and the calm radius and writes the radius
-    (:data:`CALM_NBYTES`), where a solve reads its whole problem.
+    own speed (and ``boxed_in``). The radius is the solver's, to the solver's
+    tolerance; the update reads the speed, ``n`` (when above 1) and the calm
+    radius and writes the radius (:data:`CALM_NBYTES`), where a solve reads its
+    whole problem.
     """
     r_min, r_max, *_ = _check_solver_args(r_min, r_max, r_min, -math.inf, 0, 1.0)
-    lower = max(r_min, weights.lower_bound(planner, v_self, v_max, convergence_s))
-    r = min(max(calm_radius(weights, planner, r_min, r_max), lower), r_max)
-    return RadiusResult(r, 0, lower <= r_max, lower <= r_max, _frozen([r]), lower, CALM_NBYTES)
+    n = integer("n", n, 0)
+    lower = max(r_min, weights.lower_bound(planner, v_self, v_max, convergence_s, boxed_in))
+    r = min(max(calm_radius(weights, planner, r_min, r_max, n), lower), r_max)
+    nbytes = CALM_NBYTES + (8 if n > 1 else 0)
+    return RadiusResult(r, 0, lower <= r_max, lower <= r_max, _frozen([r]), lower, nbytes)

@@ -510,7 +510,8 @@ def test_convergence_time_grows_with_sensor_noise_and_lifts_the_lower_bound() ->
 def test_a_radius_update_counts_its_problem_and_a_constant_radius_none():
     """The radius optimisation is counted as a solve is (DESIGN §5): its parameters, interval and warm
     start in, the radius out. Only the adaptive radius solves one; the fixed radius reads nothing.
-    With no one perceived there is no problem to solve: the update reads the speed and the calm radius."""
+    With nothing closing and no one tracked there is no problem to solve: the update reads the speed, n and
+    the calm radius."""
     import darrms_env
     from policies.darrms.perception import Neighbour
     from policies.darrms.radius_strategy import RADIUS_STRATEGIES
@@ -524,37 +525,31 @@ def test_a_radius_update_counts_its_problem_and_a_constant_radius_none():
     n_cost = len(dataclasses.fields(RadiusCost))
     assert adaptive.update("a", pose, [driver], [2.0], False) == 8 * (n_cost + 4)
     assert adaptive.update("a", pose, [], [], False) == CALM_NBYTES == 24
+    behind = Neighbour(8, np.array([-40.0, 0.0]), np.array([5.0, 0.0]), False)  # a teammate falling behind
+    assert adaptive.update("a", pose, [behind], [], False) == CALM_NBYTES + 8  # n read too
     assert fixed.update("a", pose, [driver], [2.0], False) == 0
 
 
 @pytest.mark.parametrize("convergence_s", [0.0, 0.7, 3.0])
-def test_the_calm_radius_is_the_solvers_answer_with_no_data(convergence_s):
-    """An agent that perceives no one gets, without a solve, the radius the solver gives with nothing
-    closing, no sigma and n = 1: the calm minimiser projected onto the interval its speed's lower bound leaves."""
+def test_the_calm_radius_is_the_solvers_answer_with_nothing_closing(convergence_s):
+    """With nothing closing and no sigma, the update gets, without a solve, the radius the solver gives: the
+    calm minimiser for n projected onto the interval its speed's lower bound (boxed in or not) leaves."""
     w = RadiusWeights()
-    for v_self in np.linspace(0.0, V_MAX, 25):
-        for r_prev in (R_MIN, 23.0, 80.0, R_MAX):
-            solved = choose_radius(
-                w,
-                v_close=0.0,
-                sigma=0.0,
-                n=1,
-                interacting=False,
-                v_self=v_self,
-                v_max=V_MAX,
-                r_min=R_MIN,
-                r_max=R_MAX,
-                r_prev=r_prev,
-                convergence_s=convergence_s,
-            )
-            calm = choose_calm_radius(
-                w, v_self=v_self, v_max=V_MAX, r_min=R_MIN, r_max=R_MAX, convergence_s=convergence_s
-            )
-            assert calm.radius_m == pytest.approx(solved.radius_m, abs=1e-6)
-            assert calm.lower_bound_m == solved.lower_bound_m and calm.feasible == solved.feasible
+    for n, boxed, interacting in [(1, False, False), (3, False, True), (2, True, False), (9, True, True)]:
+        for v_self in np.linspace(0.0, V_MAX, 13):
+            for r_prev in (R_MIN, 23.0, 80.0, R_MAX):
+                common = dict(v_self=v_self, v_max=V_MAX, r_min=R_MIN, r_max=R_MAX, convergence_s=convergence_s)
+                solved = choose_radius(
+                    w, v_close=0.0, sigma=0.0, n=n, interacting=interacting, r_prev=r_prev, boxed_in=boxed, **common
+                )
+                calm = choose_calm_radius(w, n=n, boxed_in=boxed, **common)
+                assert calm.radius_m == pytest.approx(solved.radius_m, abs=1e-6)
+                assert calm.lower_bound_m == solved.lower_bound_m and calm.feasible == solved.feasible
     assert calm_radius(w, PlannerConfig(), R_MIN, R_MAX) == pytest.approx(23.13, abs=0.01)  # the docstring's "23 m"
     with pytest.raises(ValueError, match="r_min"):
         choose_calm_radius(w, v_self=1.0, v_max=V_MAX, r_min=R_MAX, r_max=R_MIN)
+    with pytest.raises(ValueError, match="n"):
+        choose_calm_radius(w, n=-1, v_self=1.0, v_max=V_MAX, r_min=R_MIN, r_max=R_MAX)
 
 
 def test_a_teammate_that_boxes_the_agent_in_lifts_the_lower_bound_by_boxed_in_s():

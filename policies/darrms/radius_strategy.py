@@ -91,35 +91,26 @@ class AdaptiveRadius(RadiusStrategy):
         interacting: bool,
     ) -> int:
         cfg = self.cfg
-        if not seen:  # nothing perceived: J has no data, and its minimiser is known (no solve)
-            result = choose_calm_radius(
-                self.weights,
-                self.planner,
-                v_self=float(pose[V]),
-                v_max=cfg.v_max,
-                r_min=cfg.r_min,
-                r_max=cfg.r_max,
-                convergence_s=self.convergence_s,
-            )
-            self.radii[agent] = result.radius_m
-            return result.nbytes
         v_close = max((closing_speed(pose, n) for n in seen), default=0.0)
         boxed = boxed_in(pose, seen, 2.0 * cfg.collision_distance, self.weights.horizon_opt_s)
-        result = choose_radius(
-            self.weights,
-            self.planner,
-            v_close=max(v_close, 0.0),
-            sigma=max(sigmas, default=0.0),
-            n=1 + len(seen),
-            interacting=interacting,
-            v_self=float(pose[V]),
-            v_max=cfg.v_max,
-            r_min=cfg.r_min,
-            r_max=cfg.r_max,
-            r_prev=self.radii[agent],
-            convergence_s=self.convergence_s,
-            boxed_in=boxed,
-        )
+        common = dict(v_self=float(pose[V]), v_max=cfg.v_max, r_min=cfg.r_min, r_max=cfg.r_max)
+        if v_close <= 0.0 and max(sigmas, default=0.0) == 0.0:  # nothing closing, no sigma: J's minimiser is known
+            result = choose_calm_radius(
+                self.weights, self.planner, n=1 + len(seen), convergence_s=self.convergence_s, boxed_in=boxed, **common
+            )
+        else:
+            result = choose_radius(
+                self.weights,
+                self.planner,
+                v_close=v_close,
+                sigma=max(sigmas, default=0.0),
+                n=1 + len(seen),
+                interacting=interacting,
+                r_prev=self.radii[agent],
+                convergence_s=self.convergence_s,
+                boxed_in=boxed,
+                **common,
+            )
         self.radii[agent] = result.radius_m
         return result.nbytes
 
