@@ -525,5 +525,5 @@ def choose_calm_radius(
     n = integer("n", n, 0)
     lower = max(r_min, weights.lower_bound(planner, v_self, v_max, convergence_s, boxed_in))
     r = min(max(calm_radius(weights, planner, r_min, r_max, n), lower), r_max)
-    nbytes = CALM_NBYTES + (8 if n > 1 else 0)
-    return RadiusResult(r, 0, lower <= r_max, lower <= r_max, _frozen([r]), lower, nbytes)
+    feasible = lower <= r_max  # the projection is exact: converged wherever a radius is feasible
+    return RadiusResult(r, 0, feasible, feasible, _frozen([r]), lower, CALM_NBYTES + (8 if n > 1 else 0))

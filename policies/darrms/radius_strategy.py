@@ -93,22 +93,19 @@ class AdaptiveRadius(RadiusStrategy):
         cfg = self.cfg
         v_close = max((closing_speed(pose, n) for n in seen), default=0.0)
         boxed = boxed_in(pose, seen, 2.0 * cfg.collision_distance, self.weights.horizon_opt_s)
-        common = dict(v_self=float(pose[V]), v_max=cfg.v_max, r_min=cfg.r_min, r_max=cfg.r_max)
-        if v_close <= 0.0 and max(sigmas, default=0.0) == 0.0:  # nothing closing, no sigma: J's minimiser is known
-            result = choose_calm_radius(
-                self.weights, self.planner, n=1 + len(seen), convergence_s=self.convergence_s, boxed_in=boxed, **common
-            )
+        sigma = max(sigmas, default=0.0)
+        common = dict(n=1 + len(seen), v_self=float(pose[V]), v_max=cfg.v_max, r_min=cfg.r_min, r_max=cfg.r_max)
+        common.update(convergence_s=self.convergence_s, boxed_in=boxed)
+        if v_close <= 0.0 and sigma == 0.0:  # nothing closing, no sigma: J's minimiser is known (no solve)
+            result = choose_calm_radius(self.weights, self.planner, **common)
         else:
             result = choose_radius(
                 self.weights,
                 self.planner,
                 v_close=v_close,
-                sigma=max(sigmas, default=0.0),
-                n=1 + len(seen),
+                sigma=sigma,
                 interacting=interacting,
                 r_prev=self.radii[agent],
-                convergence_s=self.convergence_s,
-                boxed_in=boxed,
                 **common,
             )
         self.radii[agent] = result.radius_m
