@@ -33,6 +33,7 @@ from policies.planning import (
     choose_order,
     exhaustive_order,
     shift_plan,
+    solver_cache,
 )
 
 MIN_GAIN = POLICY.reorder_min_gain
@@ -47,7 +48,7 @@ def _summary(times_s: list[float]) -> dict[str, float]:
     return {"median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)), "n": len(ms)}
 
 
-def measure_single_solves(backend: str, n_obstacles: int, repeats: int, seed: int, jit: bool = False) -> dict[str, Any]:
+def measure_single_solves(backend: str, n_obstacles: int, repeats: int, seed: int, jit: bool = True) -> dict[str, Any]:
     """Warm (replanning) and cold solve latency of one follower for one backend."""
     env = DarrmsConfig()
     planner = FollowerPlanner(env, PLANNER.replace(backend=backend, jit=jit))
@@ -85,7 +86,7 @@ def measure_single_solves(backend: str, n_obstacles: int, repeats: int, seed: in
     }
 
 
-def measure_decisions(n_followers: int, repeats: int, seed: int, jit: bool = False) -> dict[str, Any]:
+def measure_decisions(n_followers: int, repeats: int, seed: int, jit: bool = True) -> dict[str, Any]:
     """One order-of-play decision: exhaustive against branch and bound, same cases."""
     env = DarrmsConfig()
     planner = FollowerPlanner(env, PLANNER.replace(jit=jit))
@@ -130,7 +131,7 @@ REDECISIONS = {
 """One-member changes of a standing set; the bar (DESIGN §7): at most two solves per follower after it."""
 
 
-def measure_redecisions(repeats: int, seed: int, jit: bool = False) -> list[dict[str, Any]]:
+def measure_redecisions(repeats: int, seed: int, jit: bool = True) -> list[dict[str, Any]]:
     """Re-decision of a standing set one replanning period after a one-member change (the cached order is the incumbent)."""
     planner = FollowerPlanner(DarrmsConfig(), PLANNER.replace(jit=jit))
     planner.warm_up()
@@ -187,12 +188,14 @@ def run_planner_latency(
     backends: tuple[str, ...] = BACKENDS,
     follower_counts: tuple[int, ...] = (1, 2, 3, 4),
     obstacle_counts: tuple[int, ...] = (0, 1, 2),
-    jit: bool = False,
+    jit: bool = True,
 ) -> dict[str, Any]:
     """Every planner latency figure, as a JSON-ready dict.
 
     ``repeats`` cases per configuration (plus one untimed warm-up case);
-    ``jit=True`` also compiles the NLP to C (needs a C compiler).
+    ``jit`` runs the solvers compiled to C, as the policies do, where a C
+    compiler is found (:mod:`policies.planning.solver_cache`); ``"jit"`` in
+    the result says whether they were.
     """
     repeats = integer("repeats", repeats, 1)
     single = [measure_single_solves(b, m, repeats, seed, jit) for b in backends for m in obstacle_counts]
@@ -202,7 +205,7 @@ def run_planner_latency(
     result: dict[str, Any] = {
         "repeats": repeats,
         "seed": seed,
-        "jit": jit,
+        "jit": jit and solver_cache.enabled(),
         "planner": {"n_knots": default.n_knots, "knot_dt_s": default.knot_dt_s, "default_backend": default.backend},
         "bars_ms": BARS_MS,
         "single_solve": single,

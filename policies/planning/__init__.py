@@ -5,10 +5,12 @@
 - :mod:`~policies.planning.nlp`: the NLP's layout, symbols, cost and
   constraints (the safety row written once), compiled per shape.
 - :mod:`~policies.planning.backends`: per-backend options, warm starts, status.
+- :mod:`~policies.planning.solver_cache`: the solvers compiled to C once per machine.
 - :mod:`~policies.planning.follower`: :class:`FollowerPlanner`, the run-time solve.
 - :mod:`~policies.planning.ordering`: the order of play (exhaustive, Branch-and-Play).
 """
 
+from policies.planning import solver_cache
 from policies.planning.backends import BACKENDS, DUAL_WARM_START
 from policies.planning.budget import SolveBudget
 from policies.planning.config import PlannerConfig
@@ -63,4 +65,5 @@ __all__ = [
     "rollout_goal_seeking",
     "safety_margin",
     "shift_plan",
+    "solver_cache",
 ]

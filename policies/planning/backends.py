@@ -88,12 +88,10 @@ def backend_names() -> tuple[str, ...]:
     return BACKENDS
 
 
-def solver_options(backend: str, max_iter: int, tol: float, jit: bool, equality: list[bool]) -> dict[str, Any]:
-    """The options of one compiled solver; ``equality`` flags each constraint row (fatrop needs them)."""
+def solver_options(backend: str, max_iter: int, tol: float, equality: list[bool]) -> dict[str, Any]:
+    """The options of one solver; ``equality`` flags each constraint row (fatrop needs them). Compiling it
+    to C adds :func:`~policies.planning.solver_cache.jit_options`."""
     opts = OPTIONS[backend](max_iter, tol)
-    if jit:
-        # C code of the NLP's functions, compiled once per shape (a few seconds, needs a C compiler).
-        opts.update({"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}})
     if backend == "fatrop":
         opts["equality"] = equality
     return opts

@@ -41,7 +41,12 @@ class PlannerConfig(ParamSet):
     backend: str = param("fatrop", "-", "NLP solver (fatrop: fastest, as robust as IPOPT)", choices=backend_names)
     max_iter: int = param(100, "-", "iteration cap of the NLP solver", 1, 100_000)
     tol: float = param(1.0e-6, "-", "convergence tolerance of the NLP solver", 1e-12)
-    jit: bool = param(False, "-", "compile the NLP to C (needs a C compiler; seconds per shape, once per process)")
+    jit: bool = param(
+        True,
+        "-",
+        "run the solver compiled to C, built once per machine and cached (DARRMS_SOLVER_CACHE); the interpreter "
+        "without a C compiler or with DARRMS_PLANNER_JIT=0; the same plans either way",
+    )
 
     @property
     def horizon_s(self) -> float:

@@ -32,7 +32,7 @@ from darrms_env.checks import fail, fail_type, finite_array, integer
 from policies.base import ComputeAccounting
 from policies.planning import backends
 from policies.planning.config import PlannerConfig
-from policies.planning.nlp import SCALARS, Compiled, Layout, ObstacleRows, compiled_problem
+from policies.planning.nlp import SCALARS, Compiled, Layout, ObstacleRows, compiled_problem, prepare_compiled
 from policies.planning.plan import Plan, Trajectory, keeps_clear, model_step, rollout
 
 Duals = tuple[np.ndarray, np.ndarray]
@@ -117,9 +117,19 @@ class FollowerPlanner:
         return self._shapes[n_obstacles]
 
     def warm_up(self) -> None:
-        """Build every shape now rather than on first use (e.g. before timing)."""
-        for m in range(self.cfg.max_obstacles + 1):
+        """Build every shape now rather than on first use (e.g. before timing); missing compiled solvers
+        are compiled side by side first (:mod:`~policies.planning.solver_cache`)."""
+        c = self.cfg
+        counts = range(c.max_obstacles + 1)
+        if c.jit:
+            prepare_compiled([(c.n_knots, m, c.backend, c.max_iter, c.tol) for m in counts])
+        for m in counts:
             self.shape(m)
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the solvers built so far run compiled C rather than CasADi's interpreter."""
+        return bool(self._shapes) and all(sh.problem.jit for sh in self._shapes.values())
 
     # --- public ----------------------------------------------------------
     def solve(

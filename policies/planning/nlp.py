@@ -37,6 +37,8 @@ from __future__ import annotations
 
 import functools
 import math
+import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import Any
@@ -44,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from darrms_env import CONTROL_DIM, STATE_DIM, casadi_law, casadi_math, goal_seeking_control, rk4, saturate
+from policies.planning import solver_cache
 from policies.planning.backends import solver_options
 
 SCALARS = (
@@ -288,6 +291,82 @@ class Symbols:
         return safety_margin(ca.sumsqr(xy - self.obs[:, col]), self.r2[col], self.row_scale[col])
 
 
+@dataclass(frozen=True, eq=False)
+class Definition:
+    """One problem shape's symbolic NLP and solver options: what :class:`Compiled` builds and the cache keys on."""
+
+    layout: Layout
+    w: Any
+    p: Any
+    sym: Symbols
+    J: Any
+    g: Any
+    lbg: np.ndarray
+    ubg: np.ndarray
+    opts: dict[str, Any]
+    spec: Spec
+
+    @classmethod
+    def of(cls, n_knots: int, n_obs: int, backend: str, max_iter: int, tol: float) -> Definition:
+        import casadi as ca
+
+        lay = layout(n_knots, n_obs)
+        w, p = ca.SX.sym("w", lay.n_w), ca.SX.sym("p", lay.n_p)
+        sym = Symbols(p, lay)
+        J, g, lbg, ubg = _nlp(w, sym, lay)
+        if len(lbg) != lay.n_g:
+            raise RuntimeError(f"constraint rows {len(lbg)} do not match the layout's {lay.n_g}")
+        opts = solver_options(backend, max_iter, tol, [bool(lo == hi) for lo, hi in zip(lbg, ubg, strict=True)])
+        return cls(lay, w, p, sym, J, g, np.array(lbg), np.array(ubg), opts, (n_knots, n_obs, backend, max_iter, tol))
+
+    @property
+    def nlp(self) -> dict[str, Any]:
+        return {"x": self.w, "p": self.p, "f": self.J, "g": self.g}
+
+    @property
+    def key(self) -> str:
+        """The digest its compiled solver is stored under (:func:`.solver_cache.digest`)."""
+        return solver_cache.digest(self.nlp, self.opts)
+
+
+def _nlp(w: Any, sym: Symbols, lay: Layout) -> tuple[Any, Any, list[float], list[float]]:
+    """Cost and constraints, rows in fatrop's stage order and form:
+    gap ``x_{k+1} - F(x_k, u_k)`` of stage k first, then stage k's path rows."""
+    import casadi as ca
+
+    m = casadi_math()
+    n = lay.n_knots
+    xk = [w[lay.x_idx[k].tolist()] for k in range(n + 1)]
+    J = 0
+    g, lbg, ubg = [], [], []
+
+    def add(expr: Any, lo: float, hi: float) -> None:
+        g.append(expr)
+        lbg.extend([lo] * expr.numel())
+        ubg.extend([hi] * expr.numel())
+
+    def huber(e: Any) -> Any:
+        return ca.sqrt(ca.sumsqr(e) + sym.goal_delta_m**2) - sym.goal_delta_m
+
+    for k in range(n + 1):
+        x = xk[k]
+        if k < n:
+            u = w[lay.u_idx[k].tolist()]
+            add(xk[k + 1] - rk4(x, u, sym.knot_dt_s, m), 0.0, 0.0)
+            J += sym.w_accel * u[0] ** 2 + sym.w_turn * u[1] ** 2
+        if k == 0:
+            add(x - sym.x0, 0.0, 0.0)
+            continue
+        s = w[lay.s_idx[k - 1].tolist()]
+        for j in range(lay.n_obs):
+            add(sym.margin(x[0:2], j, k, n) + s[j], 0.0, ca.inf)
+        if lay.n_obs:
+            J += sym.slack_weight * ca.sum1(s)
+        J += sym.w_goal * huber(x[0:2] - sym.goal) + sym.w_speed * (x[2] - sym.v_max) ** 2
+    J += sym.w_terminal * huber(xk[n][0:2] - sym.goal)
+    return J, ca.vertcat(*g), lbg, ubg
+
+
 class Compiled:
     """One built solver plus the cost and seed functions of the same problem shape."""
 
@@ -295,56 +374,16 @@ class Compiled:
         import casadi as ca
 
         self.backend = backend
-        self.layout = lay = layout(n_knots, n_obs)
-        w = ca.SX.sym("w", lay.n_w)
-        p = ca.SX.sym("p", lay.n_p)
-        sym = Symbols(p, lay)
-        J, g, lbg, ubg = self._nlp(w, sym)
-        self.lbg, self.ubg = np.array(lbg), np.array(ubg)
-        if self.lbg.size != lay.n_g:
-            raise RuntimeError(f"constraint rows {self.lbg.size} do not match the layout's {lay.n_g}")
-        opts = solver_options(backend, max_iter, tol, jit, [bool(lo == hi) for lo, hi in zip(lbg, ubg, strict=True)])
-        self.solver = ca.nlpsol("follower", backend, {"x": w, "p": p, "f": J, "g": g}, opts)
-        self.cost_fn = ca.Function("follower_cost", [w, p], [J])
-        self.g_fn = ca.Function("follower_g", [w, p], [g])
-        self.seed_fn = self._seed_function(p, sym, self.cost_fn)
-
-    def _nlp(self, w: Any, sym: Symbols) -> tuple[Any, Any, list[float], list[float]]:
-        """Cost and constraints, rows in fatrop's stage order and form:
-        gap ``x_{k+1} - F(x_k, u_k)`` of stage k first, then stage k's path rows."""
-        import casadi as ca
-
-        lay, m = self.layout, casadi_math()
-        n = lay.n_knots
-        xk = [w[lay.x_idx[k].tolist()] for k in range(n + 1)]
-        J = 0
-        g, lbg, ubg = [], [], []
-
-        def add(expr: Any, lo: float, hi: float) -> None:
-            g.append(expr)
-            lbg.extend([lo] * expr.numel())
-            ubg.extend([hi] * expr.numel())
-
-        def huber(e: Any) -> Any:
-            return ca.sqrt(ca.sumsqr(e) + sym.goal_delta_m**2) - sym.goal_delta_m
-
-        for k in range(n + 1):
-            x = xk[k]
-            if k < n:
-                u = w[lay.u_idx[k].tolist()]
-                add(xk[k + 1] - rk4(x, u, sym.knot_dt_s, m), 0.0, 0.0)
-                J += sym.w_accel * u[0] ** 2 + sym.w_turn * u[1] ** 2
-            if k == 0:
-                add(x - sym.x0, 0.0, 0.0)
-                continue
-            s = w[lay.s_idx[k - 1].tolist()]
-            for j in range(lay.n_obs):
-                add(sym.margin(x[0:2], j, k, n) + s[j], 0.0, ca.inf)
-            if lay.n_obs:
-                J += sym.slack_weight * ca.sum1(s)
-            J += sym.w_goal * huber(x[0:2] - sym.goal) + sym.w_speed * (x[2] - sym.v_max) ** 2
-        J += sym.w_terminal * huber(xk[n][0:2] - sym.goal)
-        return J, ca.vertcat(*g), lbg, ubg
+        d = Definition.of(n_knots, n_obs, backend, max_iter, tol)
+        self.layout, self.lbg, self.ubg = d.layout, d.lbg, d.ubg
+        self.solver = _compiled_solver(d) if jit else None
+        self.jit = self.solver is not None
+        """Whether the solver runs compiled C (:mod:`.solver_cache`), not CasADi's interpreter."""
+        if self.solver is None:
+            self.solver = ca.nlpsol("follower", backend, d.nlp, d.opts)
+        self.cost_fn = ca.Function("follower_cost", [d.w, d.p], [d.J])
+        self.g_fn = ca.Function("follower_g", [d.w, d.p], [d.g])
+        self.seed_fn = self._seed_function(d.p, d.sym, self.cost_fn)
 
     def _seed_function(self, p: Any, sym: Symbols, cost_fn: Any) -> Any:
         """``p -> (W (n_w, K), J (1, K))``: candidate initial guesses and their costs.
@@ -394,3 +433,44 @@ def compiled_problem(
     if key not in _CACHE:
         _CACHE[key] = Compiled(*key)
     return _CACHE[key]
+
+
+Spec = tuple[int, int, str, int, float]
+"""A problem shape: ``(n_knots, n_obstacles, backend, max_iter, tol)``."""
+
+
+def _build_argv(spec: Spec) -> list[str]:
+    """The child command that compiles one shape's solver (:func:`_main`)."""
+    n_knots, n_obs, backend, max_iter, tol = spec
+    return [sys.executable, "-m", __name__, str(n_knots), str(n_obs), backend, str(max_iter), repr(float(tol))]
+
+
+def _compiled_solver(d: Definition) -> Any | None:
+    """The shape's jit solver from the disk cache, compiled first if missing; ``None``: use the interpreter."""
+    if not solver_cache.enabled():
+        return None
+    key = d.key
+    solver = solver_cache.load(key)
+    if solver is None:
+        solver_cache.build([(key, _build_argv(d.spec))])
+        solver = solver_cache.load(key)
+    return solver
+
+
+def prepare_compiled(specs: Sequence[Spec]) -> None:
+    """Compile the missing jit solvers of these shapes side by side, before any is first used (a warm-up)."""
+    if not solver_cache.enabled():
+        return
+    todo = [spec for spec in specs if (*spec, True) not in _CACHE]
+    solver_cache.build([(Definition.of(*spec).key, _build_argv(spec)) for spec in todo])
+
+
+def _main(argv: list[str]) -> None:
+    """``python -m policies.planning.nlp N_KNOTS N_OBS BACKEND MAX_ITER TOL``: compile and store one solver."""
+    n_knots, n_obs, backend, max_iter, tol = int(argv[0]), int(argv[1]), argv[2], int(argv[3]), float(argv[4])
+    d = Definition.of(n_knots, n_obs, backend, max_iter, tol)
+    solver_cache.compile_and_store(d.key, "follower", backend, d.nlp, d.opts)
+
+
+if __name__ == "__main__":
+    _main(sys.argv[1:])

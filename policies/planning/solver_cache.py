@@ -1,0 +1,168 @@
+"""NLP solvers compiled to C once per machine, kept on disk and loaded in milliseconds.
+
+CasADi's jit turns a solver's functions (cost, constraints and their
+derivatives) into C. With fatrop that cuts a follower solve's CPU by about a
+fifth and gives the same plans bit for bit: ``-ffp-contract=off`` forbids the
+fused multiply-adds the interpreter does not do (``tests/test_solver_cache.py``
+holds the plans equal). But gcc takes seconds per problem shape, and every
+process of a worker pool needs every shape. So each solver is built once, in a
+child process (the jit writes its C sources into the working directory, which
+is a temporary one there), serialised with its binary embedded
+(``jit_serialize="embed"``) under a digest of the NLP, its options, CasADi's
+version, the machine and the compiler, and loaded from there by every later
+process. A child takes a lock on its digest, so two processes never build the
+same solver at once: the second waits and then finds it built.
+
+``DARRMS_SOLVER_CACHE`` names the directory (default
+``$XDG_CACHE_HOME/darrms-env/solvers``, else ``~/.cache/darrms-env/solvers``).
+``DARRMS_PLANNER_JIT=0`` (exactly ``0``) turns compiled solvers off; without a
+C compiler, or where a build fails, the interpreted solver is used, with one
+warning. The plans are the same either way.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import hashlib
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import warnings
+from collections.abc import Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+COMPILER = "gcc"
+"""CasADi's shell compiler and linker on POSIX."""
+FLAGS = ("-O1", "-ffp-contract=off")
+"""-O1 solves as fast as -O2 here (one A/B run of 40 8-obstacle problems: 0.776 against 0.788 of the
+interpreter's CPU) and compiles in two thirds of the time; no contraction keeps the plans bit for bit."""
+SUFFIX = ".casadi"
+_failed: set[str] = set()  # digests whose build failed in this process: not tried again
+
+
+def enabled() -> bool:
+    """Whether compiled solvers may be used: not turned off, and a C compiler is on the PATH."""
+    return os.environ.get("DARRMS_PLANNER_JIT", "1") != "0" and _compiler_identity() is not None
+
+
+def cache_dir() -> Path:
+    """Where compiled solvers are kept (``DARRMS_SOLVER_CACHE``, else the user's cache)."""
+    env = os.environ.get("DARRMS_SOLVER_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "darrms-env" / "solvers"
+
+
+def jit_options() -> dict[str, Any]:
+    """The options that make ``nlpsol`` compile its functions and embed the binary when saved."""
+    return {
+        "jit": True,
+        "compiler": "shell",
+        "jit_serialize": "embed",
+        "jit_options": {"compiler": COMPILER, "linker": COMPILER, "flags": list(FLAGS), "verbose": False},
+    }
+
+
+def digest(nlp: dict[str, Any], opts: dict[str, Any]) -> str:
+    """What a compiled solver depends on: the NLP's expressions, its options, CasADi, the machine, the compiler."""
+    import casadi as ca
+
+    fn = ca.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
+    h = hashlib.sha256(fn.serialize().encode())
+    meta = [ca.__version__, platform.machine(), sys.platform, _compiler_identity(), json.dumps(opts, sort_keys=True)]
+    h.update(json.dumps(meta + [jit_options()], sort_keys=True).encode())
+    return h.hexdigest()[:32]
+
+
+def load(key: str) -> Any | None:
+    """The compiled solver stored under ``key``, or ``None`` if there is none (or it does not load)."""
+    import casadi as ca
+
+    path = cache_dir() / f"{key}{SUFFIX}"
+    if not path.is_file():
+        return None
+    try:
+        return ca.Function.load(str(path))
+    except Exception:  # noqa: BLE001 - a truncated or foreign file is removed, to be rebuilt, never fatal
+        path.unlink(missing_ok=True)
+        return None
+
+
+def build(jobs: Sequence[tuple[str, list[str]]]) -> None:
+    """Run the child commands of the missing solvers, ``(digest, argv)`` each, side by side (one per core).
+
+    Each child calls :func:`compile_and_store`. A failed build is warned of
+    once and not tried again in this process; its callers use the
+    interpreted solver.
+    """
+    todo = [(k, argv) for k, argv in jobs if k not in _failed and not (cache_dir() / f"{k}{SUFFIX}").is_file()]
+    if not todo:
+        return
+    with ThreadPoolExecutor(max(1, min(len(todo), os.cpu_count() or 1))) as pool:
+        results = list(pool.map(lambda job: (job[0], _run_child(job[1])), todo))
+    for key, error in results:
+        if error is not None:
+            _failed.add(key)
+            warnings.warn(f"the planner uses its interpreted solver: compiling it to C failed ({error})", stacklevel=2)
+
+
+def compile_and_store(key: str, name: str, backend: str, nlp: dict[str, Any], opts: dict[str, Any]) -> None:
+    """Build the jit solver and store it under ``key`` (in a child process: see :func:`build`)."""
+    import casadi as ca
+
+    directory = cache_dir()
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / f"{key}{SUFFIX}"
+    with _locked(directory / f"{key}.lock"):
+        if path.is_file():
+            return  # another process built it while this one waited
+        solver = ca.nlpsol(name, backend, nlp, {**opts, **jit_options()})
+        partial = directory / f"{key}.{os.getpid()}.part"
+        solver.save(str(partial))
+        os.replace(partial, path)  # atomic: a reader sees the whole file or none
+
+
+def _run_child(argv: list[str]) -> str | None:
+    """Run one build in a temporary working directory; ``None``, or why it failed."""
+    with tempfile.TemporaryDirectory(prefix="darrms-jit-") as work:
+        done = subprocess.run(argv, cwd=work, capture_output=True, text=True, check=False)
+    if done.returncode == 0:
+        return None
+    tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or [f"exit status {done.returncode}"]
+    return tail[0]
+
+
+@contextlib.contextmanager
+def _locked(path: Path) -> Iterator[None]:
+    """An exclusive lock on ``path`` where the OS has ``fcntl`` (elsewhere two builds may race, harmlessly)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - Windows
+        yield
+        return
+    with open(path, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+@functools.lru_cache(maxsize=1)
+def _compiler_identity() -> str | None:
+    """The compiler's first ``--version`` line, or ``None`` if there is no working one."""
+    if shutil.which(COMPILER) is None:
+        return None
+    try:
+        out = subprocess.run([COMPILER, "--version"], capture_output=True, text=True, check=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return (out.stdout.strip().splitlines() or ["unknown"])[0]

@@ -1,0 +1,83 @@
+"""The planner's solver compiled to C (policies.planning.solver_cache): same plans, built once, safe fallbacks."""
+
+from __future__ import annotations
+
+import sys
+import warnings
+
+import numpy as np
+import pytest
+
+from darrms_env import DarrmsConfig
+from policies.planning import FollowerPlanner, PlannerConfig, Trajectory, nlp, solver_cache
+
+SPEC = (4, 1, "fatrop", 100, 1e-6)  # a small shape: it compiles in a second or two
+
+needs_compiler = pytest.mark.skipif(solver_cache._compiler_identity() is None, reason="no C compiler")
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    """An empty cache directory, compiled solvers on, and this process's cache of built shapes emptied."""
+    monkeypatch.setenv("DARRMS_SOLVER_CACHE", str(tmp_path))
+    monkeypatch.setenv("DARRMS_PLANNER_JIT", "1")
+    monkeypatch.setattr(nlp, "_CACHE", {})
+    monkeypatch.setattr(solver_cache, "_failed", set())
+    return tmp_path
+
+
+@needs_compiler
+def test_the_compiled_solver_gives_the_interpreters_plans_bit_for_bit(cache):
+    planners = {jit: FollowerPlanner(DarrmsConfig(), PlannerConfig(n_knots=SPEC[0], jit=jit)) for jit in (True, False)}
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        x0 = np.array([0.0, 0.0, rng.uniform(2.0, 8.0), rng.uniform(-0.5, 0.5)])
+        t = np.arange(SPEC[0] + 1)[:, None] * 0.25
+        obstacle = np.array([rng.uniform(5.0, 15.0), rng.uniform(-3.0, 3.0)]) + t * rng.normal(0.0, 2.0, 2)
+        a, b = (p.solve(x0, np.array([40.0, 0.0]), [Trajectory.certain(obstacle)]) for p in planners.values())
+        assert np.array_equal(a.states, b.states) and np.array_equal(a.controls, b.controls)
+        assert a.cost == b.cost and a.iterations == b.iterations
+    assert planners[True].compiled and not planners[False].compiled
+
+
+@needs_compiler
+def test_a_solver_is_compiled_once_and_later_loaded_from_disk(cache):
+    key = nlp.Definition.of(*SPEC).key
+    assert nlp.Compiled(*SPEC, jit=True).jit
+    stored = cache / f"{key}{solver_cache.SUFFIX}"
+    stamp = stored.stat().st_mtime_ns
+    nlp.prepare_compiled([SPEC])  # already there: nothing is built
+    assert solver_cache.load(key) is not None and stored.stat().st_mtime_ns == stamp
+
+
+@needs_compiler
+def test_a_corrupt_cached_solver_is_rebuilt(cache):
+    key = nlp.Definition.of(*SPEC).key
+    (cache / f"{key}{solver_cache.SUFFIX}").write_bytes(b"not a casadi file")
+    assert nlp.Compiled(*SPEC, jit=True).jit
+    assert solver_cache.load(key) is not None
+
+
+def test_turned_off_or_without_a_compiler_the_interpreter_runs(cache, monkeypatch):
+    monkeypatch.setenv("DARRMS_PLANNER_JIT", "0")
+    assert not solver_cache.enabled() and not nlp.Compiled(*SPEC, jit=True).jit
+    monkeypatch.setenv("DARRMS_PLANNER_JIT", "1")
+    monkeypatch.setattr(solver_cache, "COMPILER", "no-such-compiler-darrms")
+    solver_cache._compiler_identity.cache_clear()
+    try:
+        assert not solver_cache.enabled() and not nlp.Compiled(*SPEC, jit=True).jit
+    finally:
+        monkeypatch.undo()
+        solver_cache._compiler_identity.cache_clear()
+    assert list(cache.iterdir()) == []
+
+
+def test_a_failed_build_warns_once_and_is_not_retried(cache):
+    job = ("k" * 32, [sys.executable, "-c", "raise SystemExit('compiler exploded')"])
+    with pytest.warns(UserWarning, match="interpreted solver: compiling it to C failed \\(compiler exploded\\)"):
+        solver_cache.build([job])
+    assert solver_cache._failed == {"k" * 32}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        solver_cache.build([job])
+    assert caught == []
