@@ -5,13 +5,12 @@ derivatives) into C. With fatrop that cuts a follower solve's CPU by about a
 fifth and gives the same plans bit for bit: ``-ffp-contract=off`` forbids the
 fused multiply-adds the interpreter does not do (``tests/test_solver_cache.py``
 holds the plans equal). But gcc takes seconds per problem shape, and every
-process of a worker pool needs every shape. So each solver is built once, in a
-child process (the jit writes its C sources into the working directory, which
-is a temporary one there), serialised with its binary embedded
-(``jit_serialize="embed"``) under a digest of the NLP, its options, CasADi's
-version, the machine and the compiler, and loaded from there by every later
-process. A child takes a lock on its digest, so two processes never build the
-same solver at once: the second waits and then finds it built.
+process of a worker pool needs every shape. So each solver is built once, in
+a child process, into the cache directory: its library, and the solver saved
+under a digest of the NLP, its options, CasADi's version, the machine and the
+compiler, which every later process loads. A child takes a lock on its
+digest, so two processes never build the same solver at once: the second
+waits and then finds it built.
 
 ``DARRMS_SOLVER_CACHE`` names the directory (default
 ``$XDG_CACHE_HOME/darrms-env/solvers``, else ``~/.cache/darrms-env/solvers``).
@@ -61,13 +60,27 @@ def cache_dir() -> Path:
     return Path(base) / "darrms-env" / "solvers"
 
 
-def jit_options() -> dict[str, Any]:
-    """The options that make ``nlpsol`` compile its functions and embed the binary when saved."""
+def jit_options(directory: Path) -> dict[str, Any]:
+    """The options that make ``nlpsol`` compile its functions into a library kept in ``directory``.
+
+    A saved solver links to that library (``jit_serialize="link"``), so
+    loading it only maps a file no one writes again: with the binary
+    embedded instead, every process that loaded it rewrote it in place, at
+    one fixed temporary path, under the feet of the others.
+    """
     return {
         "jit": True,
         "compiler": "shell",
-        "jit_serialize": "embed",
-        "jit_options": {"compiler": COMPILER, "linker": COMPILER, "flags": list(FLAGS), "verbose": False},
+        "jit_serialize": "link",
+        "jit_name": "darrms_jit_",  # its C source, removed once compiled
+        "jit_options": {
+            "compiler": COMPILER,
+            "linker": COMPILER,
+            "flags": list(FLAGS),
+            "verbose": False,
+            "directory": os.path.join(str(directory), ""),
+            "cleanup": False,  # keep the library (its object file is removed by compile_and_store)
+        },
     }
 
 
@@ -78,7 +91,7 @@ def digest(nlp: dict[str, Any], opts: dict[str, Any]) -> str:
     fn = ca.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
     h = hashlib.sha256(fn.serialize().encode())
     meta = [ca.__version__, platform.machine(), sys.platform, _compiler_identity(), json.dumps(opts, sort_keys=True)]
-    h.update(json.dumps(meta + [jit_options()], sort_keys=True).encode())
+    h.update(json.dumps(meta + [jit_options(cache_dir())], sort_keys=True).encode())
     return h.hexdigest()[:32]
 
 
@@ -124,9 +137,12 @@ def compile_and_store(key: str, name: str, backend: str, nlp: dict[str, Any], op
     with _locked(directory / f"{key}.lock"):
         if path.is_file():
             return  # another process built it while this one waited
-        solver = ca.nlpsol(name, backend, nlp, {**opts, **jit_options()})
+        before = set(directory.glob("*.o"))
+        solver = ca.nlpsol(name, backend, nlp, {**opts, **jit_options(directory)})
         partial = directory / f"{key}.{os.getpid()}.part"
         solver.save(str(partial))
+        for obj in set(directory.glob("*.o")) - before:
+            obj.unlink()
         os.replace(partial, path)  # atomic: a reader sees the whole file or none
 
 
