@@ -37,6 +37,8 @@ from policies.planning import (
 )
 
 MIN_GAIN = POLICY.reorder_min_gain
+SPEEDUP_OBSTACLES = (0, 2, 7)
+"""Obstacle counts of the compiled-against-interpreted rows: a lone solve, the paper's, a dense set's."""
 BARS_MS = {"single_solve_median": 5.0, "decision_3_followers_median": 60.0}
 
 
@@ -83,6 +85,43 @@ def measure_single_solves(backend: str, n_obstacles: int, repeats: int, seed: in
         "warm": _summary(warm_t) | {"success_rate": warm_ok / repeats, "mean_iterations": float(np.mean(warm_it))},
         "cold": _summary(cold_t) | {"success_rate": cold_ok / repeats, "mean_iterations": float(np.mean(cold_it))},
         "fallbacks": planner.accounting.fallbacks,
+    }
+
+
+def measure_compiled_speedup(n_obstacles: int, repeats: int, seed: int) -> dict[str, Any] | None:
+    """The default solver compiled to C against CasADi's interpreter, on the same problems, side by side.
+
+    Each case is solved cold by both, in alternating order (the machine's
+    speed drifts); ``identical`` counts the cases whose plans agree bit for
+    bit. ``None`` where no compiled solver can be built.
+    """
+    if not solver_cache.enabled():
+        return None
+    planners = {jit: FollowerPlanner(DarrmsConfig(), PLANNER.replace(jit=jit)) for jit in (True, False)}
+    for planner in planners.values():
+        planner.warm_up()
+    if not planners[True].compiled:
+        return None
+    cases = single_cases(np.random.default_rng(seed), repeats + 1, n_obstacles)
+    times: dict[bool, list[float]] = {True: [], False: []}
+    identical = 0
+    for i, (x0, goal, obs) in enumerate(cases):
+        plans = {}
+        for jit in (True, False) if i % 2 else (False, True):
+            t0 = time.perf_counter()
+            plans[jit] = planners[jit].solve(x0, goal, obs)
+            if i:
+                times[jit].append(time.perf_counter() - t0)
+        if i:
+            identical += bool(np.array_equal(plans[True].states, plans[False].states))
+    compiled, interpreted = float(np.sum(times[True])), float(np.sum(times[False]))
+    return {
+        "n_obstacles": n_obstacles,
+        "compiled_median_ms": float(np.median(times[True]) * 1e3),
+        "interpreted_median_ms": float(np.median(times[False]) * 1e3),
+        "cpu_ratio": compiled / interpreted,
+        "identical": identical,
+        "n": repeats,
     }
 
 
@@ -201,6 +240,7 @@ def run_planner_latency(
     single = [measure_single_solves(b, m, repeats, seed, jit) for b in backends for m in obstacle_counts]
     decisions = [measure_decisions(n, repeats, seed, jit) for n in follower_counts]
     redecisions = measure_redecisions(repeats, seed, jit)
+    speedup = [r for r in (measure_compiled_speedup(m, repeats, seed) for m in SPEEDUP_OBSTACLES) if r is not None]
     default = PLANNER
     result: dict[str, Any] = {
         "repeats": repeats,
@@ -211,6 +251,7 @@ def run_planner_latency(
         "single_solve": single,
         "decision": decisions,
         "redecision": redecisions,
+        "compiled_vs_interpreted": speedup,
     }
     result["bars_met"] = _bars_met(result)
     return result
@@ -277,6 +318,19 @@ def format_table(result: dict[str, Any]) -> str:
             f"| {r['change']} | {r['followers']} | {r['mean_solves']:.1f} | {r['max_solves']} | "
             f"{r['median_ms']:.1f} | {r['p95_ms']:.1f} | {methods} |"
         )
+    if result.get("compiled_vs_interpreted"):
+        lines += [
+            "",
+            "The solver compiled to C against the interpreter, same cold solves side by side",
+            "",
+            "| obstacles | compiled median ms | interpreted median ms | time ratio | identical plans |",
+            "|---|---|---|---|---|",
+        ]
+        for r in result["compiled_vs_interpreted"]:
+            lines.append(
+                f"| {r['n_obstacles']} | {r['compiled_median_ms']:.2f} | {r['interpreted_median_ms']:.2f} | "
+                f"{r['cpu_ratio']:.3f} | {r['identical']}/{r['n']} |"
+            )
     lines += [
         "",
         "Bars: "

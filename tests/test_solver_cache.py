@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import warnings
 
@@ -47,7 +48,12 @@ def test_a_solver_is_compiled_once_and_later_loaded_from_disk(cache):
     stored = cache / f"{key}{solver_cache.SUFFIX}"
     stamp = stored.stat().st_mtime_ns
     nlp.prepare_compiled([SPEC])  # already there: nothing is built
+    old, fresh = cache / "darrms_jit_old123.c", cache / "darrms_jit_new123.c"
+    old.touch(), fresh.touch()
+    os.utime(old, (0, 0))  # a placeholder a killed process left long ago
+    solver_cache._prune_placeholders.cache_clear()
     assert solver_cache.load(key) is not None and stored.stat().st_mtime_ns == stamp
+    assert not old.exists() and fresh.exists()
 
 
 @needs_compiler

@@ -31,6 +31,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 import warnings
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -102,6 +103,7 @@ def load(key: str) -> Any | None:
     path = cache_dir() / f"{key}{SUFFIX}"
     if not path.is_file():
         return None
+    _prune_placeholders(path.parent)
     try:
         return ca.Function.load(str(path))
     except Exception:  # noqa: BLE001 - a truncated or foreign file is removed, to be rebuilt, never fatal
@@ -170,6 +172,21 @@ def _locked(path: Path) -> Iterator[None]:
             yield
         finally:
             fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+@functools.cache
+def _prune_placeholders(directory: Path) -> None:
+    """Remove the empty source-name placeholders left a day ago or more (once per process).
+
+    A loaded solver reserves a name for its C source in the cache directory
+    and frees it when unloaded; a worker killed at the end of a run never
+    does."""
+    stale = time.time() - 86400.0
+    for f in directory.glob("darrms_jit_*.c"):
+        with contextlib.suppress(OSError):
+            st = f.stat()
+            if st.st_size == 0 and st.st_mtime < stale:
+                f.unlink()
 
 
 @functools.lru_cache(maxsize=1)
