@@ -1,8 +1,8 @@
 """NLP solvers compiled to C once per machine, kept on disk and loaded in milliseconds.
 
 CasADi's jit turns a solver's functions (cost, constraints and their
-derivatives) into C. With fatrop that cuts a follower solve's CPU by about a
-fifth and gives the same plans bit for bit: ``-ffp-contract=off`` forbids the
+derivatives) into C. With fatrop that cuts a follower solve's time by a fifth to
+a third and gives the same plans bit for bit: ``-ffp-contract=off`` forbids the
 fused multiply-adds the interpreter does not do (``tests/test_solver_cache.py``
 holds the plans equal). But gcc takes seconds per problem shape, and every
 process of a worker pool needs every shape. So each solver is built once, in
