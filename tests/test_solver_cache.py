@@ -49,7 +49,8 @@ def test_a_solver_is_compiled_once_and_later_loaded_from_disk(cache):
     stamp = stored.stat().st_mtime_ns
     nlp.prepare_compiled([SPEC])  # already there: nothing is built
     old, fresh = cache / "darrms_jit_old123.c", cache / "darrms_jit_new123.c"
-    old.touch(), fresh.touch()
+    old.touch()
+    fresh.touch()
     os.utime(old, (0, 0))  # a placeholder a killed process left long ago
     solver_cache._prune_placeholders.cache_clear()
     assert solver_cache.load(key) is not None and stored.stat().st_mtime_ns == stamp
@@ -68,13 +69,13 @@ def test_turned_off_or_without_a_compiler_the_interpreter_runs(cache, monkeypatc
     monkeypatch.setenv("DARRMS_PLANNER_JIT", "0")
     assert not solver_cache.enabled() and not nlp.Compiled(*SPEC, jit=True).jit
     monkeypatch.setenv("DARRMS_PLANNER_JIT", "1")
-    monkeypatch.setattr(solver_cache, "COMPILER", "no-such-compiler-darrms")
-    solver_cache._compiler_identity.cache_clear()
     try:
-        assert not solver_cache.enabled() and not nlp.Compiled(*SPEC, jit=True).jit
+        with monkeypatch.context() as m:
+            m.setattr(solver_cache, "COMPILER", "no-such-compiler-darrms")
+            solver_cache._compiler_identity.cache_clear()
+            assert not solver_cache.enabled() and not nlp.Compiled(*SPEC, jit=True).jit
     finally:
-        monkeypatch.undo()
-        solver_cache._compiler_identity.cache_clear()
+        solver_cache._compiler_identity.cache_clear()  # the real compiler again, for the other tests
     assert list(cache.iterdir()) == []
 
 
