@@ -121,6 +121,10 @@ def build(jobs: Sequence[tuple[str, list[str]]]) -> None:
     todo = [(k, argv) for k, argv in jobs if k not in _failed and not (cache_dir() / f"{k}{SUFFIX}").is_file()]
     if not todo:
         return
+    # A first run pauses here for tens of seconds: say why, once per build.
+    print(
+        f"darrms: compiling {len(todo)} planner solver(s) to C, once per machine, into {cache_dir()}", file=sys.stderr
+    )
     with ThreadPoolExecutor(max(1, min(len(todo), os.cpu_count() or 1))) as pool:
         results = list(pool.map(lambda job: (job[0], _run_child(job[1])), todo))
     for key, error in results:
