@@ -79,11 +79,24 @@ def test_turned_off_or_without_a_compiler_the_interpreter_runs(cache, monkeypatc
     assert list(cache.iterdir()) == []
 
 
-def test_a_failed_build_warns_once_and_is_not_retried(cache):
-    job = ("k" * 32, [sys.executable, "-c", "raise SystemExit('compiler exploded')"])
-    with pytest.warns(UserWarning, match="interpreted solver: compiling it to C failed \\(compiler exploded\\)"):
+def test_a_cache_directory_that_cannot_be_written_warns_before_any_build(cache, monkeypatch):
+    blocker = cache / "a-file"
+    blocker.write_text("")
+    monkeypatch.setenv("DARRMS_SOLVER_CACHE", str(blocker / "solvers"))
+    job = ("k" * 32, [sys.executable, "-c", "raise SystemExit('a child must not run')"])
+    with pytest.warns(UserWarning, match="cache directory .*a-file/solvers cannot be written to") as record:
         solver_cache.build([job])
-    assert solver_cache._failed == {"k" * 32}
+    assert len(record) == 1 and solver_cache._failed == {"k" * 32}  # no child ran: it would have warned too
+
+
+def test_failed_builds_warn_once_together_and_are_not_retried(cache):
+    job = ("k" * 32, [sys.executable, "-c", "raise SystemExit('compiler exploded')"])
+    other = ("j" * 32, job[1])
+    with pytest.warns(
+        UserWarning, match="for 2 of 2 problem shape\\(s\\): compiling to C failed \\(compiler exploded\\)"
+    ):
+        solver_cache.build([job, other])
+    assert solver_cache._failed == {"k" * 32, "j" * 32}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         solver_cache.build([job])

@@ -114,23 +114,39 @@ def load(key: str) -> Any | None:
 def build(jobs: Sequence[tuple[str, list[str]]]) -> None:
     """Run the child commands of the missing solvers, ``(digest, argv)`` each, side by side (one per core).
 
-    Each child calls :func:`compile_and_store`. A failed build is warned of
-    once and not tried again in this process; its callers use the
-    interpreted solver.
+    Each child calls :func:`compile_and_store`. Failed builds are warned of
+    once, together, and not tried again in this process; their callers use
+    the interpreted solver. A cache directory that cannot be written to is
+    found before any child starts.
     """
-    todo = [(k, argv) for k, argv in jobs if k not in _failed and not (cache_dir() / f"{k}{SUFFIX}").is_file()]
+    directory = cache_dir()
+    todo = [(k, argv) for k, argv in jobs if k not in _failed and not (directory / f"{k}{SUFFIX}").is_file()]
     if not todo:
         return
-    # A first run pauses here for tens of seconds: say why, once per build.
-    print(
-        f"darrms: compiling {len(todo)} planner solver(s) to C, once per machine, into {cache_dir()}", file=sys.stderr
-    )
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        writable = os.access(directory, os.W_OK)
+    except OSError:
+        writable = False
+    if not writable:
+        _failed.update(k for k, _ in todo)
+        warnings.warn(
+            f"the planner uses its interpreted solver: its cache directory {directory} cannot be written to "
+            "(DARRMS_SOLVER_CACHE names another)",
+            stacklevel=2,
+        )
+        return
+    # A first run pauses here for tens of seconds: say why. A second process waits on the first's locks.
+    print(f"darrms: compiling {len(todo)} planner solver(s) to C, once per machine, into {directory}", file=sys.stderr)
     with ThreadPoolExecutor(max(1, min(len(todo), os.cpu_count() or 1))) as pool:
-        results = list(pool.map(lambda job: (job[0], _run_child(job[1])), todo))
-    for key, error in results:
-        if error is not None:
-            _failed.add(key)
-            warnings.warn(f"the planner uses its interpreted solver: compiling it to C failed ({error})", stacklevel=2)
+        errors = [(key, err) for key, err in pool.map(lambda job: (job[0], _run_child(job[1])), todo) if err]
+    if errors:
+        _failed.update(k for k, _ in errors)
+        warnings.warn(
+            f"the planner uses its interpreted solver for {len(errors)} of {len(todo)} problem shape(s): "
+            f"compiling to C failed ({errors[0][1]})",
+            stacklevel=2,
+        )
 
 
 def compile_and_store(key: str, name: str, backend: str, nlp: dict[str, Any], opts: dict[str, Any]) -> None:
