@@ -307,7 +307,10 @@ class Definition:
     spec: Spec
 
     @classmethod
+    @functools.lru_cache(maxsize=64)
     def of(cls, n_knots: int, n_obs: int, backend: str, max_iter: int, tol: float) -> Definition:
+        """Built once per shape and process: a warm-up's digests (:func:`prepare_compiled`) and the shapes'
+        builds (:class:`Compiled`) share it."""
         import casadi as ca
 
         lay = layout(n_knots, n_obs)
