@@ -612,3 +612,18 @@ def test_a_freeing_that_did_not_help_is_not_repeated_while_the_squeeze_is_no_tig
     policy._free_boxed(result(0.5), warm, (frozenset({1, 3}), (9,)), decide(0.5))  # another set: its own memory
     assert calls == [0.5, 0.0, 0.0, 0.5]
     assert set(policy._futile) == {(frozenset({1, 3}), (9,))}  # the first set's memory of step 11 is gone
+
+
+@pytest.mark.skipif(not darrms_env.compiled.ENABLED, reason="numba is off: no kernel to compile")
+def test_reset_compiles_the_safety_checks_rollout_kernel_outside_act():
+    import subprocess
+    import sys
+
+    # A fresh process: in this one, earlier tests have compiled the kernel already.
+    code = (
+        "import darrms_env; from darrms_env import kernels; from policies.darrms import DarrmsPolicy;"
+        "p = DarrmsPolicy(); assert not kernels._hold.signatures;"
+        "p.reset(darrms_env.DarrmsConfig()); print(len(kernels._hold.signatures))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert int(out.stdout.strip().splitlines()[-1]) >= 1

@@ -100,6 +100,7 @@ class DarrmsPolicy:
         self.interaction = InteractionState()
         self.interaction.orders.memory = round(p.order_memory_s / env_config.dt)
         self._safety = SafetyCheck(env_config, p.safety_horizon_s, p.safety_margin_m)
+        self._safety.warm_up()
         self._roster = Roster({}, {})
         self._deferred: set[str] = set()
         self._evading: dict[str, np.ndarray] = {}  # this step's evasive paths, by agent

@@ -57,6 +57,12 @@ class SafetyCheck:
         )
         self.omega_max = cfg.omega_max  # every agent of the world is a unicycle of the same bounds
 
+    def warm_up(self) -> None:
+        """Compile (or load) the env's rollout kernel now, outside any timed act(): in a fresh checkout numba
+        compiled it inside the first decision, which then read 6 to 13 s of CPU (16+2, two workers)."""
+        if self.enabled:
+            self.paths(np.zeros(4), self.candidates[:1])
+
     def others(
         self,
         seen: list[Neighbour],
