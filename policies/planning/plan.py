@@ -58,11 +58,11 @@ class Trajectory:
 
         Built once (a trajectory never changes): :func:`keeps_clear` reads
         these instead of the knots of runs that stay far apart."""
-        n = self.positions.shape[0]
-        pad = (-n) % RUN_KNOTS  # repeating the last knot changes no run's extent
-        pos = np.pad(self.positions, ((0, pad), (0, 0)), mode="edge").reshape(-1, RUN_KNOTS, 2)
-        sig = np.pad(self.sigma, (0, pad), mode="edge").reshape(-1, RUN_KNOTS)
-        out = np.column_stack([pos.min(axis=1), pos.max(axis=1), sig.max(axis=1)])
+        starts = np.arange(0, self.positions.shape[0], RUN_KNOTS)  # the last run may be shorter
+        out = np.empty((starts.size, 5))
+        out[:, :2] = np.minimum.reduceat(self.positions, starts)
+        out[:, 2:4] = np.maximum.reduceat(self.positions, starts)
+        out[:, 4] = np.maximum.reduceat(self.sigma, starts)
         out.flags.writeable = False
         return out
 
@@ -99,6 +99,9 @@ def keeps_clear(
             fail("trajectory knots", other.positions.shape[0], f"the checked path's {n}")
         theirs, other_boxed = _boxes(other)
         near = _box_distance(boxes, theirs) <= margin_m + kappa * theirs[:, 4]
+        if not near.any():  # most pairs of a dense set: settled by the boxes alone
+            nbytes += theirs.nbytes if other_boxed else other.nbytes
+            continue
         knots = np.flatnonzero(np.repeat(near, RUN_KNOTS)[:n])
         knots = knots[knots >= first_knot]
         read[knots] = True
