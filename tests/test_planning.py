@@ -208,7 +208,7 @@ def test_solver_exception_gives_counted_fallback(monkeypatch):
         def stats(self):
             return {}
 
-    monkeypatch.setattr(p.shape(1).problem, "solver", Boom())
+    monkeypatch.setattr(p.shape(1).problem, "run_solver", Boom())
     plan = p.solve(np.array([0.0, 0.0, 10.0, 0.0]), np.array([150.0, 0.0]), head_on())
     assert plan.fallback and "injected" in plan.status
     assert p.accounting.fallbacks == 1

@@ -73,7 +73,7 @@ class Problem:
         return self.shape.layout.decision(states, controls, self.obstacles.needed_slack(states))
 
     def cost(self, w: np.ndarray) -> float:
-        return float(self.shape.problem.cost_fn(w, self.p))
+        return float(self.shape.problem.run_cost(w=w, p=self.p)["J"][0])
 
 
 class FollowerPlanner:
@@ -288,11 +288,12 @@ class FollowerPlanner:
             args["lam_x0"], args["lam_g0"] = duals
             sent += list(duals)
         self.accounting.planner_bytes += sum(a.nbytes for a in sent)
-        sol = sh.problem.solver(**args)
-        out: dict[str, Any] = {key: np.asarray(sol[key], dtype=float).ravel() for key in keep}
-        out["f"] = float(sol["f"])
+        run = sh.problem.run_solver
+        sol = run(**args)
+        out: dict[str, Any] = {key: sol[key] for key in keep}
+        out["f"] = float(sol["f"][0])
         self.accounting.planner_bytes += sum(out[key].nbytes for key in keep)
-        return out, sh.problem.solver.stats()
+        return out, run.stats()
 
     def _starts(self, inst: Problem, warm: Plan | Sequence[Plan] | None) -> list[tuple[np.ndarray, Duals | None]]:
         """Seed candidates and warm plans, cheapest first by the true penalised cost.
@@ -303,8 +304,9 @@ class FollowerPlanner:
         sits next to a solution) and brings its multipliers along when they fit.
         """
         lay = inst.shape.layout
-        seeds, seed_costs = inst.shape.problem.seed_fn(inst.p)
-        seeds, seed_costs = np.asarray(seeds), np.asarray(seed_costs).ravel()
+        out = inst.shape.problem.run_seeds(p=inst.p)
+        seed_costs = out["J"]
+        seeds = out["W"].reshape(lay.n_w, seed_costs.size, order="F")
         ranked: list[tuple[float, int, int, np.ndarray, Duals | None]] = [
             (float(c), 1, i, seeds[:, i], None) for i, c in enumerate(seed_costs)
         ]

@@ -47,7 +47,8 @@ import numpy as np
 
 from darrms_env import CONTROL_DIM, STATE_DIM, casadi_law, casadi_math, goal_seeking_control, rk4, saturate
 from policies.planning import solver_cache
-from policies.planning.backends import solver_options
+from policies.planning.backends import kept_outputs, solver_options
+from policies.planning.buffered import Buffered
 
 SCALARS = (
     "knot_dt_s",
@@ -384,9 +385,13 @@ class Compiled:
         """Whether the solver runs compiled C (:mod:`.solver_cache`), not CasADi's interpreter."""
         if self.solver is None:
             self.solver = ca.nlpsol("follower", backend, d.nlp, d.opts)
-        self.cost_fn = ca.Function("follower_cost", [d.w, d.p], [d.J])
+        self.cost_fn = ca.Function("follower_cost", [d.w, d.p], [d.J], ["w", "p"], ["J"])
         self.g_fn = ca.Function("follower_g", [d.w, d.p], [d.g])
         self.seed_fn = self._seed_function(d.p, d.sym, self.cost_fn)
+        # What every solve calls, on numpy arrays (module buffered: the same results, no DM conversions).
+        self.run_solver = Buffered(self.solver, (*kept_outputs(backend), "f"))
+        self.run_seeds = Buffered(self.seed_fn, ("W", "J"))
+        self.run_cost = Buffered(self.cost_fn, ("J",))
 
     def _seed_function(self, p: Any, sym: Symbols, cost_fn: Any) -> Any:
         """``p -> (W (n_w, K), J (1, K))``: candidate initial guesses and their costs.
@@ -422,7 +427,7 @@ class Compiled:
             wcol = ca.vertcat(*wc)
             cols.append(wcol)
             costs.append(cost_fn(wcol, p))
-        return ca.Function("follower_seeds", [p], [ca.horzcat(*cols), ca.horzcat(*costs)])
+        return ca.Function("follower_seeds", [p], [ca.horzcat(*cols), ca.horzcat(*costs)], ["p"], ["W", "J"])
 
 
 _CACHE: dict[tuple, Compiled] = {}

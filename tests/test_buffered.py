@@ -1,0 +1,51 @@
+"""The buffered CasADi call gives the ordinary call's results, bit for bit, and names its bad input."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from policies.planning.buffered import Buffered
+
+
+def _fn() -> ca.Function:
+    x, y = ca.SX.sym("x", 3), ca.SX.sym("y", 2, 2)
+    return ca.Function("f", [x, y], [ca.sin(x) * ca.sum1(ca.vec(y)), y @ y], ["x", "y"], ["a", "b"])
+
+
+def test_buffered_results_are_the_ordinary_calls_bit_for_bit():
+    f, rng = _fn(), np.random.default_rng(0)
+    call = Buffered(f, ("a", "b"))
+    for _ in range(5):
+        x, y = rng.normal(size=3), rng.normal(size=(2, 2))
+        ref = f(x, y)
+        out = call(x=x, y=y)
+        assert np.array_equal(out["a"], np.asarray(ref[0]).ravel())
+        assert np.array_equal(out["b"].reshape(2, 2, order="F"), np.asarray(ref[1]))
+
+
+def test_results_are_copies_and_left_out_inputs_take_the_defaults():
+    f = _fn()
+    call = Buffered(f, ("a",))
+    first = call(x=np.ones(3), y=np.ones((2, 2)))
+    call(x=np.zeros(3), y=np.ones((2, 2)))
+    assert np.all(first["a"] != 0)  # not overwritten by the second evaluation
+    assert np.array_equal(call(x=np.ones(3))["a"], np.zeros(3))  # y defaults to 0, as in f(x)
+
+
+def test_a_solver_through_a_buffer_reports_its_stats():
+    x = ca.SX.sym("x", 2)
+    solver = ca.nlpsol("s", "ipopt", {"x": x, "f": ca.sumsqr(x - 1)}, {"ipopt.print_level": 0, "print_time": False})
+    call = Buffered(solver, ("x", "f"))
+    out = call(x0=np.zeros(2), lbx=np.full(2, -5.0), ubx=np.full(2, 0.5))
+    assert np.allclose(out["x"], 0.5, atol=1e-6) and call.stats()["success"]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [({"x": np.ones(4)}, r"input 'x' has 4 values; it takes 3"), ({"z": np.ones(3)}, r"no inputs \['z'\]")],
+)
+def test_bad_inputs_name_the_input(kwargs, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        Buffered(_fn(), ("a",))(**kwargs)
