@@ -49,3 +49,15 @@ def test_a_solver_through_a_buffer_reports_its_stats():
 def test_bad_inputs_name_the_input(kwargs, match):
     with pytest.raises((ValueError, TypeError), match=match):
         Buffered(_fn(), ("a",))(**kwargs)
+
+
+def test_without_buffers_the_ordinary_call_gives_the_same_results(monkeypatch):
+    from policies.planning import buffered
+
+    f, x, y = _fn(), np.arange(3.0), np.arange(4.0).reshape(2, 2)
+    fast = Buffered(f, ("a", "b"))(x=x, y=y)
+    monkeypatch.setattr(buffered, "_casadi", lambda: None)  # as a CasADi whose buffers have no stats
+    slow_call = Buffered(f, ("a", "b"))
+    assert slow_call._buffer is None
+    slow = slow_call(x=x, y=y)
+    assert all(np.array_equal(fast[k], slow[k]) for k in fast)

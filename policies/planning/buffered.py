@@ -22,18 +22,24 @@ class Buffered:
 
     Inputs left out take the function's defaults (an NLP solver's ``lbx`` is
     ``-inf``), as in an ordinary call. Not re-entrant: one evaluation at a time.
+    A CasADi without buffers that report their stats gets the ordinary call.
     """
 
     def __init__(self, fn: Any, outputs: Sequence[str]) -> None:
         self.fn = fn
-        self._buffer, self._evaluate = fn.buffer()
+        self._buffer: Any = None
+        if hasattr(fn, "buffer") and hasattr(getattr(_casadi(), "FunctionBuffer", None), "stats"):
+            self._buffer, self._evaluate = fn.buffer()
         self._inputs = [(name, fn.nnz_in(i)) for i, name in enumerate(fn.name_in())]
         self._defaults = {name: np.full(n, fn.default_in(i)) for i, (name, n) in enumerate(self._inputs)}
         self._outputs = {name: np.empty(fn.nnz_out(name)) for name in outputs}
-        for name, out in self._outputs.items():
+        for name, out in self._outputs.items() if self._buffer is not None else ():
             self._buffer.set_res(fn.index_out(name), memoryview(out))
 
     def __call__(self, **args: np.ndarray) -> dict[str, np.ndarray]:
+        if self._buffer is None:
+            res = self.fn(**args)
+            return {name: np.asarray(res[name], dtype=float).ravel(order="F") for name in self._outputs}
         held = []  # the bound arrays stay alive until the evaluation is done
         for i, (name, n) in enumerate(self._inputs):
             value = args.pop(name, None)
@@ -52,4 +58,11 @@ class Buffered:
 
     def stats(self) -> dict[str, Any]:
         """The statistics of the last evaluation (a solver's status and iterations)."""
-        return self._buffer.stats()
+        return self.fn.stats() if self._buffer is None else self._buffer.stats()
+
+
+def _casadi() -> Any:
+    """CasADi, imported on first use as everywhere in the planner."""
+    import casadi
+
+    return casadi
