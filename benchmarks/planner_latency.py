@@ -125,6 +125,56 @@ def measure_compiled_speedup(n_obstacles: int, repeats: int, seed: int) -> dict[
     }
 
 
+def measure_buffered_calls(n_obstacles: int, repeats: int, seed: int) -> dict[str, Any]:
+    """A solve's CasADi calls (seeds, one cost, the solver) on numpy buffers against CasADi's ordinary call.
+
+    The same problems both ways, in alternating order; ``identical`` counts
+    the cases whose seeds, cost, solution and iterations agree bit for bit.
+    """
+    planner = FollowerPlanner(DarrmsConfig(), PLANNER)
+    planner.warm_up()
+    times: dict[str, list[float]] = {"buffered": [], "ordinary": []}
+    identical = 0
+    for i, (x0, goal, obs) in enumerate(single_cases(np.random.default_rng(seed), repeats + 1, n_obstacles)):
+        inst = planner.problem(x0, goal, obs)
+        got = {}
+        for way in ("buffered", "ordinary") if i % 2 else ("ordinary", "buffered"):
+            t0 = time.perf_counter()
+            got[way] = _solve_calls(inst, buffered=way == "buffered")
+            if i:
+                times[way].append(time.perf_counter() - t0)
+        if i:
+            identical += all(np.array_equal(a, b) for a, b in zip(got["buffered"], got["ordinary"], strict=True))
+    return {
+        "n_obstacles": n_obstacles,
+        "buffered_median_ms": float(np.median(times["buffered"]) * 1e3),
+        "ordinary_median_ms": float(np.median(times["ordinary"]) * 1e3),
+        "cpu_ratio": float(np.sum(times["buffered"]) / np.sum(times["ordinary"])),
+        "identical": identical,
+        "n": repeats,
+    }
+
+
+def _solve_calls(inst: Any, buffered: bool) -> tuple[np.ndarray, ...]:
+    """The CasADi calls of one solve from the cheapest seed: seeds and costs, that seed's cost, the solution."""
+    sh, c = inst.shape, inst.shape.problem
+    bounds = {"lbx": sh.lbx, "ubx": sh.ubx, "lbg": c.lbg, "ubg": c.ubg}
+    if buffered:
+        seeds = c.run_seeds(p=inst.p)
+        costs, guesses = seeds["J"], seeds["W"].reshape(-1, seeds["J"].size, order="F")
+        guess = guesses[:, int(np.argmin(costs))]
+        cost = c.run_cost(w=guess, p=inst.p)["J"]
+        sol = c.run_solver(x0=guess, p=inst.p, **bounds)
+        return guesses, costs, cost, sol["x"], sol["f"], np.array([c.run_solver.stats()["iter_count"]])
+    w, j = c.seed_fn(inst.p)
+    guesses, costs = np.asarray(w), np.asarray(j).ravel()
+    guess = guesses[:, int(np.argmin(costs))]
+    cost = np.asarray(c.cost_fn(guess, inst.p)).ravel()
+    sol = c.solver(x0=guess, p=inst.p, **bounds)
+    x, f = np.asarray(sol["x"]).ravel(), np.asarray(sol["f"]).ravel()
+    return guesses, costs, cost, x, f, np.array([c.solver.stats()["iter_count"]])
+
+
 def measure_decisions(n_followers: int, repeats: int, seed: int, jit: bool = True) -> dict[str, Any]:
     """One order-of-play decision: exhaustive against branch and bound, same cases."""
     env = DarrmsConfig()
@@ -241,6 +291,7 @@ def run_planner_latency(
     decisions = [measure_decisions(n, repeats, seed, jit) for n in follower_counts]
     redecisions = measure_redecisions(repeats, seed, jit)
     speedup = [r for r in (measure_compiled_speedup(m, repeats, seed) for m in SPEEDUP_OBSTACLES) if r is not None]
+    buffered = [measure_buffered_calls(m, repeats, seed) for m in SPEEDUP_OBSTACLES]
     default = PLANNER
     result: dict[str, Any] = {
         "repeats": repeats,
@@ -252,6 +303,7 @@ def run_planner_latency(
         "decision": decisions,
         "redecision": redecisions,
         "compiled_vs_interpreted": speedup,
+        "buffered_vs_ordinary": buffered,
     }
     result["bars_met"] = _bars_met(result)
     return result
@@ -329,6 +381,19 @@ def format_table(result: dict[str, Any]) -> str:
         for r in result["compiled_vs_interpreted"]:
             lines.append(
                 f"| {r['n_obstacles']} | {r['compiled_median_ms']:.2f} | {r['interpreted_median_ms']:.2f} | "
+                f"{r['cpu_ratio']:.3f} | {r['identical']}/{r['n']} |"
+            )
+    if result.get("buffered_vs_ordinary"):
+        lines += [
+            "",
+            "A solve's CasADi calls (seeds, a cost, the solver) on numpy buffers against the ordinary call, side by side",
+            "",
+            "| obstacles | buffered median ms | ordinary median ms | time ratio | identical results |",
+            "|---|---|---|---|---|",
+        ]
+        for r in result["buffered_vs_ordinary"]:
+            lines.append(
+                f"| {r['n_obstacles']} | {r['buffered_median_ms']:.2f} | {r['ordinary_median_ms']:.2f} | "
                 f"{r['cpu_ratio']:.3f} | {r['identical']}/{r['n']} |"
             )
     lines += [

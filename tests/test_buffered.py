@@ -61,3 +61,22 @@ def test_without_buffers_the_ordinary_call_gives_the_same_results(monkeypatch):
     assert slow_call._buffer is None
     slow = slow_call(x=x, y=y)
     assert all(np.array_equal(fast[k], slow[k]) for k in fast)
+
+
+def test_the_planner_latency_comparison_finds_the_buffered_calls_identical():
+    from benchmarks.planner_latency import format_table, measure_buffered_calls
+
+    row = measure_buffered_calls(2, repeats=2, seed=0)
+    assert row["identical"] == row["n"] == 2 and row["cpu_ratio"] > 0
+    result = {
+        "repeats": 2,
+        "seed": 0,
+        "jit": False,
+        "planner": {"default_backend": "fatrop"},
+        "single_solve": [],
+        "decision": [],
+        "buffered_vs_ordinary": [row],
+        "bars_ms": {},
+        "bars_met": {},
+    }
+    assert "| 2 |" in format_table(result).split("ordinary call, side by side")[1]
