@@ -80,3 +80,13 @@ def test_the_planner_latency_comparison_finds_the_buffered_calls_identical():
         "bars_met": {},
     }
     assert "| 2 |" in format_table(result).split("ordinary call, side by side")[1]
+
+
+def test_a_buffered_call_pickles_and_deep_copies_as_a_new_buffer():
+    import copy
+    import pickle
+
+    call = Buffered(_fn(), ("a",))
+    x, y = np.arange(3.0), np.ones((2, 2))
+    for clone in (pickle.loads(pickle.dumps(call)), copy.deepcopy(call)):
+        assert np.array_equal(clone(x=x, y=y)["a"], call(x=x, y=y)["a"])

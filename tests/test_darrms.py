@@ -627,3 +627,17 @@ def test_reset_compiles_the_safety_checks_rollout_kernel_outside_act():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert int(out.stdout.strip().splitlines()[-1]) >= 1
+
+
+def test_a_pickled_policy_plays_as_the_original():
+    """Ray and process pools ship policies by pickle; the planner's buffered solver calls must survive it."""
+    import pickle
+
+    first = DarrmsPolicy()
+    first.reset(darrms_env.DarrmsConfig())
+    clone = pickle.loads(pickle.dumps(first))
+    runs = [_episode(p, darrms_env.parallel_env(), seed=3) for p in (first, clone)]
+    assert len(runs[0]) == len(runs[1])
+    for a, b in zip(*runs, strict=True):
+        assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+    assert clone.accounting.solves == first.accounting.solves > 0

@@ -56,6 +56,10 @@ class Buffered:
         del held
         return {name: out.copy() for name, out in self._outputs.items()}
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Pickled (and deep-copied) as the function and output names; the buffer is made again on loading."""
+        return (Buffered, (self.fn, tuple(self._outputs)))
+
     def stats(self) -> dict[str, Any]:
         """The statistics of the last evaluation (a solver's status and iterations)."""
         return self.fn.stats() if self._buffer is None else self._buffer.stats()
