@@ -132,7 +132,7 @@ def measure_buffered_calls(n_obstacles: int, repeats: int, seed: int) -> dict[st
     the cases whose seeds, cost, solution and iterations agree bit for bit.
     """
     planner = FollowerPlanner(DarrmsConfig(), PLANNER)
-    planner.warm_up()
+    planner.shape(n_obstacles)  # built (or loaded) before any timing
     times: dict[str, list[float]] = {"buffered": [], "ordinary": []}
     identical = 0
     for i, (x0, goal, obs) in enumerate(single_cases(np.random.default_rng(seed), repeats + 1, n_obstacles)):

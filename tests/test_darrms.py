@@ -622,7 +622,8 @@ def test_reset_compiles_the_safety_checks_rollout_kernel_outside_act():
     # A fresh process: in this one, earlier tests have compiled the kernel already.
     code = (
         "import darrms_env; from darrms_env import kernels; from policies.darrms import DarrmsPolicy;"
-        "p = DarrmsPolicy(); assert not kernels._hold.signatures;"
+        "from policies.darrms import DarrmsParams; from policies.planning import PlannerConfig;"
+        "p = DarrmsPolicy(DarrmsParams(planner=PlannerConfig(max_obstacles=0))); assert not kernels._hold.signatures;"
         "p.reset(darrms_env.DarrmsConfig()); print(len(kernels._hold.signatures))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
@@ -633,10 +634,13 @@ def test_a_pickled_policy_plays_as_the_original():
     """Ray and process pools ship policies by pickle; the planner's buffered solver calls must survive it."""
     import pickle
 
-    first = DarrmsPolicy()
-    first.reset(darrms_env.DarrmsConfig())
+    params = DarrmsParams(planner=PlannerConfig(max_obstacles=1))  # two solver shapes to build, not nine
+    env = darrms_env.parallel_env(n_coop=1, n_noncoop=1)
+    first = DarrmsPolicy(params)
+    first.reset(env.config)
     clone = pickle.loads(pickle.dumps(first))
-    runs = [_episode(p, darrms_env.parallel_env(), seed=3) for p in (first, clone)]
+    layout = {"starts": [[0, 0, 10, 0], [150, 1, 10, np.pi]], "goals": [[300, 0], [-300, 1]]}  # head on
+    runs = [_episode(p, env, layout, steps=150) for p in (first, clone)]
     assert len(runs[0]) == len(runs[1])
     for a, b in zip(*runs, strict=True):
         assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
