@@ -28,6 +28,7 @@ child), so a killed run leaves no orphan holding its pipes or files.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import logging
 import multiprocessing
 import os
@@ -162,49 +163,76 @@ def run_benchmark(
     :class:`BackendUnavailable` when Ray is asked for but missing;
     :class:`EpisodeError` when an episode raises.
     """
-    tasks = list(tasks)
-    _check_arguments(tasks, workers, backend)
+    runs = [(tasks, out_dir, run_info)]
+    return run_benchmarks(runs, workers, backend, address, resume, progress, episode_timeout_s)[0]
+
+
+Run = tuple[Iterable[EpisodeTask], str | Path, dict[str, Any] | None]
+"""One run of :func:`run_benchmarks`: its tasks, its directory and its manifest's ``args``."""
+
+
+def run_benchmarks(
+    runs: Sequence[Run],
+    workers: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    episode_timeout_s: float | None = None,
+) -> list[list[dict[str, Any]]]:
+    """Several runs, each in its own directory as :func:`run_benchmark` keeps it, played as one.
+
+    Their pending episodes are dispatched interleaved (the first of each run,
+    then the second, ...), so the runs' CPU figures sample the same minutes of
+    a machine whose speed drifts: the scale sweep's points, run one after
+    another, read N = 32 against N = 4 as 2.83x and 3.26x on the same records.
+    Each record goes to its own run's file as soon as it is back. Returns each
+    run's records, in the order of ``runs``.
+    """
+    runs = [(list(tasks), Path(out), info) for tasks, out, info in runs]
+    _check_arguments([t for tasks, _, _ in runs for t in tasks], workers, backend)
     if episode_timeout_s is not None:
         real("episode_timeout_s", episode_timeout_s, 0.0, unit="s")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    with rec_io.RunLock(out):
-        return _run_locked(tasks, out, workers, backend, address, resume, progress, run_info, episode_timeout_s)
-
-
-def _run_locked(
-    tasks: list[EpisodeTask],
-    out: Path,
-    workers: int,
-    backend: str,
-    address: str | None,
-    resume: bool,
-    progress: bool,
-    run_info: dict[str, Any] | None,
-    timeout_s: float | None,
-) -> list[dict[str, Any]]:
-    identity = run_identity(tasks)
-    existing = prepare_out_dir(out, identity, tasks, resume, run_info)
-    done = {rec_io.record_key(r) for r in existing}
-    pending = [t for t in tasks if t.key not in done]
-    new: list[dict[str, Any]] = []
-
     from tqdm import tqdm
 
-    bar = tqdm(total=len(tasks), initial=len(done), disable=not progress, unit="episode", desc="darrms-bench")
-    with rec_io.RecordWriter(out / rec_io.RECORDS_FILE) as writer:
+    with contextlib.ExitStack() as stack:
+        opened = []  # (identity, records kept, pending tasks, writer, new records) per run
+        for tasks, out, info in runs:
+            out.mkdir(parents=True, exist_ok=True)
+            stack.enter_context(rec_io.RunLock(out))
+            identity = run_identity(tasks)
+            existing = prepare_out_dir(out, identity, tasks, resume, info)
+            done = {rec_io.record_key(r) for r in existing}
+            writer = stack.enter_context(rec_io.RecordWriter(out / rec_io.RECORDS_FILE))
+            opened.append((identity, existing, [t for t in tasks if t.key not in done], writer, []))
+        route = {t.key: run for run in opened for t in run[2]}
+        total, kept = sum(len(tasks) for tasks, _, _ in runs), sum(len(run[1]) for run in opened)
+        bar = tqdm(total=total, initial=kept, disable=not progress, unit="episode", desc="darrms-bench")
 
         def sink(record: dict[str, Any]) -> None:
-            writer.append(record)
-            new.append(record)
+            run = route[rec_io.record_key(record)]
+            run[3].append(record)
+            run[4].append(record)
             bar.update(1)
 
         try:
-            _dispatch(pending, workers, backend, address, sink, timeout_s)
+            _dispatch(interleave([run[2] for run in opened]), workers, backend, address, sink, episode_timeout_s)
         finally:
             bar.close()
-    order = {p: i for i, p in enumerate(identity["policies"])}
-    return sorted(existing + new, key=lambda r: (r["scenario_index"], order.get(r["policy"], len(order))))
+    results = []
+    for identity, existing, _, _, new in opened:
+        order = {p: i for i, p in enumerate(identity["policies"])}
+        results.append(sorted(existing + new, key=lambda r: (r["scenario_index"], order.get(r["policy"], len(order)))))
+    return results
+
+
+def interleave(groups: Sequence[Sequence[Any]]) -> list[Any]:
+    """Round robin over the groups: the first of each, then the second of each, and so on."""
+    rounds = itertools.zip_longest(*groups, fillvalue=_GAP)
+    return [item for batch in rounds for item in batch if item is not _GAP]
+
+
+_GAP = object()
 
 
 def _check_arguments(tasks: Sequence[EpisodeTask], workers: int, backend: str) -> None:

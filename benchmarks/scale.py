@@ -1,8 +1,11 @@
 """``darrms-bench scale``: the paired benchmark swept over the team size, as one table and one plot against N.
 
-Each point of the sweep is an ordinary run (:func:`benchmarks.executors.run_benchmark`)
-in its own directory ``OUT/n<N>``, with its records, manifest and summary, so
-an interrupted sweep resumes point by point like ``run`` does. The layouts
+Each point of the sweep is an ordinary run in its own directory ``OUT/n<N>``,
+with its records, manifest and summary, so an interrupted sweep resumes point
+by point like ``run`` does. The points are played together
+(:func:`benchmarks.executors.run_benchmarks`), their episodes interleaved, so
+that their CPU columns sample the same minutes of the machine: per-agent CPU
+at N = 32 against N = 4 is a side-by-side ratio. The layouts
 grow with the team (``density_reference_agents``), so the density of starts
 stays the paper's at every N. The table's columns are summary keys of the
 metrics table (:data:`benchmarks.metrics.METRICS`), plus the paired ratios
@@ -16,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.executors import run_benchmark
+from benchmarks.executors import run_benchmarks
 from benchmarks.records import atomic_write, write_csv, write_json
 from benchmarks.summary import summarize, write_summary
 from benchmarks.tasks import EpisodeTask, PolicyOverrides, make_tasks
@@ -162,22 +165,20 @@ def run_scale(
 ) -> dict[str, Any]:
     """Run every point (tasks of all of them checked first), then write the table and the plot.
 
-    ``execution`` goes to :func:`run_benchmark` as it is (workers, backend,
+    ``execution`` goes to :func:`run_benchmarks` as it is (workers, backend,
     address, resume, progress, episode_timeout_s).
 
-    Raises what :func:`run_benchmark` raises; records of finished episodes
+    Raises what :func:`run_benchmarks` raises; records of finished episodes
     are on disk in each point's directory whatever happens.
     """
     env_overrides = dict(env_overrides or {})
     tasks = {p: point_tasks(p, policies, seed, env_overrides, policy_overrides) for p in points}
+    runs = [(ts, out / p.name, {**(run_info or {}), "scale_point": vars(p)}) for p, ts in tasks.items()]
     rows: list[dict[str, Any]] = []
-    for point, point_tasks_ in tasks.items():
-        sub = out / point.name
-        info = {**(run_info or {}), "scale_point": vars(point)}
-        records = run_benchmark(point_tasks_, sub, run_info=info, **execution)
+    for (point, point_tasks_), records in zip(tasks.items(), run_benchmarks(runs, **execution), strict=True):
         first = point_tasks_[0]
         summary = summarize(records, policies, config=first.settings)
-        write_summary(summary, sub)
+        write_summary(summary, out / point.name)
         rows += point_rows(point, summary, first.config.layout_scale)
     result = {"policies": list(policies), "points": [vars(p) | {"dir": p.name} for p in points], "rows": rows}
     paths = write_table(result, out)

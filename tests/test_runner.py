@@ -103,6 +103,28 @@ def test_one_worker_and_two_workers_give_the_same_records(tmp_path):
     assert _sorted(json.loads(line) for line in lines) == _sorted(pooled)
 
 
+def test_runs_played_together_keep_their_own_directories_records_and_resume(tmp_path):
+    from benchmarks.executors import run_benchmarks
+
+    small = make_tasks(["goal_seeking"], 3, base_seed=1, env_overrides={"n_coop": 2})
+    big = make_tasks(["goal_seeking"], 2, base_seed=1, env_overrides={"n_coop": 4})
+    alone = [run_benchmark(ts, tmp_path / f"alone{i}", progress=False) for i, ts in enumerate((small, big))]
+    runs = [(small, tmp_path / "a", {"point": 2}), (big, tmp_path / "b", {"point": 4})]
+    together = run_benchmarks(runs, workers=2, progress=False)
+    assert [_sorted(r) for r in together] == [_sorted(r) for r in alone]
+    for name, n in (("a", 3), ("b", 2)):
+        lines = (tmp_path / name / rec_io.RECORDS_FILE).read_text().splitlines()
+        assert len(lines) == n and _sorted(json.loads(line) for line in lines) == _sorted(together["ab".index(name)])
+        assert rec_io.read_manifest(tmp_path / name)["args"] == {"point": 2 if name == "a" else 4}
+    # An interrupted sweep: one record of "b" lost; resuming plays only that one, into "b".
+    path = tmp_path / "b" / rec_io.RECORDS_FILE
+    path.write_text(path.read_text().splitlines()[0] + "\n")
+    with pytest.raises(rec_io.RunDirError, match="--resume"):
+        run_benchmarks(runs, progress=False)
+    resumed = run_benchmarks(runs, resume=True, progress=False)
+    assert [_sorted(r) for r in resumed] == [_sorted(r) for r in alone]
+
+
 def test_existing_records_need_resume_and_a_matching_run(tmp_path):
     tasks = make_tasks(["goal_seeking"], 2)
     run_benchmark(tasks, tmp_path, progress=False)

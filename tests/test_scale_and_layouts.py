@@ -301,13 +301,8 @@ def test_scale_refuses_team_sizes_in_set(tmp_path, capsys):
     assert "the sweep sets n_coop" in capsys.readouterr().err
 
 
-def test_cpu_scaling_interleaves_the_points_and_reports_each_against_the_first():
-    from benchmarks.cpu_scaling import format_table, interleave, run_cpu_scaling
+def test_interleave_takes_the_groups_in_turn():
+    from benchmarks.executors import interleave
 
     assert interleave([[1, 2, 3], ["a"], [10, 20]]) == [1, "a", 10, 2, 20, 3]
-    points = scale_points([2, 3], [1], [1])
-    rows = run_cpu_scaling(points, ["goal_seeking"], seed=5, workers=1)
-    assert [(r["n_coop"], r["episodes"]) for r in rows] == [(2, 1), (3, 1)]
-    assert rows[0]["cpu_ratio_to_first"] == 1.0
-    assert rows[1]["cpu_ratio_to_first"] == rows[1]["planner_cpu_ms_per_s"] / rows[0]["planner_cpu_ms_per_s"]
-    assert "| 3 | 1 | `goal_seeking` | 1 |" in format_table(rows)
+    assert interleave([]) == [] and interleave([[], [1]]) == [1]
