@@ -28,7 +28,6 @@ child), so a killed run leaves no orphan holding its pipes or files.
 from __future__ import annotations
 
 import contextlib
-import itertools
 import logging
 import multiprocessing
 import os
@@ -182,10 +181,10 @@ def run_benchmarks(
 ) -> list[list[dict[str, Any]]]:
     """Several runs, each in its own directory as :func:`run_benchmark` keeps it, played as one.
 
-    Their pending episodes are dispatched interleaved (the first of each run,
-    then the second, ...), so the runs' CPU figures sample the same minutes of
-    a machine whose speed drifts: the scale sweep's points, run one after
-    another, read N = 32 against N = 4 as 2.83x and 3.26x on the same records.
+    Their pending episodes are dispatched interleaved (:func:`interleave`), so
+    the runs' CPU figures sample the same minutes of a machine whose speed
+    drifts: the scale sweep's points, run one after another, read N = 32
+    against N = 4 as 2.83x and 3.26x on the same records.
     Each record goes to its own run's file as soon as it is back. Returns each
     run's records, in the order of ``runs``.
     """
@@ -227,12 +226,11 @@ def run_benchmarks(
 
 
 def interleave(groups: Sequence[Sequence[Any]]) -> list[Any]:
-    """Round robin over the groups: the first of each, then the second of each, and so on."""
-    rounds = itertools.zip_longest(*groups, fillvalue=_GAP)
-    return [item for batch in rounds for item in batch if item is not _GAP]
-
-
-_GAP = object()
+    """The groups' items merged, each group spread evenly over the whole: item ``i`` of a group of ``n`` at
+    ``(i + 1/2) / n`` of the way, ties in group order. Round robin would run a short group's items (the scale
+    sweep's 20 at N = 32 against 50 at N = 4) all in the first part of the run."""
+    keyed = [((i + 0.5) / len(g), k, item) for k, g in enumerate(groups) for i, item in enumerate(g)]
+    return [item for _, _, item in sorted(keyed, key=lambda e: e[:2])]
 
 
 def _check_arguments(tasks: Sequence[EpisodeTask], workers: int, backend: str) -> None:

@@ -304,5 +304,6 @@ def test_scale_refuses_team_sizes_in_set(tmp_path, capsys):
 def test_interleave_takes_the_groups_in_turn():
     from benchmarks.executors import interleave
 
-    assert interleave([[1, 2, 3], ["a"], [10, 20]]) == [1, "a", 10, 2, 20, 3]
+    assert interleave([[1, 2], ["a", "b"]]) == [1, "a", 2, "b"]  # equal groups: round robin
+    assert interleave([[1, 2, 3, 4], ["a"]]) == [1, 2, "a", 3, 4]  # a short group spread over the whole
     assert interleave([]) == [] and interleave([[], [1]]) == [1]
