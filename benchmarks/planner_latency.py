@@ -17,6 +17,7 @@ Solves and fallbacks are read from the planner's one counter, its
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -91,9 +92,9 @@ def measure_single_solves(backend: str, n_obstacles: int, repeats: int, seed: in
 def measure_compiled_speedup(n_obstacles: int, repeats: int, seed: int) -> dict[str, Any] | None:
     """The default solver compiled to C against CasADi's interpreter, on the same problems, side by side.
 
-    Each case is solved cold by both, in alternating order (the machine's
-    speed drifts); ``identical`` counts the cases whose plans agree bit for
-    bit. ``None`` where no compiled solver can be built.
+    Each case is solved cold by both (:func:`_side_by_side`); ``identical``
+    counts the cases whose plans agree bit for bit. ``None`` where no compiled
+    solver can be built.
     """
     if not solver_cache.enabled():
         return None
@@ -103,55 +104,52 @@ def measure_compiled_speedup(n_obstacles: int, repeats: int, seed: int) -> dict[
     if not planners[True].compiled:
         return None
     cases = single_cases(np.random.default_rng(seed), repeats + 1, n_obstacles)
-    times: dict[bool, list[float]] = {True: [], False: []}
-    identical = 0
-    for i, (x0, goal, obs) in enumerate(cases):
-        plans = {}
-        for jit in (True, False) if i % 2 else (False, True):
-            t0 = time.perf_counter()
-            plans[jit] = planners[jit].solve(x0, goal, obs)
-            if i:
-                times[jit].append(time.perf_counter() - t0)
-        if i:
-            identical += bool(np.array_equal(plans[True].states, plans[False].states))
-    compiled, interpreted = float(np.sum(times[True])), float(np.sum(times[False]))
-    return {
-        "n_obstacles": n_obstacles,
-        "compiled_median_ms": float(np.median(times[True]) * 1e3),
-        "interpreted_median_ms": float(np.median(times[False]) * 1e3),
-        "cpu_ratio": compiled / interpreted,
-        "identical": identical,
-        "n": repeats,
+    ways = {
+        name: (lambda case, pl=planners[jit]: pl.solve(*case))
+        for name, jit in (("compiled", True), ("interpreted", False))
     }
+    return _side_by_side(n_obstacles, cases, ways, lambda a, b: bool(np.array_equal(a.states, b.states)))
 
 
 def measure_buffered_calls(n_obstacles: int, repeats: int, seed: int) -> dict[str, Any]:
     """A solve's CasADi calls (seeds, one cost, the solver) on numpy buffers against CasADi's ordinary call.
 
-    The same problems both ways, in alternating order; ``identical`` counts
+    The same problems both ways (:func:`_side_by_side`); ``identical`` counts
     the cases whose seeds, cost, solution and iterations agree bit for bit.
     """
     planner = FollowerPlanner(DarrmsConfig(), PLANNER)
     planner.shape(n_obstacles)  # built (or loaded) before any timing
-    times: dict[str, list[float]] = {"buffered": [], "ordinary": []}
+    cases = [planner.problem(*c) for c in single_cases(np.random.default_rng(seed), repeats + 1, n_obstacles)]
+    ways = {name: (lambda inst, b=name == "buffered": _solve_calls(inst, b)) for name in ("buffered", "ordinary")}
+    same = lambda a, b: all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))  # noqa: E731
+    return _side_by_side(n_obstacles, cases, ways, same)
+
+
+def _side_by_side(
+    n_obstacles: int, cases: list[Any], ways: dict[str, Callable[[Any], Any]], same: Callable[[Any, Any], bool]
+) -> dict[str, Any]:
+    """Every case run both ``ways``, in alternating order (the machine's speed drifts), the first untimed:
+    each way's median ms, the ratio of their total times (first way over second), and the cases that agree."""
+    names = list(ways)
+    times: dict[str, list[float]] = {name: [] for name in names}
     identical = 0
-    for i, (x0, goal, obs) in enumerate(single_cases(np.random.default_rng(seed), repeats + 1, n_obstacles)):
-        inst = planner.problem(x0, goal, obs)
+    for i, case in enumerate(cases):
         got = {}
-        for way in ("buffered", "ordinary") if i % 2 else ("ordinary", "buffered"):
+        for name in names if i % 2 else names[::-1]:
             t0 = time.perf_counter()
-            got[way] = _solve_calls(inst, buffered=way == "buffered")
+            got[name] = ways[name](case)
             if i:
-                times[way].append(time.perf_counter() - t0)
+                times[name].append(time.perf_counter() - t0)
         if i:
-            identical += all(np.array_equal(a, b) for a, b in zip(got["buffered"], got["ordinary"], strict=True))
+            identical += same(*(got[name] for name in names))
+    first, second = names
     return {
         "n_obstacles": n_obstacles,
-        "buffered_median_ms": float(np.median(times["buffered"]) * 1e3),
-        "ordinary_median_ms": float(np.median(times["ordinary"]) * 1e3),
-        "cpu_ratio": float(np.sum(times["buffered"]) / np.sum(times["ordinary"])),
+        f"{first}_median_ms": float(np.median(times[first]) * 1e3),
+        f"{second}_median_ms": float(np.median(times[second]) * 1e3),
+        "cpu_ratio": float(np.sum(times[first]) / np.sum(times[second])),
         "identical": identical,
-        "n": repeats,
+        "n": len(cases) - 1,
     }
 
 
