@@ -40,7 +40,7 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from benchmarks import records as rec_io
 from benchmarks.episode import run_episode
@@ -170,6 +170,16 @@ Run = tuple[Iterable[EpisodeTask], str | Path, dict[str, Any] | None]
 """One run of :func:`run_benchmarks`: its tasks, its directory and its manifest's ``args``."""
 
 
+class _OpenRun(NamedTuple):
+    """A run of :func:`run_benchmarks` once its directory is locked and checked."""
+
+    identity: dict[str, Any]
+    existing: list[dict[str, Any]]  # records kept from before (resume)
+    pending: list[EpisodeTask]
+    writer: rec_io.RecordWriter
+    new: list[dict[str, Any]]  # records of this call, as they come back
+
+
 def run_benchmarks(
     runs: Sequence[Run],
     workers: int = 1,
@@ -195,7 +205,7 @@ def run_benchmarks(
     from tqdm import tqdm
 
     with contextlib.ExitStack() as stack:
-        opened = []  # (identity, records kept, pending tasks, writer, new records) per run
+        opened: list[_OpenRun] = []
         for tasks, out, info in runs:
             out.mkdir(parents=True, exist_ok=True)
             stack.enter_context(rec_io.RunLock(out))
@@ -203,25 +213,27 @@ def run_benchmarks(
             existing = prepare_out_dir(out, identity, tasks, resume, info)
             done = {rec_io.record_key(r) for r in existing}
             writer = stack.enter_context(rec_io.RecordWriter(out / rec_io.RECORDS_FILE))
-            opened.append((identity, existing, [t for t in tasks if t.key not in done], writer, []))
-        route = {t.key: run for run in opened for t in run[2]}
-        total, kept = sum(len(tasks) for tasks, _, _ in runs), sum(len(run[1]) for run in opened)
+            opened.append(_OpenRun(identity, existing, [t for t in tasks if t.key not in done], writer, []))
+        route = {t.key: run for run in opened for t in run.pending}
+        total, kept = sum(len(tasks) for tasks, _, _ in runs), sum(len(run.existing) for run in opened)
         bar = tqdm(total=total, initial=kept, disable=not progress, unit="episode", desc="darrms-bench")
 
         def sink(record: dict[str, Any]) -> None:
             run = route[rec_io.record_key(record)]
-            run[3].append(record)
-            run[4].append(record)
+            run.writer.append(record)
+            run.new.append(record)
             bar.update(1)
 
         try:
-            _dispatch(interleave([run[2] for run in opened]), workers, backend, address, sink, episode_timeout_s)
+            _dispatch(interleave([run.pending for run in opened]), workers, backend, address, sink, episode_timeout_s)
         finally:
             bar.close()
     results = []
-    for identity, existing, _, _, new in opened:
-        order = {p: i for i, p in enumerate(identity["policies"])}
-        results.append(sorted(existing + new, key=lambda r: (r["scenario_index"], order.get(r["policy"], len(order)))))
+    for run in opened:
+        order = {p: i for i, p in enumerate(run.identity["policies"])}
+        results.append(
+            sorted(run.existing + run.new, key=lambda r: (r["scenario_index"], order.get(r["policy"], len(order))))
+        )
     return results
 
 
