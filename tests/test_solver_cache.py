@@ -48,13 +48,34 @@ def test_a_solver_is_compiled_once_and_later_loaded_from_disk(cache):
     stored = cache / f"{key}{solver_cache.SUFFIX}"
     stamp = stored.stat().st_mtime_ns
     nlp.prepare_compiled([SPEC])  # already there: nothing is built
-    old, fresh = cache / "darrms_jit_old123.c", cache / "darrms_jit_new123.c"
+    old, fresh = cache / key / "darrms_jit_old123.c", cache / key / "darrms_jit_new123.c"
     old.touch()
     fresh.touch()
     os.utime(old, (0, 0))  # a placeholder a killed process left long ago
     solver_cache._prune_placeholders.cache_clear()
     assert solver_cache.load(key) is not None and stored.stat().st_mtime_ns == stamp
     assert not old.exists() and fresh.exists()
+
+
+@needs_compiler
+def test_a_build_removes_only_its_own_object_files(cache, monkeypatch):
+    """Another process's build of another shape, between its compile and its link, keeps its object file."""
+    import casadi as ca
+
+    d = nlp.Definition.of(*SPEC)
+    theirs = cache / ("0" * 32) / "darrms_jit_theirs.o"
+    real = ca.nlpsol
+
+    def nlpsol_beside_another_build(*args):
+        solver = real(*args)
+        theirs.parent.mkdir()
+        theirs.write_bytes(b"half-built")  # written while this build runs, after it started
+        return solver
+
+    monkeypatch.setattr(ca, "nlpsol", nlpsol_beside_another_build)
+    solver_cache.compile_and_store(d.key, "follower", SPEC[2], d.nlp, d.opts)
+    assert theirs.exists() and not list((cache / d.key).glob("*.o"))
+    assert list((cache / d.key).glob("*.so")) and solver_cache.load(d.key) is not None
 
 
 @needs_compiler

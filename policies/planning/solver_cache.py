@@ -6,7 +6,7 @@ a third and gives the same plans bit for bit: ``-ffp-contract=off`` forbids the
 fused multiply-adds the interpreter does not do (``tests/test_solver_cache.py``
 holds the plans equal). But gcc takes seconds per problem shape, and every
 process of a worker pool needs every shape. So each solver is built once, in
-a child process, into the cache directory: its library, and the solver saved
+a child process, into the cache directory: its library (in a directory of its own), and the solver saved
 under a digest of the NLP, its options, CasADi's version, the machine and the
 compiler, which every later process loads. A child takes a lock on its
 digest, so two processes never build the same solver at once: the second
@@ -80,7 +80,7 @@ def jit_options(directory: Path) -> dict[str, Any]:
             "flags": list(FLAGS),
             "verbose": False,
             "directory": os.path.join(str(directory), ""),
-            "cleanup": False,  # keep the library (its object file is removed by compile_and_store)
+            "cleanup": False,  # keep the library (its object files are removed by compile_and_store)
         },
     }
 
@@ -156,14 +156,17 @@ def compile_and_store(key: str, name: str, backend: str, nlp: dict[str, Any], op
     directory = cache_dir()
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / f"{key}{SUFFIX}"
+    # Its library is built in a directory of its own: removing the object files there cannot
+    # catch another process's build of another shape between its compile and its link.
+    home = directory / key
     with _locked(directory / f"{key}.lock"):
         if path.is_file():
             return  # another process built it while this one waited
-        before = set(directory.glob("*.o"))
-        solver = ca.nlpsol(name, backend, nlp, {**opts, **jit_options(directory)})
+        home.mkdir(exist_ok=True)
+        solver = ca.nlpsol(name, backend, nlp, {**opts, **jit_options(home)})
         partial = directory / f"{key}.{os.getpid()}.part"
         solver.save(str(partial))
-        for obj in set(directory.glob("*.o")) - before:
+        for obj in home.glob("*.o"):
             obj.unlink()
         os.replace(partial, path)  # atomic: a reader sees the whole file or none
 
@@ -198,11 +201,11 @@ def _locked(path: Path) -> Iterator[None]:
 def _prune_placeholders(directory: Path) -> None:
     """Remove the empty source-name placeholders left a day ago or more (once per process).
 
-    A loaded solver reserves a name for its C source in the cache directory
+    A loaded solver reserves a name for its C source beside its library
     and frees it when unloaded; a worker killed at the end of a run never
     does."""
     stale = time.time() - 86400.0
-    for f in directory.glob("darrms_jit_*.c"):
+    for f in [*directory.glob("darrms_jit_*.c"), *directory.glob("*/darrms_jit_*.c")]:
         with contextlib.suppress(OSError):
             st = f.stat()
             if st.st_size == 0 and st.st_mtime < stale:
