@@ -220,6 +220,7 @@ def _complete_lines(path: Path) -> list[str]:
     return [line + "\n" for line in path.read_text().split("\n")[:-1]]
 
 
+@pytest.mark.slow
 def test_a_killed_run_resumes_without_losing_or_repeating_episodes(tmp_path, capsys):
     out = tmp_path / "killed"
     n = 80

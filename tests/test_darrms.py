@@ -43,6 +43,7 @@ LAYOUT = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["darrms", "fixed"])
 def test_an_agent_outside_every_radius_changes_no_decision(name):
     """Moving the non-cooperative agent around far away must leave every action unchanged."""
@@ -106,6 +107,7 @@ def test_head_on_noncoop_is_avoided_without_collision():
     assert env.collisions == 0
 
 
+@pytest.mark.slow
 def test_failed_solves_fall_back_safely_and_are_counted(monkeypatch):
     """A planner that fails every solve never crashes the episode; each failure is counted."""
     params = DarrmsParams(planner=PlannerConfig(knot_dt_s=0.2, max_iter=1))

@@ -217,6 +217,7 @@ def test_the_fingerprint_changes_with_any_env_source_file(tmp_path):
 
 
 # --- item 17: a hanging episode times out --------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("workers", [1, 2])
 def test_a_hanging_episode_times_out_as_a_failure_and_the_others_are_untouched(tmp_path, workers):
     tasks = make_tasks(["goal_seeking", HANGING], 2)
@@ -295,7 +296,9 @@ def test_the_sdist_holds_every_test_file(tmp_path):
     from setuptools import build_meta
 
     src = tmp_path / "src"
-    junk = shutil.ignore_patterns(".git", "__pycache__", "*.egg-info", "runs", "results", ".pytest_cache", "build")
+    junk = shutil.ignore_patterns(
+        ".git", "__pycache__", "*.egg-info", "runs", "results", ".pytest_cache", "build", ".hypothesis"
+    )
     shutil.copytree(ROOT, src, ignore=junk)
     cwd = os.getcwd()
     os.chdir(src)

@@ -61,6 +61,7 @@ def test_learned_policy_drives_the_living_cooperative_agents_in_one_batch(tiny):
     assert policy.accounting.input_faults == 3 and all(v[2] == 1.0 for v in acts.values())  # brake, widest radius
 
 
+@pytest.mark.slow
 def test_run_with_a_learned_policy_beside_fixed(tiny, tmp_path, capsys):
     out = tmp_path / "run"
     name = f"learned:{tiny}"

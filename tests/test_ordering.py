@@ -49,6 +49,7 @@ def cases(n_followers: int, count: int, seed: int):
     return [crossing_case(rng, n_followers) for _ in range(count)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("n_followers", "seed"), [(3, 101), (4, 202)])
 def test_branch_and_bound_matches_exhaustive_with_fewer_solves(planner, n_followers, seed):
     solves = {"exhaustive": [], "blind": [], "sibling": []}
