@@ -73,6 +73,9 @@ def test_a_build_removes_only_its_own_object_files(cache, monkeypatch):
         return solver
 
     monkeypatch.setattr(ca, "nlpsol", nlpsol_beside_another_build)
+    work = cache / "work"  # the jit writes its C source into the working directory, as a build's child does
+    work.mkdir()
+    monkeypatch.chdir(work)
     solver_cache.compile_and_store(d.key, "follower", SPEC[2], d.nlp, d.opts)
     assert theirs.exists() and not list((cache / d.key).glob("*.o"))
     assert list((cache / d.key).glob("*.so")) and solver_cache.load(d.key) is not None
