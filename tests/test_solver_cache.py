@@ -95,12 +95,29 @@ def test_turned_off_or_without_a_compiler_the_interpreter_runs(cache, monkeypatc
     monkeypatch.setenv("DARRMS_PLANNER_JIT", "1")
     try:
         with monkeypatch.context() as m:
-            m.setattr(solver_cache, "COMPILER", "no-such-compiler-darrms")
-            solver_cache._compiler_identity.cache_clear()
+            m.setattr(solver_cache, "COMPILERS", ("no-such-compiler-darrms",))
+            m.setenv("CC", "no-such-cc-darrms")
+            solver_cache._compiler.cache_clear()
             assert not solver_cache.enabled() and not nlp.Compiled(*SPEC, jit=True).jit
     finally:
-        solver_cache._compiler_identity.cache_clear()  # the real compiler again, for the other tests
+        solver_cache._compiler.cache_clear()  # the real compiler again, for the other tests
     assert list(cache.iterdir()) == []
+
+
+def test_cc_names_the_compiler_and_without_it_the_first_found_is_used(monkeypatch):
+    try:
+        with monkeypatch.context() as m:
+            m.setattr(solver_cache, "COMPILERS", ("no-such-compiler-darrms", sys.executable))
+            m.delenv("CC", raising=False)
+            solver_cache._compiler.cache_clear()
+            assert solver_cache._compiler()[0] == sys.executable  # the first that answers --version
+            assert solver_cache.jit_options(solver_cache.cache_dir())["jit_options"]["compiler"] == sys.executable
+            m.setenv("CC", sys.executable)
+            m.setattr(solver_cache, "COMPILERS", ("no-such-compiler-darrms",))
+            solver_cache._compiler.cache_clear()
+            assert solver_cache._compiler_identity().startswith("Python 3.")  # $CC, before the list
+    finally:
+        solver_cache._compiler.cache_clear()
 
 
 def test_a_cache_directory_that_cannot_be_written_warns_before_any_build(cache, monkeypatch):

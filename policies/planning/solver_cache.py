@@ -4,7 +4,7 @@ CasADi's jit turns a solver's functions (cost, constraints and their
 derivatives) into C. With fatrop that cuts a follower solve's time by a fifth to
 a third and gives the same plans bit for bit: ``-ffp-contract=off`` forbids the
 fused multiply-adds the interpreter does not do (``tests/test_solver_cache.py``
-holds the plans equal). But gcc takes seconds per problem shape, and every
+holds the plans equal). But the C compiler takes seconds per problem shape, and every
 process of a worker pool needs every shape. So each solver is built once, in
 a child process, into the cache directory: its library (in a directory of its own), and the solver saved
 under a digest of the NLP, its options, CasADi's version, the machine and the
@@ -38,8 +38,8 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-COMPILER = "gcc"
-"""CasADi's shell compiler and linker on POSIX."""
+COMPILERS = ("gcc", "cc", "clang")
+"""The C compilers tried in turn after ``$CC``, as CasADi's shell compiler and linker (POSIX)."""
 FLAGS = ("-O1", "-ffp-contract=off")
 """-O1 solves as fast as -O2 here (one A/B run of 40 8-obstacle problems: 0.776 against 0.788 of the
 interpreter's CPU) and compiles in two thirds of the time; no contraction keeps the plans bit for bit."""
@@ -69,14 +69,15 @@ def jit_options(directory: Path) -> dict[str, Any]:
     embedded instead, every process that loaded it rewrote it in place, at
     one fixed temporary path, under the feet of the others.
     """
+    compiler = (_compiler() or (COMPILERS[0], ""))[0]
     return {
         "jit": True,
         "compiler": "shell",
         "jit_serialize": "link",
         "jit_name": "darrms_jit_",  # its C source, removed once compiled
         "jit_options": {
-            "compiler": COMPILER,
-            "linker": COMPILER,
+            "compiler": compiler,
+            "linker": compiler,
             "flags": list(FLAGS),
             "verbose": False,
             "directory": os.path.join(str(directory), ""),
@@ -213,12 +214,23 @@ def _prune_placeholders(directory: Path) -> None:
 
 
 @functools.lru_cache(maxsize=1)
+def _compiler() -> tuple[str, str] | None:
+    """The first working C compiler, ``$CC`` first, and its first ``--version`` line; ``None`` if none works.
+
+    Not gcc alone: a machine with only clang (macOS's ``cc``) compiles the same C."""
+    cc = os.environ.get("CC", "").strip()
+    for name in ([cc] if cc else []) + list(COMPILERS):
+        if shutil.which(name) is None:
+            continue
+        try:
+            out = subprocess.run([name, "--version"], capture_output=True, text=True, check=True, timeout=30)
+        except (OSError, subprocess.SubprocessError):
+            continue
+        return name, (out.stdout.strip().splitlines() or ["unknown"])[0]
+    return None
+
+
 def _compiler_identity() -> str | None:
-    """The compiler's first ``--version`` line, or ``None`` if there is no working one."""
-    if shutil.which(COMPILER) is None:
-        return None
-    try:
-        out = subprocess.run([COMPILER, "--version"], capture_output=True, text=True, check=True, timeout=30)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return (out.stdout.strip().splitlines() or ["unknown"])[0]
+    """The compiler's first ``--version`` line (a part of every digest), or ``None`` if there is none."""
+    found = _compiler()
+    return None if found is None else found[1]
