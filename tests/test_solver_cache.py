@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 import warnings
 
@@ -48,13 +49,15 @@ def test_a_solver_is_compiled_once_and_later_loaded_from_disk(cache):
     stored = cache / f"{key}{solver_cache.SUFFIX}"
     stamp = stored.stat().st_mtime_ns
     nlp.prepare_compiled([SPEC])  # already there: nothing is built
-    old, fresh = cache / key / "darrms_jit_old123.c", cache / key / "darrms_jit_new123.c"
-    old.touch()
-    fresh.touch()
-    os.utime(old, (0, 0))  # a placeholder a killed process left long ago
-    solver_cache._prune_placeholders.cache_clear()
-    assert solver_cache.load(key) is not None and stored.stat().st_mtime_ns == stamp
-    assert not old.exists() and fresh.exists()
+    # beside the library, and in the cache's root where the libraries of earlier versions lie
+    for home in (cache / key, cache):
+        old, fresh = home / "darrms_jit_old123.c", home / "darrms_jit_new123.c"
+        old.touch()
+        fresh.touch()
+        os.utime(old, (0, 0))  # a placeholder a killed process left long ago
+        solver_cache._prune_placeholders.cache_clear()
+        assert solver_cache.load(key) is not None and stored.stat().st_mtime_ns == stamp
+        assert not old.exists() and fresh.exists()
 
 
 @needs_compiler
@@ -96,7 +99,7 @@ def test_turned_off_or_without_a_compiler_the_interpreter_runs(cache, monkeypatc
     try:
         with monkeypatch.context() as m:
             m.setattr(solver_cache, "COMPILERS", ("no-such-compiler-darrms",))
-            m.setenv("CC", "no-such-cc-darrms")
+            m.delenv("CC", raising=False)
             solver_cache._compiler.cache_clear()
             assert not solver_cache.enabled() and not nlp.Compiled(*SPEC, jit=True).jit
     finally:
@@ -104,18 +107,34 @@ def test_turned_off_or_without_a_compiler_the_interpreter_runs(cache, monkeypatc
     assert list(cache.iterdir()) == []
 
 
-def test_cc_names_the_compiler_and_without_it_the_first_found_is_used(monkeypatch):
+def test_cc_names_the_compiler_and_without_it_the_first_found_is_used(monkeypatch, tmp_path):
+    fake = tmp_path / "fake-cc"
+    fake.write_text("#!/bin/sh\necho fake-cc 1.0\n")
+    fake.chmod(0o755)
     try:
         with monkeypatch.context() as m:
             m.setattr(solver_cache, "COMPILERS", ("no-such-compiler-darrms", sys.executable))
             m.delenv("CC", raising=False)
             solver_cache._compiler.cache_clear()
             assert solver_cache._compiler()[0] == sys.executable  # the first that answers --version
-            assert solver_cache.jit_options(solver_cache.cache_dir())["jit_options"]["compiler"] == sys.executable
-            m.setenv("CC", sys.executable)
-            m.setattr(solver_cache, "COMPILERS", ("no-such-compiler-darrms",))
+            assert solver_cache.jit_options(tmp_path)["jit_options"]["compiler"] == sys.executable
+            m.setenv("CC", f"{fake} -O0")  # $CC before the list, arguments and all
             solver_cache._compiler.cache_clear()
-            assert solver_cache._compiler_identity().startswith("Python 3.")  # $CC, before the list
+            assert solver_cache._compiler() == (f"{fake} -O0", "fake-cc 1.0")
+            m.setenv("CC", "no-such-cc-darrms")
+            solver_cache._compiler.cache_clear()
+            with pytest.warns(UserWarning, match="CC = 'no-such-cc-darrms' does not run"):
+                assert solver_cache._compiler()[0] == sys.executable
+    finally:
+        solver_cache._compiler.cache_clear()
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="no gcc")
+def test_without_cc_gcc_is_the_compiler_so_digests_stay(monkeypatch):
+    monkeypatch.delenv("CC", raising=False)
+    solver_cache._compiler.cache_clear()
+    try:
+        assert solver_cache.jit_options(solver_cache.cache_dir())["jit_options"]["compiler"] == "gcc"
     finally:
         solver_cache._compiler.cache_clear()
 

@@ -27,6 +27,7 @@ import hashlib
 import json
 import os
 import platform
+import shlex
 import shutil
 import subprocess
 import sys
@@ -69,7 +70,8 @@ def jit_options(directory: Path) -> dict[str, Any]:
     embedded instead, every process that loaded it rewrote it in place, at
     one fixed temporary path, under the feet of the others.
     """
-    compiler = (_compiler() or (COMPILERS[0], ""))[0]
+    found = _compiler()
+    compiler = found[0] if found else COMPILERS[0]
     return {
         "jit": True,
         "compiler": "shell",
@@ -215,19 +217,35 @@ def _prune_placeholders(directory: Path) -> None:
 
 @functools.lru_cache(maxsize=1)
 def _compiler() -> tuple[str, str] | None:
-    """The first working C compiler, ``$CC`` first, and its first ``--version`` line; ``None`` if none works.
+    """The first working C compiler command, ``$CC`` first, and its first ``--version`` line; ``None`` if none works.
 
-    Not gcc alone: a machine with only clang (macOS's ``cc``) compiles the same C."""
+    Not gcc alone: a machine with only clang (macOS's ``cc``) compiles the same C. ``$CC`` may carry
+    arguments (``ccache gcc``): CasADi runs the command as a shell line."""
     cc = os.environ.get("CC", "").strip()
-    for name in ([cc] if cc else []) + list(COMPILERS):
-        if shutil.which(name) is None:
-            continue
-        try:
-            out = subprocess.run([name, "--version"], capture_output=True, text=True, check=True, timeout=30)
-        except (OSError, subprocess.SubprocessError):
-            continue
-        return name, (out.stdout.strip().splitlines() or ["unknown"])[0]
+    for command in ([cc] if cc else []) + list(COMPILERS):
+        identity = _version_line(command)
+        if identity is not None:
+            return command, identity
+        if command == cc:
+            warnings.warn(
+                f"$CC = {cc!r} does not run ({cc} --version failed); trying {', '.join(COMPILERS)}", stacklevel=2
+            )
     return None
+
+
+def _version_line(command: str) -> str | None:
+    """The first line ``command --version`` prints, or ``None`` if it does not run."""
+    try:
+        argv = shlex.split(command)
+    except ValueError:
+        return None
+    if not argv or shutil.which(argv[0]) is None:
+        return None
+    try:
+        out = subprocess.run([*argv, "--version"], capture_output=True, text=True, check=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return (out.stdout.strip().splitlines() or ["unknown"])[0]
 
 
 def _compiler_identity() -> str | None:
