@@ -139,6 +139,17 @@ def test_without_cc_gcc_is_the_compiler_so_digests_stay(monkeypatch):
         solver_cache._compiler.cache_clear()
 
 
+@needs_compiler
+def test_a_relative_cache_directory_is_where_the_process_started(cache, monkeypatch):
+    monkeypatch.chdir(cache)
+    monkeypatch.setenv("DARRMS_SOLVER_CACHE", "rel/solvers")
+    assert solver_cache.cache_dir() == cache / "rel" / "solvers"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a child building elsewhere would warn that the build failed
+        assert nlp.Compiled(*SPEC, jit=True).jit
+    assert (cache / "rel" / "solvers" / f"{nlp.Definition.of(*SPEC).key}{solver_cache.SUFFIX}").is_file()
+
+
 def test_a_cache_directory_that_cannot_be_written_warns_before_any_build(cache, monkeypatch):
     blocker = cache / "a-file"
     blocker.write_text("")

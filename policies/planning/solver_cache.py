@@ -54,12 +54,13 @@ def enabled() -> bool:
 
 
 def cache_dir() -> Path:
-    """Where compiled solvers are kept (``DARRMS_SOLVER_CACHE``, else the user's cache)."""
+    """Where compiled solvers are kept (``DARRMS_SOLVER_CACHE``, else the user's cache), as an absolute path:
+    each build's child runs in a scratch working directory, and gets this one."""
     env = os.environ.get("DARRMS_SOLVER_CACHE")
     if env:
-        return Path(env)
+        return Path(env).expanduser().absolute()
     base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "darrms-env" / "solvers"
+    return (Path(base) / "darrms-env" / "solvers").absolute()
 
 
 def jit_options(directory: Path) -> dict[str, Any]:
@@ -176,8 +177,9 @@ def compile_and_store(key: str, name: str, backend: str, nlp: dict[str, Any], op
 
 def _run_child(argv: list[str]) -> str | None:
     """Run one build in a temporary working directory; ``None``, or why it failed."""
+    env = {**os.environ, "DARRMS_SOLVER_CACHE": str(cache_dir())}  # the parent's directory, made absolute
     with tempfile.TemporaryDirectory(prefix="darrms-jit-") as work:
-        done = subprocess.run(argv, cwd=work, capture_output=True, text=True, check=False)
+        done = subprocess.run(argv, cwd=work, env=env, capture_output=True, text=True, check=False)
     if done.returncode == 0:
         return None
     tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or [f"exit status {done.returncode}"]
