@@ -87,9 +87,14 @@ def test_a_build_removes_only_its_own_object_files(cache, monkeypatch):
 @needs_compiler
 def test_a_corrupt_cached_solver_is_rebuilt(cache):
     key = nlp.Definition.of(*SPEC).key
+    assert nlp.Compiled(*SPEC, jit=True).jit
+    [first] = (cache / key).glob("*.so")
     (cache / f"{key}{solver_cache.SUFFIX}").write_bytes(b"not a casadi file")
+    nlp._CACHE.clear()  # this process's solvers: the next one loads from the disk again
     assert nlp.Compiled(*SPEC, jit=True).jit
     assert solver_cache.load(key) is not None
+    [library] = (cache / key).glob("*.so")  # the rebuild's, without the first build's beside it
+    assert library != first
 
 
 def test_turned_off_or_without_a_compiler_the_interpreter_runs(cache, monkeypatch):

@@ -167,11 +167,12 @@ def compile_and_store(key: str, name: str, backend: str, nlp: dict[str, Any], op
         if path.is_file():
             return  # another process built it while this one waited
         home.mkdir(exist_ok=True)
+        earlier = set(home.glob("*.so"))  # of a build whose solver file was lost: nothing links to them now
         solver = ca.nlpsol(name, backend, nlp, {**opts, **jit_options(home)})
         partial = directory / f"{key}.{os.getpid()}.part"
         solver.save(str(partial))
-        for obj in home.glob("*.o"):
-            obj.unlink()
+        for leftover in [*home.glob("*.o"), *earlier]:
+            leftover.unlink()
         os.replace(partial, path)  # atomic: a reader sees the whole file or none
 
 
