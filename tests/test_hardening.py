@@ -243,6 +243,11 @@ def test_a_hanging_episode_times_out_on_ray_too(tmp_path):
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
+        # Untimed first: a fresh Ray worker imports this module, the env and its kernels inside its
+        # first episode's budget, and on a loaded CI machine that once took the normal episode past 20 s.
+        run_benchmark(
+            make_tasks(["goal_seeking", HANGING], 1), tmp_path / "warm", workers=2, backend="ray", progress=False
+        )
         records = run_benchmark(
             make_tasks([HANGING], 2), tmp_path, workers=2, backend="ray", progress=False, episode_timeout_s=20
         )
