@@ -19,6 +19,14 @@ needs_compiler = pytest.mark.skipif(solver_cache._compiler_identity() is None, r
 
 
 @pytest.fixture
+def fresh_compiler():
+    """The compiler is looked up again in the test, and again after it (the real one, for the other tests)."""
+    solver_cache._compiler.cache_clear()
+    yield
+    solver_cache._compiler.cache_clear()
+
+
+@pytest.fixture
 def cache(tmp_path, monkeypatch):
     """An empty cache directory, compiled solvers on, and this process's cache of built shapes emptied."""
     monkeypatch.setenv("DARRMS_SOLVER_CACHE", str(tmp_path))
@@ -97,51 +105,39 @@ def test_a_corrupt_cached_solver_is_rebuilt(cache):
     assert library != first
 
 
-def test_turned_off_or_without_a_compiler_the_interpreter_runs(cache, monkeypatch):
+def test_turned_off_or_without_a_compiler_the_interpreter_runs(cache, monkeypatch, fresh_compiler):
     monkeypatch.setenv("DARRMS_PLANNER_JIT", "0")
     assert not solver_cache.enabled() and not nlp.Compiled(*SPEC, jit=True).jit
     monkeypatch.setenv("DARRMS_PLANNER_JIT", "1")
-    try:
-        with monkeypatch.context() as m:
-            m.setattr(solver_cache, "COMPILERS", ("no-such-compiler-darrms",))
-            m.delenv("CC", raising=False)
-            solver_cache._compiler.cache_clear()
-            assert not solver_cache.enabled() and not nlp.Compiled(*SPEC, jit=True).jit
-    finally:
-        solver_cache._compiler.cache_clear()  # the real compiler again, for the other tests
+    with monkeypatch.context() as m:
+        m.setattr(solver_cache, "COMPILERS", ("no-such-compiler-darrms",))
+        m.delenv("CC", raising=False)
+        assert not solver_cache.enabled() and not nlp.Compiled(*SPEC, jit=True).jit
     assert list(cache.iterdir()) == []
 
 
-def test_cc_names_the_compiler_and_without_it_the_first_found_is_used(monkeypatch, tmp_path):
+def test_cc_names_the_compiler_and_without_it_the_first_found_is_used(monkeypatch, tmp_path, fresh_compiler):
     fake = tmp_path / "fake-cc"
     fake.write_text("#!/bin/sh\necho fake-cc 1.0\n")
     fake.chmod(0o755)
-    try:
-        with monkeypatch.context() as m:
-            m.setattr(solver_cache, "COMPILERS", ("no-such-compiler-darrms", sys.executable))
-            m.delenv("CC", raising=False)
-            solver_cache._compiler.cache_clear()
-            assert solver_cache._compiler()[0] == sys.executable  # the first that answers --version
-            assert solver_cache.jit_options(tmp_path)["jit_options"]["compiler"] == sys.executable
-            m.setenv("CC", f"{fake} -O0")  # $CC before the list, arguments and all
-            solver_cache._compiler.cache_clear()
-            assert solver_cache._compiler() == (f"{fake} -O0", "fake-cc 1.0")
-            m.setenv("CC", "no-such-cc-darrms")
-            solver_cache._compiler.cache_clear()
-            with pytest.warns(UserWarning, match="CC = 'no-such-cc-darrms' does not run"):
-                assert solver_cache._compiler()[0] == sys.executable
-    finally:
+    with monkeypatch.context() as m:
+        m.setattr(solver_cache, "COMPILERS", ("no-such-compiler-darrms", sys.executable))
+        m.delenv("CC", raising=False)
+        assert solver_cache._compiler()[0] == sys.executable  # the first that answers --version
+        assert solver_cache.jit_options(tmp_path)["jit_options"]["compiler"] == sys.executable
+        m.setenv("CC", f"{fake} -O0")  # $CC before the list, arguments and all
         solver_cache._compiler.cache_clear()
+        assert solver_cache._compiler() == (f"{fake} -O0", "fake-cc 1.0")
+        m.setenv("CC", "no-such-cc-darrms")
+        solver_cache._compiler.cache_clear()
+        with pytest.warns(UserWarning, match="CC = 'no-such-cc-darrms' does not run"):
+            assert solver_cache._compiler()[0] == sys.executable
 
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="no gcc")
-def test_without_cc_gcc_is_the_compiler_so_digests_stay(monkeypatch):
+def test_without_cc_gcc_is_the_compiler_so_digests_stay(monkeypatch, fresh_compiler):
     monkeypatch.delenv("CC", raising=False)
-    solver_cache._compiler.cache_clear()
-    try:
-        assert solver_cache.jit_options(solver_cache.cache_dir())["jit_options"]["compiler"] == "gcc"
-    finally:
-        solver_cache._compiler.cache_clear()
+    assert solver_cache.jit_options(solver_cache.cache_dir())["jit_options"]["compiler"] == "gcc"
 
 
 @needs_compiler
