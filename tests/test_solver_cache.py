@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import subprocess
 import sys
 import warnings
 
@@ -103,6 +104,33 @@ def test_a_corrupt_cached_solver_is_rebuilt(cache):
     assert solver_cache.load(key) is not None
     [library] = (cache / key).glob("*.so")  # the rebuild's, without the first build's beside it
     assert library != first
+
+
+def test_a_build_child_runs_the_parents_copy_of_the_code(tmp_path, monkeypatch):
+    """From its scratch directory a child imports the code its parent runs, not another installed copy."""
+    import policies
+
+    shadow = tmp_path / "site" / "policies"  # an older install, first on the path the child inherits
+    shadow.mkdir(parents=True)
+    (shadow / "__init__.py").write_text("")
+    monkeypatch.setenv("PYTHONPATH", str(shadow.parent))
+    code = "import policies; print(policies.__file__)"
+    run = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=tmp_path,
+        env=solver_cache.child_env(),
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert run.stdout.strip() == policies.__file__
+
+
+def test_a_build_child_whose_code_defines_another_problem_fails_loudly(cache):
+    job_key, argv = nlp._build_job(nlp.Definition.of(*SPEC))
+    error = solver_cache._run_child([*argv[:-1], "0" * 32])
+    assert error is not None and f"digest {job_key} is not the {'0' * 32} asked for" in error
+    assert not list(cache.glob(f"*{solver_cache.SUFFIX}"))
 
 
 def test_turned_off_or_without_a_compiler_the_interpreter_runs(cache, monkeypatch, fresh_compiler):

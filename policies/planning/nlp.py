@@ -447,10 +447,21 @@ Spec = tuple[int, int, str, int, float]
 """A problem shape: ``(n_knots, n_obstacles, backend, max_iter, tol)``."""
 
 
-def _build_argv(spec: Spec) -> list[str]:
-    """The child command that compiles one shape's solver (:func:`_main`)."""
-    n_knots, n_obs, backend, max_iter, tol = spec
-    return [sys.executable, "-m", __name__, str(n_knots), str(n_obs), backend, str(max_iter), repr(float(tol))]
+def _build_job(d: Definition) -> tuple[str, list[str]]:
+    """The shape's digest and the child command that compiles its solver (:func:`_main`)."""
+    n_knots, n_obs, backend, max_iter, tol = d.spec
+    key = d.key
+    return key, [
+        sys.executable,
+        "-m",
+        __name__,
+        str(n_knots),
+        str(n_obs),
+        backend,
+        str(max_iter),
+        repr(float(tol)),
+        key,
+    ]
 
 
 def _compiled_solver(d: Definition) -> Any | None:
@@ -460,7 +471,7 @@ def _compiled_solver(d: Definition) -> Any | None:
     key = d.key
     solver = solver_cache.load(key)
     if solver is None:
-        solver_cache.build([(key, _build_argv(d.spec))])
+        solver_cache.build([_build_job(d)])
         solver = solver_cache.load(key)
     return solver
 
@@ -470,13 +481,20 @@ def prepare_compiled(specs: Sequence[Spec]) -> None:
     if not solver_cache.enabled():
         return
     todo = [spec for spec in specs if (*spec, True) not in _CACHE]
-    solver_cache.build([(Definition.of(*spec).key, _build_argv(spec)) for spec in todo])
+    solver_cache.build([_build_job(Definition.of(*spec)) for spec in todo])
 
 
 def _main(argv: list[str]) -> None:
-    """``python -m policies.planning.nlp N_KNOTS N_OBS BACKEND MAX_ITER TOL``: compile and store one solver."""
+    """``python -m policies.planning.nlp N_KNOTS N_OBS BACKEND MAX_ITER TOL DIGEST``: compile and store one solver.
+
+    ``DIGEST`` is the parent's: a child whose code defines another problem
+    fails loudly, where its solver would be stored under a name the parent
+    never loads.
+    """
     n_knots, n_obs, backend, max_iter, tol = int(argv[0]), int(argv[1]), argv[2], int(argv[3]), float(argv[4])
     d = Definition.of(n_knots, n_obs, backend, max_iter, tol)
+    if d.key != argv[5]:
+        sys.exit(f"this build's solver digest {d.key} is not the {argv[5]} asked for: it runs {__file__}")
     solver_cache.compile_and_store(d.key, "follower", backend, d.nlp, d.opts)
 
 

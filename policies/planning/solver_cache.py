@@ -176,11 +176,22 @@ def compile_and_store(key: str, name: str, backend: str, nlp: dict[str, Any], op
         os.replace(partial, path)  # atomic: a reader sees the whole file or none
 
 
+def child_env() -> dict[str, str]:
+    """A build child's environment: the parent's cache directory, made absolute, and the parent's copy of the code.
+
+    The child starts in a scratch directory, where ``import policies`` would
+    find an installed copy instead of the checkout the parent runs (another
+    version, perhaps: one that builds another digest, or into another layout).
+    """
+    root = str(Path(__file__).resolve().parents[2])  # the directory that holds the policies package
+    path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)
+    return {**os.environ, "DARRMS_SOLVER_CACHE": str(cache_dir()), "PYTHONPATH": path}
+
+
 def _run_child(argv: list[str]) -> str | None:
     """Run one build in a temporary working directory; ``None``, or why it failed."""
-    env = {**os.environ, "DARRMS_SOLVER_CACHE": str(cache_dir())}  # the parent's directory, made absolute
     with tempfile.TemporaryDirectory(prefix="darrms-jit-") as work:
-        done = subprocess.run(argv, cwd=work, env=env, capture_output=True, text=True, check=False)
+        done = subprocess.run(argv, cwd=work, env=child_env(), capture_output=True, text=True, check=False)
     if done.returncode == 0:
         return None
     tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or [f"exit status {done.returncode}"]
