@@ -2,7 +2,8 @@
 
 The whole baseline is checked by hand after a refactor with
 ``darrms-bench run --scenarios 20 --policies fixed,darrms,full_attention,goal_seeking --out DIR``
-and ``python -m tests.golden.digest DIR`` (see ``tests/golden/digest.py``).
+and ``python -m tests.golden.digest DIR`` (see ``tests/golden/digest.py``: floats may differ
+across CPUs in their last bits, nothing else may).
 """
 
 from __future__ import annotations
@@ -39,4 +40,15 @@ def test_golden_episodes_replay_identically(scenario):
     tasks = [t for t in make_tasks(list(POLICIES), scenario + 1) if t.scenario_index == scenario]
     for task in tasks:
         got = json.loads(json.dumps(digest.behaviour(run_episode(task)), sort_keys=True))
-        assert got == golden[(scenario, task.policy)], f"scenario {scenario}, policy {task.policy} changed"
+        changed = digest.differences(got, golden[(scenario, task.policy)])
+        assert not changed, f"scenario {scenario}, policy {task.policy} changed: {changed}"
+
+
+def test_floats_may_differ_in_their_last_bits_and_nothing_else_may():
+    record = {"mean_return": 36.597813308084774, "steps": 276, "collided": [False, True], "radius": [40.5, 33.9]}
+    assert not digest.differences(
+        {**record, "mean_return": 36.59781330808477, "radius": [40.5, 33.900000000000006]}, record
+    )
+    for change in ({"steps": 277}, {"collided": [False, False]}, {"mean_return": 36.5978134}, {"radius": [40.5]}):
+        assert digest.differences({**record, **change}, record).keys() == change.keys()
+    assert digest.differences({"solves": 1}, {"solves": 1.0}) and digest.differences({}, {"steps": 1})
