@@ -108,6 +108,9 @@ def timed_out_record(task: EpisodeTask, timeout_s: float) -> dict[str, Any]:
     }
 
 
+_RETRY_S = 0.05
+
+
 @contextlib.contextmanager
 def _deadline(seconds: float) -> Iterator[None]:
     """Raise :class:`EpisodeTimeout` in this thread after ``seconds`` (0: never).
@@ -115,6 +118,10 @@ def _deadline(seconds: float) -> Iterator[None]:
     Needs ``SIGALRM`` and the main thread (pool and Ray workers, and the inline run, are); elsewhere
     the episode runs unbounded. A timer already armed by the caller (e.g. pytest-timeout) keeps
     working: it fires at its own time through its own handler, and is re-armed afterwards.
+
+    Once due, the timeout is raised again every :data:`_RETRY_S` until it leaves the episode:
+    a signal that lands in CasADi's Python glue can be swallowed there (an exception pending
+    while SWIG probes an argument is cleared), which let one in four 8+2 first episodes run on.
     """
     if not seconds or not hasattr(signal, "setitimer") or threading.current_thread() is not threading.main_thread():
         yield
@@ -125,6 +132,7 @@ def _deadline(seconds: float) -> Iterator[None]:
     def expire(signum: int, frame: Any) -> None:
         left = seconds - (time.monotonic() - start)
         if left <= 1e-3:
+            signal.setitimer(signal.ITIMER_REAL, _RETRY_S)
             raise EpisodeTimeout
         if callable(previous):  # the caller's timer was due first
             previous(signum, frame)

@@ -3,6 +3,7 @@ hanging episodes, and the packaging that ships the tests (issue 11, items 13-17 
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import os
@@ -342,3 +343,13 @@ def test_the_episode_timer_keeps_a_callers_alarm():
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
+
+
+def test_a_timeout_swallowed_inside_the_episode_is_raised_again():
+    """A signal landing in CasADi's Python glue can be cleared there: the episode is stopped all the same."""
+    t0 = time.monotonic()
+    with pytest.raises(executors.EpisodeTimeout), executors._deadline(0.2):
+        with contextlib.suppress(executors.EpisodeTimeout):  # as SWIG clears one pending while it probes an argument
+            time.sleep(10)
+        time.sleep(10)
+    assert time.monotonic() - t0 < 5
