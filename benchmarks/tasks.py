@@ -32,7 +32,7 @@ from darrms_env import DarrmsConfig, compiled, make_config
 from darrms_env.checks import fail, integer
 from policies.base import TeamPolicy
 from policies.learned import learned_path, load_mlp
-from policies.registry import POLICIES, darrms_params, make_policy
+from policies.registry import POLICIES, check_in_world, darrms_params, make_policy
 
 SCHEMA_VERSION = 3
 """2: ``noncoop_collisions`` and the team-decision CPU fields; ``collisions`` counts the team's only.
@@ -184,6 +184,9 @@ def make_tasks(
     cfg = make_config(**overrides)
     _check_run(cfg, policy_names, n_scenarios)
     darrms_params(sections)  # unknown sections, names or values raise here
+    for name in policy_names:
+        if name in POLICIES:
+            check_in_world(name, sections, cfg)  # and values this world refuses (a radius beyond r_max)
     entries: list[Any] = [None] * n_scenarios
     digest = None
     if layouts is not None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from darrms_env import checks
 from policies.base import TeamPolicy
@@ -20,6 +20,9 @@ from policies.darrms import DarrmsParams, DarrmsPolicy, FixedRadiusPolicy, FullA
 from policies.learned import LearnedPolicy, learned_path
 from policies.planning import PlannerConfig
 from policies.radius import RadiusWeights
+
+if TYPE_CHECKING:
+    from darrms_env import DarrmsConfig
 
 POLICIES: dict[str, Callable[[DarrmsParams], TeamPolicy]] = {
     "fixed": FixedRadiusPolicy,
@@ -70,3 +73,10 @@ def make_policy(name: str, sections: Sections | None = None) -> TeamPolicy:
     if name not in POLICIES:
         checks.fail("policy", name, f"one of the known policies {sorted(POLICIES)} or learned:PATH")
     return POLICIES[name](darrms_params(sections))
+
+
+def check_in_world(name: str, sections: Sections | None, cfg: DarrmsConfig) -> None:
+    """Refuse now what a registry policy's ``reset`` would refuse in this world (a policy's optional ``check``)."""
+    check = getattr(make_policy(name, sections), "check", None)
+    if check is not None:
+        check(cfg)

@@ -79,6 +79,14 @@ class DarrmsPolicy:
         self._planner: FollowerPlanner | None = None
 
     # --- episode ----------------------------------------------------------------
+    def check(self, env_config: DarrmsConfig) -> None:
+        """Raise ``ValueError`` for parameters this world refuses (``fixed_radius_m`` beyond its radii), building nothing.
+
+        :meth:`reset` would refuse them too, but only once an episode runs: a
+        benchmark asks here first, before any episode does.
+        """
+        RADIUS_STRATEGIES[self.params.radius_mode](env_config, self.params)
+
     def reset(self, env_config: DarrmsConfig, seed: int | None = None) -> None:
         del seed  # the policy is deterministic given its observations
         p = self.params
