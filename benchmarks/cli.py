@@ -12,14 +12,22 @@ from pathlib import Path
 from typing import Any
 
 
-def _parse_counts(text: str) -> tuple[int, ...]:
-    try:
-        counts = tuple(int(t) for t in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--agents {text!r}: expected comma-separated integers, e.g. 4,16") from None
-    if not counts or any(n < 1 or n > 256 for n in counts):
-        raise argparse.ArgumentTypeError(f"--agents {text!r}: each count must lie in [1, 256]")
-    return counts
+def _counts(option: str, low: int, high: int, why: str = "") -> Callable[[str], tuple[int, ...]]:
+    """An argparse type: comma-separated integers, each in ``[low, high]``."""
+
+    def parse(text: str) -> tuple[int, ...]:
+        try:
+            counts = tuple(int(t) for t in text.split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{option} {text!r}: expected comma-separated integers, e.g. 4,16"
+            ) from None
+        if not counts or any(n < low or n > high for n in counts):
+            raise argparse.ArgumentTypeError(f"{option} {text!r}: each count must lie in [{low}, {high}]{why}")
+        return counts
+
+    parse.__name__ = "counts"
+    return parse
 
 
 def _number(kind: type, low: float, strict: bool, allowed: str, high: float | None = None) -> Callable[[str], Any]:
@@ -65,7 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="darrms-bench", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     tp = sub.add_parser("throughput", help="env-steps/s for several agent counts, against mpe2 when installed")
-    tp.add_argument("--agents", type=_parse_counts, default=(4, 16, 64, 256), help="agent counts (default 4,16,64,256)")
+    tp.add_argument(
+        "--agents",
+        type=_counts("--agents", 2, 256, " (one agent of each world is the non-cooperative one)"),
+        default=(4, 16, 64, 256),
+        help="agent counts (default 4,16,64,256)",
+    )
     tp.add_argument(
         "--rounds", type=_rounds, default=5, help="interleaved measurement rounds, at most 1000 (median taken)"
     )
@@ -74,7 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--planner", action="store_true", help="also measure planner latency (solves, order of play)")
     tp.add_argument(
         "--batch",
-        type=_parse_counts,
+        type=_counts("--batch", 1, 65536),
         nargs="?",
         const=(1, 64, 1024),
         default=(),
@@ -218,7 +231,10 @@ def _add_scale_parser(sub: argparse._SubParsersAction) -> None:
         "and OUT/scale.png. The issue-8 bar: --agents 4,8,16,32 --noncoop 1,2,2,2 --scenarios 50,50,50,20.",
     )
     scale.add_argument(
-        "--agents", type=_parse_counts, default=(4, 8, 16, 32), help="cooperative team sizes N (default 4,8,16,32)"
+        "--agents",
+        type=_counts("--agents", 1, 256),
+        default=(4, 8, 16, 32),
+        help="cooperative team sizes N (default 4,8,16,32)",
     )
     scale.add_argument(
         "--noncoop",
@@ -269,17 +285,26 @@ def _fail(command: str, message: str) -> int:
 
 
 def _overrides(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
-    """The world's overrides (``--set`` and the named options, which win) and the policies' by section."""
+    """The world's overrides (``--set`` and the named options) and the policies' by section.
+
+    A named option and a ``--set`` of the same field must agree: which one
+    would win is nothing a user should have to know.
+    """
     from benchmarks.settings import group
 
     world, policy = group(args.settings)
     named = {
-        "scenario": args.scenario_family,
-        "noncoop_behavior": args.noncoop_behavior,
-        "n_coop": getattr(args, "n_coop", None),
-        "n_noncoop": getattr(args, "n_noncoop", None),
+        ("scenario", "--scenario-family"): args.scenario_family,
+        ("noncoop_behavior", "--noncoop-behavior"): args.noncoop_behavior,
+        ("n_coop", "--n-coop"): getattr(args, "n_coop", None),
+        ("n_noncoop", "--n-noncoop"): getattr(args, "n_noncoop", None),
     }
-    world.update({k: v for k, v in named.items() if v is not None})
+    for (name, option), value in named.items():
+        if value is None:
+            continue
+        if name in world and world[name] != value:
+            raise ValueError(f"--set {name}={world[name]} and {option} {value} disagree: give one of them")
+        world[name] = value
     return world, policy
 
 
@@ -320,8 +345,8 @@ def _run(args: argparse.Namespace) -> int:
         return _fail("run", problem)
     if args.layouts and args.scenarios is not None:
         return _fail("run", "--layouts plays one scenario per entry of its file; drop --scenarios")
-    env_overrides, policy_overrides = _overrides(args)
     try:
+        env_overrides, policy_overrides = _overrides(args)
         layouts = _load_layouts(args.layouts, env_overrides)
         n_scenarios = len(layouts) if layouts is not None else args.scenarios or DEFAULT_SCENARIOS
         tasks = make_tasks(
@@ -416,8 +441,8 @@ def _scale(args: argparse.Namespace) -> int:
     problem = _execution_problem(args)
     if problem:
         return _fail("scale", problem)
-    env_overrides, policy_overrides = _overrides(args)
     try:
+        env_overrides, policy_overrides = _overrides(args)
         points = scale_points(args.agents, args.noncoop, args.scenarios)
         for point in points:  # every point checked before any episode runs
             point_tasks(point, args.policies, args.seed, env_overrides, policy_overrides)
@@ -500,8 +525,8 @@ def _render(args: argparse.Namespace) -> int:
     problem = video_problem(args.out) or (figure_problem(args.figure) if args.figure else None)
     if problem:
         return _fail("render", problem)
-    env_overrides, policy_overrides = _overrides(args)
     try:
+        env_overrides, policy_overrides = _overrides(args)
         cfg = make_tasks([args.policy], 1, args.seed, env_overrides, policy_overrides=policy_overrides)[0].config
     except ValueError as e:
         return _fail("render", str(e))

@@ -281,7 +281,9 @@ def format_table(result: dict[str, Any]) -> str:
         lines.append(f"\nratio darrms/mpe2 at 4 agents: {result['ratio_vs_mpe2_at_4']:.2f}x")
     else:
         lines.append("\nmpe2 not installed: no ratio (pip install mpe2)")
-    lines.append(f"per-agent cost spread 4..256 agents (max/min): {result['per_agent_cost_spread']:.2f}x")
+    counts = [r["agents"] for r in result["darrms"]]
+    spread = result["per_agent_cost_spread"]
+    lines.append(f"per-agent cost spread {min(counts)}..{max(counts)} agents (max/min): {spread:.2f}x")
     if "jit" in result:
         slowest = max(result["warmup_s"].items(), key=lambda kv: kv[1])
         lines.append(
