@@ -299,7 +299,7 @@ def prepare_out_dir(
             f"{records_path} already holds records; pass --resume to finish that run, or a new --out"
         )
     manifest = rec_io.read_manifest(out)
-    rec_io.check_manifest(manifest, identity, out)
+    rec_io.check_manifest(manifest, identity, out, run_info)
     existing, lines, torn = rec_io.load_records(records_path)
     if torn:
         rec_io.rewrite_records(records_path, lines)

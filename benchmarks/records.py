@@ -215,8 +215,16 @@ def read_manifest(out_dir: Path) -> dict[str, Any] | None:
     return manifest
 
 
-def check_manifest(stored: Mapping[str, Any] | None, identity: Mapping[str, Any], out_dir: Path) -> None:
-    """Raise :class:`RunDirError` unless the stored run's identity equals this one's."""
+def check_manifest(
+    stored: Mapping[str, Any] | None, identity: Mapping[str, Any], out_dir: Path, args: Mapping[str, Any] | None = None
+) -> None:
+    """Raise :class:`RunDirError` unless the stored run's identity equals this one's.
+
+    The message names what differs the way a user set it: the options
+    (``args``, the manifest's arguments: a seed, a policy list) and the
+    world's fields (a ``dt`` inside the configs). Only where neither
+    differs (a new planner version) does it show the identity's own fields.
+    """
     if stored is None:
         raise RunDirError(
             f"{out_dir / MANIFEST_FILE} is missing, so the records in {out_dir} cannot be matched to this run; "
@@ -225,10 +233,34 @@ def check_manifest(stored: Mapping[str, Any] | None, identity: Mapping[str, Any]
     old = stored["identity"]
     differing = sorted(k for k in set(old) | set(identity) if old.get(k) != to_json_value(identity.get(k)))
     if differing:
-        details = "; ".join(f"{k}: stored {_short(old.get(k))}, now {_short(identity.get(k))}" for k in differing)
+        old_args, new_args = stored.get("args") or {}, to_json_value(args or {})
+        options = _differences(old_args, new_args, skip={"argv"}) if isinstance(old_args, dict) and args else {}
+        fields = _differences(
+            _config_fields(old.get("configs")), _config_fields(to_json_value(identity.get("configs")))
+        )
+        named = {**{f"option {k}": d for k, d in options.items()}, **{f"config {k}": d for k, d in fields.items()}}
+        shown = named or {k: (old.get(k), identity.get(k)) for k in differing}
+        details = "; ".join(f"{k}: stored {_short(a)}, now {_short(b)}" for k, (a, b) in shown.items())
         raise RunDirError(
             f"--resume: {out_dir} holds a different run ({details}); rerun with the original options or use a new --out"
         )
+
+
+def _differences(old: Mapping[str, Any], new: Mapping[str, Any], skip: set[str] = frozenset()) -> dict[str, tuple]:
+    keys = sorted(k for k in set(old) | set(new) if k not in skip and old.get(k) != new.get(k))
+    return {k: (old.get(k), new.get(k)) for k in keys}
+
+
+def _config_fields(configs: Any) -> dict[str, Any]:
+    """Each field of a run's configs (one per distinct setting, keyed by hash): its value, or its values if they vary."""
+    if not isinstance(configs, Mapping):
+        return {}
+    values: dict[str, list[Any]] = {}
+    for cfg in configs.values():
+        for k, v in cfg.items() if isinstance(cfg, Mapping) else ():
+            if v not in values.setdefault(k, []):
+                values[k].append(v)
+    return {k: v[0] if len(v) == 1 else v for k, v in values.items()}
 
 
 def _short(value: Any, limit: int = 80) -> str:

@@ -136,6 +136,10 @@ def _bad_option_cases(tmp_path: Path):
         "empty module name": (["--policies", ":factory"], "both parts non-empty"),
         "empty factory name": (["--policies", "policies.baselines:"], "both parts non-empty"),
         "infeasible world": (["--set", "scenario_radius=1"], "'scenario_radius' = 1.0"),
+        "an option and --set disagree": (
+            ["--n-coop", "2", "--set", "n_coop=5"],
+            "--set n_coop=5 and --n-coop 2 disagree",
+        ),
     }
 
 
@@ -174,7 +178,12 @@ def test_a_figure_matplotlib_cannot_write_is_refused_before_the_video(tmp_path, 
 
 @pytest.mark.parametrize(
     "extra, message",
-    [(["--rounds", "1e20"], "[1, 1000]"), (["--rounds", "1001"], "[1, 1000]"), (["--seconds", "1e20"], "(0, 600]")],
+    [
+        (["--rounds", "1e20"], "[1, 1000]"),
+        (["--rounds", "1001"], "[1, 1000]"),
+        (["--seconds", "1e20"], "(0, 600]"),
+        (["--agents", "1,4"], "[2, 256] (one agent of each world is the non-cooperative one)"),
+    ],
 )
 def test_throughput_durations_are_bounded(capsys, extra, message):
     assert _exit_code(["throughput", *extra]) == 2
@@ -211,7 +220,9 @@ def test_existing_records_without_resume_exit_2(tmp_path, capsys):
     assert _exit_code(argv) == 2
     assert "--resume" in capsys.readouterr().err
     assert _exit_code(argv + ["--resume", "--seed", "5"]) == 2  # a different run in that directory
-    assert "different run" in capsys.readouterr().err
+    assert "different run (option seed: stored 0, now 5)" in capsys.readouterr().err
+    assert _exit_code(argv + ["--resume", "--set", "dt=0.05"]) == 2
+    assert "config dt: stored 0.1, now 0.05" in capsys.readouterr().err
 
 
 def _complete_lines(path: Path) -> list[str]:
@@ -308,4 +319,21 @@ def test_policy_settings_are_recorded_with_the_run(tmp_path, capsys):
     assert _exit_code([*argv, "--resume"]) == 2  # without them: another run
     assert "different run" in capsys.readouterr().err
     assert _exit_code([*argv, "--resume", "--set", "planner.kappa=3", "--set", "world.max_steps=100"]) == 2
-    assert "different run" in capsys.readouterr().err
+    assert (
+        'config policy_overrides: stored {"planner": {"kappa": 2.0}}, now {"planner": {"kappa": 3.0}}'
+        in capsys.readouterr().err
+    )
+
+
+@pytest.mark.parametrize("command", ["run", "render", "scale"])
+def test_a_policy_parameter_the_world_refuses_exits_2_before_any_episode(tmp_path, capsys, command):
+    """``fixed_radius_m`` beyond [r_min, r_max] used to pass the option check and end the run at its first fixed episode."""
+    argv = {
+        "run": ["run", "--policies", "darrms,fixed", "--scenarios", "1", "--out", str(tmp_path / "o")],
+        "render": ["render", "--policy", "fixed", "--out", str(tmp_path / "a.gif")],
+        "scale": ["scale", "--agents", "2", "--noncoop", "1", "--scenarios", "1", "--out", str(tmp_path / "o")],
+    }[command]
+    assert _exit_code([*argv, "--set", "policy.fixed_radius_m=5"]) == 2
+    err = capsys.readouterr().err
+    assert "'fixed_radius_m' = 5.0 is not allowed; allowed: [r_min, r_max] = [10.0, 150.0] m" in err
+    assert "Traceback" not in err and not list(tmp_path.rglob("records.jsonl")) and not (tmp_path / "a.gif").exists()
