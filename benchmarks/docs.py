@@ -75,8 +75,15 @@ def render(text: str) -> str:
 
 
 def write(path: Path) -> bool:
-    """Rewrite the generated blocks of ``path``; True if anything changed."""
+    """Rewrite the generated blocks of ``path``; True if anything changed.
+
+    A file without any block is refused (``ValueError``): "already current" would hide a wrong path.
+    """
     old = path.read_text()
+    if not _BLOCK.search(old):
+        raise ValueError(
+            f"it has no generated block (<!-- BEGIN GENERATED: NAME --> ... <!-- END GENERATED: NAME -->) to update; known blocks: {sorted(blocks())}"
+        )
     new = render(old)
     if new != old:
         path.write_text(new)

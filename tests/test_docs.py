@@ -159,12 +159,15 @@ def test_readme_extending_examples_run_as_written():
             darrms_env.unregister_noncoop_behavior("parked")
 
 
-def test_docs_write_to_a_missing_file_a_directory_or_binary_exits_2(tmp_path, capsys):
+def test_docs_write_to_a_missing_file_a_directory_binary_or_one_without_blocks_exits_2(tmp_path, capsys):
     from benchmarks import cli
 
     binary = tmp_path / "binary.md"
     binary.write_bytes(b"\xff\xfe\x00")
-    for target, reason in [(tmp_path / "missing.md", "No such file"), (tmp_path, "Is a directory"), (binary, "utf-8")]:
+    plain = tmp_path / "plain.md"
+    plain.write_text("hello\n")  # no generated block: not "already current"
+    cases = [(tmp_path / "missing.md", "No such file"), (tmp_path, "Is a directory"), (binary, "utf-8")]
+    for target, reason in [*cases, (plain, "it has no generated block")]:
         assert cli.main(["docs", "--write", str(target)]) == 2
         err = capsys.readouterr().err
         assert f"--write {str(target)!r}" in err and reason in err and "Traceback" not in err
