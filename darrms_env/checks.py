@@ -124,12 +124,13 @@ def finite_array(name: str, value: Any, shape: Sequence[int | None] | None = Non
         fail(name, "<masked array>", "an array without masked entries")
     if isinstance(value, (str, bytes)):
         fail(name, value, "numbers, not text")
+    of_shape = f" of shape {_shape_text(shape)}" if shape is not None else ""
     try:
         arr = np.asarray(value)
     except ValueError:  # ragged nesting
-        fail(name, value, f"a numeric array of shape {_shape_text(shape)}")
+        fail(name, value, f"a numeric array{of_shape} whose rows are all of one length")
     if arr.dtype.kind not in "biuf":
-        fail(name, value, f"a real numeric array of shape {_shape_text(shape)}")
+        fail(name, value, f"a real numeric array{of_shape}")
     arr = arr.astype(float, copy=False)
     if shape is not None and (
         arr.ndim != len(shape) or any(s is not None and d != s for d, s in zip(arr.shape, shape, strict=True))
@@ -140,9 +141,7 @@ def finite_array(name: str, value: Any, shape: Sequence[int | None] | None = Non
     return arr
 
 
-def _shape_text(shape: Sequence[int | None] | None) -> str:
-    if shape is None:
-        return "any"
+def _shape_text(shape: Sequence[int | None]) -> str:
     return "(" + ", ".join("n" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
 
 

@@ -136,7 +136,8 @@ def test_user_layout_through_reset_options():
         ({"starts": np.zeros((3, 2))}, "both 'starts' and 'goals'"),
         ({"starts": [[0, 0], [1, 0], [50, 50]], "goals": np.zeros((3, 2))}, "would collide"),
         ({"starts": [[0, 0], [10, 0], [np.nan, 50]], "goals": np.zeros((3, 2))}, "finite"),
-        ({"starts": [[0, 0], [10, 0, 1, 0], [0, 50]], "goals": np.zeros((3, 2))}, "a numeric array"),
+        ({"starts": [[0, 0], [10, 0, 1, 0], [0, 50]], "goals": np.zeros((3, 2))}, "rows are all of one length"),
+        ({"starts": None, "goals": None}, "allowed: a real numeric array$"),
         ({"starts": [[0, 0, 13, 0], [10, 0, 1, 0], [0, 50, 1, 0]], "goals": np.zeros((3, 2))}, "v_max = 12.0"),
     ],
 )
