@@ -83,7 +83,7 @@ def test_run_with_a_learned_policy_beside_fixed(tiny, tmp_path, capsys):
     # A changed weights file is another run: --resume refuses it.
     save_mlp(tiny, _layers(seed=1), activation="relu", meta={})
     assert cli.main([*argv, "--resume"]) == 2
-    assert "tasks_sha256" in capsys.readouterr().err
+    assert "config weights_sha256: stored" in capsys.readouterr().err
 
 
 def test_identity_follows_the_file_content_not_its_name(tiny, tmp_path):
