@@ -81,9 +81,8 @@ def write(path: Path) -> bool:
     """
     old = path.read_text()
     if not _BLOCK.search(old):
-        raise ValueError(
-            f"it has no generated block (<!-- BEGIN GENERATED: NAME --> ... <!-- END GENERATED: NAME -->) to update; known blocks: {sorted(blocks())}"
-        )
+        marks = "<!-- BEGIN GENERATED: NAME --> ... <!-- END GENERATED: NAME -->"
+        raise ValueError(f"it has no generated block ({marks}) to update; known blocks: {sorted(blocks())}")
     new = render(old)
     if new != old:
         path.write_text(new)

@@ -450,18 +450,8 @@ Spec = tuple[int, int, str, int, float]
 def _build_job(d: Definition) -> tuple[str, list[str]]:
     """The shape's digest and the child command that compiles its solver (:func:`_main`)."""
     n_knots, n_obs, backend, max_iter, tol = d.spec
-    key = d.key
-    return key, [
-        sys.executable,
-        "-m",
-        __name__,
-        str(n_knots),
-        str(n_obs),
-        backend,
-        str(max_iter),
-        repr(float(tol)),
-        key,
-    ]
+    args = [str(n_knots), str(n_obs), backend, str(max_iter), repr(float(tol)), d.key]
+    return d.key, [sys.executable, "-m", __name__, *args]
 
 
 def _compiled_solver(d: Definition) -> Any | None:
