@@ -77,6 +77,20 @@ def bounds(cfg: DarrmsConfig) -> tuple[np.ndarray, np.ndarray]:
     return low, high
 
 
+@lru_cache(maxsize=64)
+def departed(cfg: DarrmsConfig) -> np.ndarray:
+    """The observation the batched adapters give an agent that has left its world: zeros, but inside the space.
+
+    Every field's low bound is 0 or below except the radius's (``r_min``), so it
+    is zeros with the radius at ``r_min``: a spec check, a normaliser or a clip
+    built from the bounds sees it as any other observation.
+    """
+    low, high = bounds(cfg)
+    out = np.clip(np.zeros_like(low), low, high)
+    out.flags.writeable = False
+    return out
+
+
 def observation_space(cfg: DarrmsConfig) -> spaces.Box:
     low, high = bounds(cfg)
     return spaces.Box(low=low, high=high, dtype=np.float32)

@@ -3,7 +3,8 @@
 Install with ``pip install darrms-env[sb3]``. Sub-env ``b * n + i`` is agent
 ``i`` of world ``b``; all share one policy, as SuperSuit's
 ``pettingzoo_env_to_vec_env_v1`` stack gives, without the stack. An agent
-that has left its world is a sub-env whose observation is zeros, reward 0
+that has left its world is a sub-env whose observation is
+:func:`~darrms_env.observation.departed` (zeros, inside the space), reward 0
 and ``done`` False until its world ends; when the world ends every one of its
 sub-envs is ``done`` at once, with ``terminal_observation`` and
 ``TimeLimit.truncated`` in its info, and the world resets (autoreset).
@@ -69,7 +70,7 @@ class DarrmsVecEnv(VecEnv):
         out = self.core.dense(self.core.step(u), clipped, infos=False)
         active = out["active"]
         self._obs[active] = out["obs"][active]
-        self._obs[~active] = 0.0
+        self._obs[~active] = ob.departed(self.config)
         rewards = out["reward"].astype(np.float32)
         ended = ~self.core.running()
         dones = np.repeat(ended, n)

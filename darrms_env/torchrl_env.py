@@ -5,7 +5,8 @@ multi-agent convention: ``("coop", "observation")`` is ``(B, n_coop, D)``, and a
 ``"noncoop"`` group exists when the non-cooperative agents act
 (``noncoop_behavior="external"``). Each group carries per-agent ``done``,
 ``terminated`` and ``truncated`` ``(B, n, 1)``: an agent that has left the world
-stays done (its observation and reward are zero) until its world resets.
+stays done (its reward zero, its observation zeros inside the space:
+:func:`~darrms_env.observation.departed`) until its world resets.
 The root ``done`` ``(B, 1)`` is per world: no acting agent is left. World
 ``b`` of an env seeded with ``s`` is a single env reset with seed ``s + b``.
 """
@@ -115,7 +116,7 @@ class DarrmsTorchEnv(EnvBase):
         self._left |= out["terminated"]
         self._truncated |= out["truncated"].any(axis=1)
         self._obs[active] = out["obs"][active]
-        self._obs[~active] = 0.0
+        self._obs[~active] = ob.departed(self.config)
         return self._pack(self._obs, out["reward"], with_reward=True)
 
     def _pack(self, obs: np.ndarray, reward: np.ndarray, with_reward: bool) -> TensorDictBase:

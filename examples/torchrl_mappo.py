@@ -5,7 +5,7 @@ GAE), on :class:`darrms_env.torchrl_env.DarrmsTorchEnv`, which steps
 ``--worlds`` worlds at once. The actor is shared by the cooperative agents and
 sees only its own observation; the critic sees every agent's observation
 (``centralised=True``). The env keeps per-agent ``done``: an agent that has
-left stays done, with a zero observation and reward, until its world resets,
+left stays done, with zero reward and a constant observation, until its world resets,
 so those steps are masked out of the policy loss.
 
 The action distribution is a Gaussian whose mean is the action in [-1, 1]
@@ -157,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
             loss.value_estimator(
                 batch, params=loss.critic_network_params, target_params=loss.target_critic_network_params
             )
-        # An agent that had already left acted on a zero observation: no policy gradient from those steps.
+        # An agent that had already left acted on a constant observation: no policy gradient from those steps.
         adv = loss.tensor_keys.advantage
         batch[adv] = batch[adv] * (~batch[GROUP, "done"]).float()
         flat = batch.reshape(-1)

@@ -8,6 +8,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 import darrms_env  # noqa: E402
+from darrms_env.observation import departed  # noqa: E402
 from darrms_env.sb3 import DarrmsVecEnv  # noqa: E402
 
 
@@ -27,6 +28,21 @@ def test_sub_envs_are_agents_of_worlds_seeded_like_single_envs():
             assert np.array_equal(obs[3:], np.stack([o[a] for a in single.possible_agents]))
             assert np.allclose(rew[3:], [r[a] for a in single.possible_agents])
     assert dones.all() and infos[3]["TimeLimit.truncated"] and "terminal_observation" in infos[3]
+
+
+def test_observations_stay_in_the_space_after_agents_leave():
+    """A departed agent's observation is zeros inside the space: a normaliser or a check built from the bounds holds."""
+    crowded = dict(body_radius=6.0, scenario_radius=30.0, min_start_separation=5.0, max_steps=100)
+    venv = DarrmsVecEnv(num_worlds=2, density_reference_agents=None, **crowded)  # they collide and leave early
+    venv.seed(0)
+    obs, rng, gone = venv.reset(), np.random.default_rng(0), 0
+    for _ in range(250):
+        obs, _, _, infos = venv.step(rng.uniform(-1, 1, (venv.num_envs, 3)).astype(np.float32))
+        assert all(venv.observation_space.contains(o) for o in obs)
+        ends = [i["terminal_observation"] for i in infos if "terminal_observation" in i]
+        assert all(venv.observation_space.contains(o) for o in ends)
+        gone += int((obs == departed(venv.config)).all(axis=1).sum())
+    assert gone > 0
 
 
 def test_sb3_ppo_learns_a_few_steps():

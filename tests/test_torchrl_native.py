@@ -9,6 +9,7 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("torchrl")
 
 import darrms_env  # noqa: E402
+from darrms_env.observation import departed  # noqa: E402
 from darrms_env.torchrl_env import DarrmsTorchEnv  # noqa: E402
 
 
@@ -58,8 +59,9 @@ def test_worlds_equal_single_envs_and_agents_stay_done():
                 assert nxt["coop", "reward"][1, i, 0].item() == pytest.approx(r[a], rel=1e-6)
                 assert done == (term[a] or trunc[a])
             else:
-                left_seen = True
-                assert done and not nxt["coop", "observation"][1, i].any()
+                left_seen = True  # zeros, but inside the declared space (the radius at r_min)
+                assert done and np.array_equal(nxt["coop", "observation"][1, i].numpy(), departed(env.config))
+                assert env.observation_spec["coop", "observation"].is_in(nxt["coop", "observation"])
         assert nxt["done"][1].item() == (not single.agents)
     assert left_seen
 

@@ -74,8 +74,12 @@ def test_torchrl_wrapper_resets_at_the_first_departure_with_done_on_any_true():
     assert (root & ~done.all(axis=1)).sum() >= 3
 
 
-def _sb3_ppo_counts(venv, agents_per_world: int) -> tuple[int, int]:
-    """A short PPO run; (sub-env steps of agents that had left, world ends) it went through."""
+def _sb3_ppo_counts(venv, agents_per_world: int, gone_obs: np.ndarray) -> tuple[int, int]:
+    """A short PPO run; (sub-env steps of agents that had left, world ends) it went through.
+
+    ``gone_obs`` is what a departed agent observes: SuperSuit's black death gives zeros, the
+    project's adapter zeros inside the space. A living agent's never equals either (its ego block holds r_obs).
+    """
     torch = pytest.importorskip("torch")
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -86,8 +90,7 @@ def _sb3_ppo_counts(venv, agents_per_world: int) -> tuple[int, int]:
         departed = ends = 0
 
         def _on_step(self) -> bool:
-            # A living agent's observation is never all zeros (its ego block holds r_obs): zeros are departed agents.
-            gone = ~self.locals["new_obs"].any(axis=1)
+            gone = (self.locals["new_obs"] == gone_obs).all(axis=1)
             dones = self.locals["dones"]
             Count.departed += int((gone & ~dones).sum())
             Count.ends += int(dones.sum()) // agents_per_world
@@ -106,7 +109,7 @@ def test_sb3_ppo_on_supersuit_learns_past_departures_and_world_ends():
 
     env = ss.black_death_v3(darrms_env.parallel_env(**ARRIVALS))
     venv = ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(env), 2, num_cpus=0, base_class="stable_baselines3")
-    departed, ends = _sb3_ppo_counts(SuperSuitSeeding(venv), 3)
+    departed, ends = _sb3_ppo_counts(SuperSuitSeeding(venv), 3, np.zeros(venv.observation_space.shape))
     assert departed >= 10 and ends >= 4
 
 
@@ -114,5 +117,6 @@ def test_sb3_ppo_on_darrms_vec_env_learns_past_departures_and_world_ends():
     pytest.importorskip("stable_baselines3")
     from darrms_env.sb3 import DarrmsVecEnv
 
-    departed, ends = _sb3_ppo_counts(DarrmsVecEnv(num_worlds=2, **ARRIVALS), 3)
+    venv = DarrmsVecEnv(num_worlds=2, **ARRIVALS)
+    departed, ends = _sb3_ppo_counts(venv, 3, darrms_env.observation.departed(venv.config))
     assert departed >= 10 and ends >= 4
