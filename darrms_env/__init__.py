@@ -137,8 +137,9 @@ def _register() -> None:
         from pettingzoo import register
     except ImportError:
         return
-    register("parallel", "darrms-v0", entry_point="darrms_env.factories:parallel_env")
-    register("aec", "darrms-v0", entry_point="darrms_env.factories:env")
+    for kind, factory in (("parallel", "parallel_env"), ("aec", "env")):
+        register(kind, "darrms-v1", entry_point=f"darrms_env.factories:{factory}")  # the module darrms_v1
+        register(kind, "darrms-v0", entry_point="darrms_env.factories:retired")  # as darrms_v0: says what replaced it
 
 
 _register()

@@ -43,3 +43,12 @@ def raw_env(**kwargs: Any) -> AECEnv:
 def env(**kwargs: Any) -> AECEnv:
     """The AEC form with PettingZoo's order-enforcing wrapper, as PettingZoo envs ship."""
     return wrappers.OrderEnforcingWrapper(raw_env(**kwargs))
+
+
+def retired(**kwargs: Any) -> Any:
+    """The registry's ``darrms-v0``: raises the retired module's ``DeprecatedEnv``, which says what replaced it."""
+    del kwargs
+    import importlib
+
+    importlib.import_module("darrms_env.darrms_v0")  # raises on import
+    raise AssertionError("unreachable: darrms_env.darrms_v0 raises DeprecatedEnv")  # pragma: no cover

@@ -63,10 +63,14 @@ def test_state():
 
 def test_registered_with_pettingzoo():
     from pettingzoo import make
+    from pettingzoo.utils.deprecated_module import DeprecatedEnv
 
-    env = make("parallel", "darrms-v0", n_coop=2)
+    env = make("parallel", "darrms-v1", n_coop=2)
     assert env.possible_agents == ["coop_0", "coop_1"]
-    assert make("aec", "darrms-v0").possible_agents[0] == "coop_0"
+    assert make("aec", "darrms-v1").possible_agents[0] == "coop_0"
+    for kind in ("parallel", "aec"):  # the retired version says what replaced it, as `import darrms_v0` does
+        with pytest.raises(DeprecatedEnv, match="darrms_v0 is replaced by darrms_v1"):
+            make(kind, "darrms-v0")
 
 
 def test_pickles_after_stepping_and_rendering():
