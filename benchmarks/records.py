@@ -234,7 +234,9 @@ def check_manifest(
     differing = sorted(k for k in set(old) | set(identity) if old.get(k) != to_json_value(identity.get(k)))
     if differing:
         old_args, new_args = stored.get("args") or {}, to_json_value(args or {})
-        options = _differences(old_args, new_args, skip={"argv"}) if isinstance(old_args, dict) and args else {}
+        options = (
+            _differences(old_args, new_args, skip=frozenset({"argv"})) if isinstance(old_args, dict) and args else {}
+        )
         fields = _differences(
             _config_fields(old.get("configs")), _config_fields(to_json_value(identity.get("configs")))
         )
@@ -246,7 +248,9 @@ def check_manifest(
         )
 
 
-def _differences(old: Mapping[str, Any], new: Mapping[str, Any], skip: set[str] = frozenset()) -> dict[str, tuple]:
+def _differences(
+    old: Mapping[str, Any], new: Mapping[str, Any], skip: frozenset[str] = frozenset()
+) -> dict[str, tuple]:
     keys = sorted(k for k in set(old) | set(new) if k not in skip and old.get(k) != new.get(k))
     return {k: (old.get(k), new.get(k)) for k in keys}
 

@@ -47,6 +47,7 @@ class DarrmsVecEnv(VecEnv):
         self._seeds: list[int | None] = [None] * num_worlds
         self._actions: np.ndarray | None = None
         self._obs = np.zeros((num_worlds, self.n, ob.obs_dim(cfg)), dtype=np.float32)
+        self._departed = ob.departed(cfg)  # what an agent that has left observes, once: not per step
         self._returns = np.zeros((num_worlds, self.n))
 
     # --- VecEnv -------------------------------------------------------------------
@@ -70,7 +71,7 @@ class DarrmsVecEnv(VecEnv):
         out = self.core.dense(self.core.step(u), clipped, infos=False)
         active = out["active"]
         self._obs[active] = out["obs"][active]
-        self._obs[~active] = ob.departed(self.config)
+        self._obs[~active] = self._departed
         rewards = out["reward"].astype(np.float32)
         ended = ~self.core.running()
         dones = np.repeat(ended, n)

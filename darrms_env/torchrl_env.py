@@ -55,6 +55,7 @@ class DarrmsTorchEnv(EnvBase):
         self._left = np.zeros((num_envs, self.core.n_acting), dtype=bool)
         self._truncated = np.zeros(num_envs, dtype=bool)
         self._obs = np.zeros((num_envs, self.core.n_acting, ob.obs_dim(cfg)), dtype=np.float32)
+        self._departed = ob.departed(cfg)  # what an agent that has left observes, once: not per step
         self._make_specs()
 
     def _make_specs(self) -> None:
@@ -116,7 +117,7 @@ class DarrmsTorchEnv(EnvBase):
         self._left |= out["terminated"]
         self._truncated |= out["truncated"].any(axis=1)
         self._obs[active] = out["obs"][active]
-        self._obs[~active] = ob.departed(self.config)
+        self._obs[~active] = self._departed
         return self._pack(self._obs, out["reward"], with_reward=True)
 
     def _pack(self, obs: np.ndarray, reward: np.ndarray, with_reward: bool) -> TensorDictBase:
