@@ -18,6 +18,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from gymnasium import spaces
 
+from darrms_env.checks import fail_type, finite_array
+
 if TYPE_CHECKING:
     from darrms_env.config import DarrmsConfig
 
@@ -32,9 +34,17 @@ def action_space() -> spaces.Box:
 
 def to_physical(actions: np.ndarray, cfg: DarrmsConfig) -> np.ndarray:
     """``(n, 3)`` normalised actions in [-1, 1] -> ``(n, 3)`` ``(a, omega, r_att)``."""
-    u = np.asarray(actions, dtype=np.float64)
-    up, down, offset = scales(cfg)
+    u = finite_array("actions", actions)
+    up, down, offset = scales(_config(cfg))
     return u * np.where(u >= 0, up, down) + offset
+
+
+def _config(cfg: DarrmsConfig) -> DarrmsConfig:
+    from darrms_env.config import DarrmsConfig
+
+    if not isinstance(cfg, DarrmsConfig):
+        fail_type("cfg", cfg, "a DarrmsConfig (env.config)")
+    return cfg
 
 
 @lru_cache(maxsize=64)
@@ -57,9 +67,14 @@ def clip_actions(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def from_physical(accel: np.ndarray, omega: np.ndarray, radius_m: np.ndarray, cfg: DarrmsConfig) -> np.ndarray:
-    """Inverse of :func:`to_physical`, clipped into the action box (float32)."""
-    accel = np.asarray(accel, dtype=np.float64)
+    """Inverse of :func:`to_physical`, clipped into the action box (float32).
+
+    Non-finite inputs are refused here: clipping would pass a NaN on to ``step``,
+    far from the code that made it.
+    """
+    cfg = _config(cfg)
+    accel = finite_array("accel", accel)
     a = np.where(accel >= 0, accel / cfg.a_max, -accel / cfg.a_min)
-    w = np.asarray(omega, dtype=np.float64) / cfg.omega_max
-    r = 2.0 * (np.asarray(radius_m, dtype=np.float64) - cfg.r_min) / (cfg.r_max - cfg.r_min) - 1.0
+    w = finite_array("omega", omega) / cfg.omega_max
+    r = 2.0 * (finite_array("radius_m", radius_m) - cfg.r_min) / (cfg.r_max - cfg.r_min) - 1.0
     return np.clip(np.stack([a, w, r], axis=-1), -1.0, 1.0).astype(np.float32)

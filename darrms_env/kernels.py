@@ -38,7 +38,7 @@ from darrms_env.rewards import BaseWeights
 if TYPE_CHECKING:
     from darrms_env.config import DarrmsConfig
 
-SOURCES_DIGEST = "60e5102c8c99886b2c156a3811427e99f5f0b7ff029dc54869af90fef8f6cc73"
+SOURCES_DIGEST = "f39eca90067841ed9a91864404d7d32eb85b86d3c0be85a5c57d43e4bc3d5aa1"
 """:func:`~darrms_env.compiled.sources_digest` of :data:`_SOURCES`. numba re-validates a cached kernel by
 this file's text alone, so this line changes whenever a function compiled in does; with a stale digest
 the kernels compile uncached (correct, slower) and ``tests/test_kernels.py`` says the digest to write."""

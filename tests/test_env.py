@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import warnings
 
 import numpy as np
@@ -118,6 +119,23 @@ def test_action_mapping_round_trips_and_zero_holds_speed():
     np.testing.assert_allclose(phys, [[0, 0, 10], [3, -1, 150], [-5, 0.5, 80]])
     back = from_physical(phys[:, 0], phys[:, 1], phys[:, 2], cfg)
     np.testing.assert_allclose(back, [[0, 0, -1], [1, -1, 1], [-1, 0.5, 0]], atol=1e-7)
+
+
+@pytest.mark.parametrize(
+    ("call", "error", "message"),
+    [
+        (lambda cfg: from_physical(0.0, 0.0, 50.0, None), TypeError, "'cfg' = None"),
+        (lambda cfg: from_physical(np.nan, 0.0, 50.0, cfg), ValueError, "'accel' = nan"),
+        (lambda cfg: from_physical(0.0, [0.0, np.inf], 50.0, cfg), ValueError, "'omega'"),
+        (lambda cfg: from_physical(0.0, 0.0, "far", cfg), ValueError, "'radius_m' = 'far'"),
+        (lambda cfg: to_physical(np.array([[np.nan, 0.0, 0.0]]), cfg), ValueError, "'actions'"),
+        (lambda cfg: to_physical(np.zeros((1, 3)), {}), TypeError, "'cfg' = {}"),
+    ],
+)
+def test_action_mapping_refuses_what_it_cannot_map(call, error, message):
+    """A NaN clipped into the box would reach step() far from the code that made it."""
+    with pytest.raises(error, match=re.escape(message) + ".*allowed"):
+        call(darrms_env.DarrmsConfig())
 
 
 def _two_agents(distance: float, radius: float, noise: float = 0.0):
