@@ -240,7 +240,12 @@ def check_manifest(
         fields = _differences(
             _config_fields(old.get("configs")), _config_fields(to_json_value(identity.get("configs")))
         )
-        named = {**{f"option {k}": d for k, d in options.items()}, **{f"config {k}": d for k, d in fields.items()}}
+        code = _differences(old.get("user_code_sha256") or {}, to_json_value(identity.get("user_code_sha256") or {}))
+        named = {
+            **{f"option {k}": d for k, d in options.items()},
+            **{f"config {k}": d for k, d in fields.items()},
+            **{f"the source of policy {k} (sha256)": d for k, d in code.items()},
+        }
         shown = named or {k: (old.get(k), identity.get(k)) for k in differing}
         details = "; ".join(f"{k}: stored {_short(a)}, now {_short(b)}" for k, (a, b) in shown.items())
         raise RunDirError(

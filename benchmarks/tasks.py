@@ -20,6 +20,7 @@ import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -29,8 +30,8 @@ import policies
 from benchmarks import records as rec_io
 from benchmarks.layouts import check_layouts, layouts_sha256
 from darrms_env import DarrmsConfig, compiled, make_config
-from darrms_env.checks import fail, integer
-from policies.base import TeamPolicy
+from darrms_env.checks import fail, integer, short
+from policies.base import ComputeAccounting, TeamPolicy
 from policies.learned import learned_path, load_mlp
 from policies.registry import POLICIES, check_in_world, darrms_params, make_policy
 
@@ -91,6 +92,31 @@ def _user_factory(name: str) -> tuple[Any, str | None]:
     return factory, None
 
 
+def _factory_problem(name: str, factory: Any) -> str | None:
+    """Why what a user factory builds cannot drive the benchmark: asked before any episode runs, so a
+    broken factory does not end a run after the baseline's episodes were spent."""
+    try:
+        policy = factory()
+    except Exception as e:  # noqa: BLE001 - a user factory may raise anything
+        return f"policy {name!r}: its factory raised {type(e).__name__}: {e}"
+    if not isinstance(policy, TeamPolicy) or not isinstance(getattr(policy, "accounting", None), ComputeAccounting):
+        return (
+            f"policy {name!r}: its factory returned {short(policy)}; allowed: a TeamPolicy (policies.base): "
+            "a `name`, an `accounting` ComputeAccounting, and reset(env_config, seed) and act(observations, infos)"
+        )
+    return None
+
+
+def user_code_sha256(name: str) -> str | None:
+    """The sha256 of the source file of the module a ``module:factory`` policy names (``None`` for others),
+    so ``--resume`` refuses to mix episodes of an edited policy with the old one's."""
+    if ":" not in name or learned_path(name) is not None:
+        return None
+    module = importlib.import_module(name.partition(":")[0])
+    path = getattr(module, "__file__", None)
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest() if path else None
+
+
 def policy_problem(name: str) -> str | None:
     """Why ``name`` cannot be used as a policy, or ``None`` if it can."""
     path = learned_path(name)
@@ -101,7 +127,8 @@ def policy_problem(name: str) -> str | None:
             return f"policy {name!r}: {e}"
         return None
     if ":" in name:
-        return _user_factory(name)[1]
+        factory, problem = _user_factory(name)
+        return problem or _factory_problem(name, factory)
     if name not in POLICIES:
         return f"'policy' = {name!r} is not allowed; allowed: one of the known policies {sorted(POLICIES)}, learned:PATH or module:factory"
     return None
@@ -280,13 +307,16 @@ def run_identity(tasks: Sequence[EpisodeTask]) -> dict[str, Any]:
     """What must match for ``--resume`` to add to a run: versions, the task set, the configs."""
     keys = sorted(t.key for t in tasks)
     configs = {t.config_hash: t.settings for t in tasks}
+    names = list(dict.fromkeys(t.policy for t in tasks))
+    user_code = {n: user_code_sha256(n) for n in names if user_code_sha256(n) is not None}
     return {
+        **({"user_code_sha256": user_code} if user_code else {}),
         "schema_version": SCHEMA_VERSION,
         "planner_version": planner_version(),
         "env_version": env_version(),
         "kernels": compiled.description(),  # numba's or numpy's: the same numbers here, not necessarily elsewhere
         "n_tasks": len(tasks),
-        "policies": list(dict.fromkeys(t.policy for t in tasks)),
+        "policies": names,
         "tasks_sha256": hashlib.sha256(json.dumps(keys).encode()).hexdigest(),
         "configs": configs,
     }

@@ -168,6 +168,53 @@ def test_a_policy_module_that_fails_to_import_is_a_clear_error(tmp_path, capsys,
     assert "cannot import module 'user_policy_mod'" in err and message in err and "Traceback" not in err
 
 
+USER_POLICY = """
+from policies.baselines import GoalSeekingPolicy
+
+
+def make():
+    return GoalSeekingPolicy()
+
+
+def number():
+    return 42
+
+
+def boom():
+    raise RuntimeError("no weights")
+"""
+
+
+@pytest.mark.parametrize(
+    ("factory", "message"),
+    [("number", "its factory returned 42; allowed: a TeamPolicy"), ("boom", "its factory raised RuntimeError")],
+)
+def test_a_factory_that_builds_no_policy_exits_2_before_any_episode(tmp_path, capsys, monkeypatch, factory, message):
+    (tmp_path / "user_factories.py").write_text(USER_POLICY)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    out = tmp_path / "o"
+    argv = ["run", "--policies", f"goal_seeking,user_factories:{factory}", "--scenarios", "1", "--out", str(out)]
+    assert _exit_code(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not (out / "records.jsonl").exists()  # the baseline's episodes were not spent first
+
+
+def test_resume_refuses_records_of_an_edited_policy_module(tmp_path, capsys, monkeypatch):
+    """An edited module:factory is another policy: its episodes must not be averaged with the old one's."""
+    module = tmp_path / "user_edited.py"
+    module.write_text(USER_POLICY)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    argv = ["run", "--policies", "user_edited:make", "--scenarios", "1", "--workers", "1", "--out", str(tmp_path / "o")]
+    assert _exit_code([*argv, "--no-progress"]) == 0
+    capsys.readouterr()
+    assert _exit_code([*argv, "--no-progress", "--resume"]) == 0  # unchanged: it resumes (nothing left to run)
+    module.write_text(USER_POLICY + "\nRADIUS = 80.0\n")
+    assert _exit_code([*argv, "--no-progress", "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "the source of policy user_edited:make (sha256)" in err and "Traceback" not in err
+
+
 def test_a_figure_matplotlib_cannot_write_is_refused_before_the_video(tmp_path, capsys):
     out = tmp_path / "a.gif"
     assert _exit_code(["render", "--policy", "goal_seeking", "--out", str(out), "--figure", "1.5"]) == 2
