@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -601,7 +602,23 @@ def _throughput(args: argparse.Namespace) -> int:
     return 0
 
 
+def _import_user_modules(argv: Sequence[str]) -> None:
+    """Import the modules ``--policies``/``--policy`` name as ``module:factory`` before the parser is built,
+    so the scenarios and behaviours they register on import are choices of ``--scenario-family`` and
+    ``--noncoop-behavior``. An import that fails is left to the policy check, which names the error."""
+    from benchmarks.tasks import user_module
+
+    for i, arg in enumerate(argv):
+        flag, eq, value = arg.partition("=")
+        if flag in ("--policies", "--policy"):
+            value = value if eq else (argv[i + 1] if i + 1 < len(argv) else "")
+            for name in value.split(","):
+                with contextlib.suppress(Exception):  # a user module may raise anything on import
+                    user_module(name)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    _import_user_modules(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     args.argv = None if argv is None else list(argv)
     handlers = {"throughput": _throughput, "docs": _docs, "run": _run, "scale": _scale, "render": _render}

@@ -176,6 +176,7 @@ def run_episode(
     it reads ``env.world_state``, which only benchmarks may do, never policies.
     """
     wall0 = time.perf_counter()
+    task.import_user_modules()
     env = darrms_env.parallel_env(**task.env_overrides, render_mode=render_mode)
     policy = load_policy(task.policy, task.policy_overrides)
     check_weights(task, policy)

@@ -107,12 +107,17 @@ def _factory_problem(name: str, factory: Any) -> str | None:
     return None
 
 
+def user_module(name: str) -> Any | None:
+    """The module a ``module:factory`` policy name names, imported (``None`` for other names)."""
+    if ":" not in name or learned_path(name) is not None or not name.partition(":")[0].strip():
+        return None
+    return importlib.import_module(name.partition(":")[0])
+
+
 def user_code_sha256(name: str) -> str | None:
     """The sha256 of the source file of the module a ``module:factory`` policy names (``None`` for others),
     so ``--resume`` refuses to mix episodes of an edited policy with the old one's."""
-    if ":" not in name or learned_path(name) is not None:
-        return None
-    module = importlib.import_module(name.partition(":")[0])
+    module = user_module(name)
     path = getattr(module, "__file__", None)
     return hashlib.sha256(Path(path).read_bytes()).hexdigest() if path else None
 
@@ -153,9 +158,17 @@ class EpisodeTask:
     weights_sha256: str | None = None
     """A ``learned:PATH`` policy's weights file hash: part of the run's identity, so a changed file is
     another run, and checked again when the episode loads the file."""
+    user_modules: tuple[str, ...] = field(default=(), compare=False)
+    """The modules the run's ``module:factory`` policies name, imported before every episode's env is
+    built (by every policy's task), so a worker knows the scenarios and behaviours they register."""
+
+    def import_user_modules(self) -> None:
+        for module in self.user_modules:
+            importlib.import_module(module)
 
     @property
     def config(self) -> DarrmsConfig:
+        self.import_user_modules()  # the world may name a scenario or behaviour they register
         return make_config(**self.env_overrides)
 
     @property
@@ -223,10 +236,11 @@ def make_tasks(
         digest = layouts_sha256(entries)
     else:
         _check_layout(overrides, derive_seed(base_seed, 0))
+    mods = tuple(n.partition(":")[0] for n in policy_names if user_module(n) is not None)
     weights = _weights_hashes(policy_names, cfg)
     return [
         EpisodeTask(
-            i, derive_seed(base_seed, i), p, overrides, sections, record_trace, entries[i], digest, weights.get(p)
+            i, derive_seed(base_seed, i), p, overrides, sections, record_trace, entries[i], digest, weights.get(p), mods
         )
         for i in range(n_scenarios)
         for p in policy_names

@@ -215,6 +215,51 @@ def test_resume_refuses_records_of_an_edited_policy_module(tmp_path, capsys, mon
     assert "the source of policy user_edited:make (sha256)" in err and "Traceback" not in err
 
 
+USER_EXTENSION = """
+import numpy as np
+import darrms_env
+from policies.baselines import GoalSeekingPolicy
+
+
+class Line:
+    def layout(self, cfg, rng):
+        x = 30.0 * np.arange(cfg.n_agents)
+        starts = np.column_stack([x, np.zeros_like(x), np.zeros_like(x), np.full_like(x, np.pi / 2)])
+        return starts, np.column_stack([x, np.full_like(x, 200.0)])
+
+    def view_extent(self, cfg):
+        return 250.0
+
+
+darrms_env.register_scenario("cli_line", Line(), replace=True)
+
+
+def make():
+    return GoalSeekingPolicy()
+"""
+
+
+def test_a_scenario_a_policy_module_registers_is_a_choice_in_every_worker(tmp_path, capsys, monkeypatch):
+    """The README's route: register on import in the module --policies names; the baseline's
+    episodes, in other worker processes, must know the scenario too."""
+    import sys
+
+    import darrms_env
+
+    (tmp_path / "user_ext.py").write_text(USER_EXTENSION)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    out = tmp_path / "o"
+    try:
+        for family in (["--scenario-family", "cli_line"], ["--set", "scenario=cli_line"]):
+            argv = ["run", "--policies", "goal_seeking,user_ext:make", "--scenarios", "1", "--workers", "2"]
+            assert _exit_code([*argv, *family, "--no-progress", "--out", str(out / family[0])]) == 0, family
+            assert len((out / family[0] / "records.jsonl").read_text().splitlines()) == 2
+    finally:
+        darrms_env.unregister_scenario("cli_line")
+        sys.modules.pop("user_ext", None)
+    assert "Traceback" not in capsys.readouterr().err
+
+
 def test_a_figure_matplotlib_cannot_write_is_refused_before_the_video(tmp_path, capsys):
     out = tmp_path / "a.gif"
     assert _exit_code(["render", "--policy", "goal_seeking", "--out", str(out), "--figure", "1.5"]) == 2

@@ -222,6 +222,37 @@ def test_a_user_scenario_and_behaviour_become_valid_choices_and_run(user_extensi
     env.close()
 
 
+class Broken(Line):
+    """A user scenario whose layout is unusable in the ways a user layout is refused."""
+
+    def __init__(self, damage):
+        self.damage = damage
+
+    def layout(self, cfg, rng):
+        starts, goals = super().layout(cfg, rng)
+        return self.damage(starts), goals
+
+
+@pytest.mark.parametrize(
+    ("damage", "fragment"),
+    [
+        (lambda s: np.where(np.arange(s.size).reshape(s.shape) == 0, np.nan, s), "finite numbers"),
+        (lambda s: s[:, :3], "shape.* = \\(4, 3\\)"),
+        (lambda s: np.vstack([s[:1], s[:1] + 0.1, s[2:]]), "collision_distance"),
+        (lambda s: np.column_stack([s[:, :2], np.full(len(s), 99.0), s[:, 3]]), "v_max"),
+    ],
+)
+def test_a_registered_scenario_gets_a_user_layouts_checks(damage, fragment):
+    """A NaN start used to reach the observations and rewards; now reset names the scenario."""
+    darrms_env.register_scenario("broken", Broken(damage), replace=True)
+    try:
+        env = darrms_env.parallel_env(scenario="broken")
+        with pytest.raises(ValueError, match=f"(?s)scenario 'broken' 'starts'.*{fragment}"):
+            env.reset(seed=0)
+    finally:
+        darrms_env.unregister_scenario("broken")
+
+
 def test_a_user_behaviour_that_is_not_scripted_acts(user_extensions):
     env = darrms_env.parallel_env(noncoop_behavior="remote")
     assert "remote" not in darrms_env.noncoop_behavior_names(scripted_only=True)
