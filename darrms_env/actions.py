@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from gymnasium import spaces
 
-from darrms_env.checks import fail_type, finite_array
+from darrms_env.checks import fail, fail_type, finite_array
 
 if TYPE_CHECKING:
     from darrms_env.config import DarrmsConfig
@@ -33,8 +33,16 @@ def action_space() -> spaces.Box:
 
 
 def to_physical(actions: np.ndarray, cfg: DarrmsConfig) -> np.ndarray:
-    """``(n, 3)`` normalised actions in [-1, 1] -> ``(n, 3)`` ``(a, omega, r_att)``."""
+    """``(..., 3)`` normalised actions in [-1, 1] -> ``(..., 3)`` ``(a, omega, r_att)``.
+
+    Values outside the box are refused, not extrapolated: 2 would map to twice
+    ``a_max``, a control the env never applies (``step`` clips first).
+    """
     u = finite_array("actions", actions)
+    if u.ndim == 0 or u.shape[-1] != ACTION_DIM:
+        fail("actions shape", u.shape, f"(..., {ACTION_DIM}): rows of (a, omega, r_att) in [-1, 1]")
+    if u.size and np.abs(u).max() > 1.0:
+        fail("actions", actions, "values in [-1, 1] (the action box; clip first)")
     up, down, offset = scales(_config(cfg))
     return u * np.where(u >= 0, up, down) + offset
 
@@ -73,8 +81,16 @@ def from_physical(accel: np.ndarray, omega: np.ndarray, radius_m: np.ndarray, cf
     far from the code that made it.
     """
     cfg = _config(cfg)
-    accel = finite_array("accel", accel)
+    parts = {"accel": accel, "omega": omega, "radius_m": radius_m}
+    accel, omega, radius_m = (finite_array(name, value) for name, value in parts.items())
+    try:
+        accel, omega, radius_m = np.broadcast_arrays(accel, omega, radius_m)
+    except ValueError:
+        shapes = {name: np.shape(value) for name, value in zip(parts, (accel, omega, radius_m), strict=True)}
+        fail(
+            "accel, omega, radius_m shapes", shapes, "shapes that broadcast together (one value per agent, or scalars)"
+        )
     a = np.where(accel >= 0, accel / cfg.a_max, -accel / cfg.a_min)
-    w = finite_array("omega", omega) / cfg.omega_max
-    r = 2.0 * (finite_array("radius_m", radius_m) - cfg.r_min) / (cfg.r_max - cfg.r_min) - 1.0
+    w = omega / cfg.omega_max
+    r = 2.0 * (radius_m - cfg.r_min) / (cfg.r_max - cfg.r_min) - 1.0
     return np.clip(np.stack([a, w, r], axis=-1), -1.0, 1.0).astype(np.float32)

@@ -38,7 +38,7 @@ from darrms_env.rewards import BaseWeights
 if TYPE_CHECKING:
     from darrms_env.config import DarrmsConfig
 
-SOURCES_DIGEST = "f39eca90067841ed9a91864404d7d32eb85b86d3c0be85a5c57d43e4bc3d5aa1"
+SOURCES_DIGEST = "f3373ba370c6734fda89243355f8d4b9ff31024a05b0117c9b508bb8f883fb6c"
 """:func:`~darrms_env.compiled.sources_digest` of :data:`_SOURCES`. numba re-validates a cached kernel by
 this file's text alone, so this line changes whenever a function compiled in does; with a stale digest
 the kernels compile uncached (correct, slower) and ``tests/test_kernels.py`` says the digest to write."""

@@ -130,6 +130,9 @@ def test_action_mapping_round_trips_and_zero_holds_speed():
         (lambda cfg: from_physical(0.0, 0.0, "far", cfg), ValueError, "'radius_m' = 'far'"),
         (lambda cfg: to_physical(np.array([[np.nan, 0.0, 0.0]]), cfg), ValueError, "'actions'"),
         (lambda cfg: to_physical(np.zeros((1, 3)), {}), TypeError, "'cfg' = {}"),
+        (lambda cfg: to_physical(np.array([[2.0, 0.0, 0.0]]), cfg), ValueError, "'actions' = array([[2., 0., 0.]])"),
+        (lambda cfg: to_physical(np.zeros(2), cfg), ValueError, "'actions shape' = (2,)"),
+        (lambda cfg: from_physical([1.0, 2.0], [0.0, 0.0], [50.0, 60.0, 70.0], cfg), ValueError, "'radius_m': (3,)"),
     ],
 )
 def test_action_mapping_refuses_what_it_cannot_map(call, error, message):
@@ -401,7 +404,7 @@ def test_generated_layouts_beyond_the_world_extent_are_refused():
 
     darrms_env.register_scenario("far_away", Far())
     try:
-        with pytest.raises(ValueError, match="scenario 'far_away' starts.*within the world extent"):
+        with pytest.raises(ValueError, match="scenario 'far_away' 'starts'.*within the world extent"):
             darrms_env.parallel_env(scenario="far_away").reset(seed=0)
     finally:
         darrms_env.unregister_scenario("far_away")
