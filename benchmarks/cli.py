@@ -539,17 +539,24 @@ def _render(args: argparse.Namespace) -> int:
         problem = _writable_dir_problem(target)
         if problem:
             return _fail("render", problem.replace("--out", "output"))
-    result = render_scenario(
-        args.policy,
-        seed,
-        out,
-        env_overrides,
-        policy_overrides=policy_overrides,
-        scenario_index=index or 0,
-        fps=args.fps,
-        every=args.every,
-        figure_path=figure,
-    )
+    try:
+        result = render_scenario(
+            args.policy,
+            seed,
+            out,
+            env_overrides,
+            policy_overrides=policy_overrides,
+            scenario_index=index or 0,
+            fps=args.fps,
+            every=args.every,
+            figure_path=figure,
+        )
+    except Exception as e:  # noqa: BLE001 - a user policy may raise anything mid-episode; run reports it alike
+        print(
+            f"darrms-bench render: the episode of {args.policy!r}, seed {seed} failed: {type(e).__name__}: {e}",
+            file=sys.stderr,
+        )
+        return 1
     rec = result["record"]
     print(
         f"{args.policy} on {cfg.scenario}, seed {seed}: {rec['arrived']}/{rec['n_coop']} arrived, "

@@ -260,6 +260,34 @@ def test_a_scenario_a_policy_module_registers_is_a_choice_in_every_worker(tmp_pa
     assert "Traceback" not in capsys.readouterr().err
 
 
+NAN_POLICY = """
+import numpy as np
+from policies.base import ComputeAccounting
+
+
+class NaNPolicy:
+    name = "nan"
+
+    def __init__(self):
+        self.accounting = ComputeAccounting()
+
+    def reset(self, env_config, seed=None):
+        pass
+
+    def act(self, observations, infos):
+        return {a: np.full(3, np.nan, dtype=np.float32) for a in observations}
+"""
+
+
+def test_render_reports_a_policy_that_fails_mid_episode_without_a_traceback(tmp_path, capsys, monkeypatch):
+    (tmp_path / "user_nan.py").write_text(NAN_POLICY)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert _exit_code(["render", "--policy", "user_nan:NaNPolicy", "--out", str(tmp_path / "a.gif")]) == 1
+    err = capsys.readouterr().err
+    assert "the episode of 'user_nan:NaNPolicy', seed 0 failed: ValueError" in err and "finite numbers" in err
+    assert "Traceback" not in err
+
+
 def test_a_figure_matplotlib_cannot_write_is_refused_before_the_video(tmp_path, capsys):
     out = tmp_path / "a.gif"
     assert _exit_code(["render", "--policy", "goal_seeking", "--out", str(out), "--figure", "1.5"]) == 2
