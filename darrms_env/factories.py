@@ -8,12 +8,13 @@ from pettingzoo import AECEnv
 from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
-from darrms_env.checks import fail
+from darrms_env.actions import ACTION_DIM
+from darrms_env.checks import fail, finite_array
 from darrms_env.env import DarrmsParallelEnv
 
 
 class _AecEnv(parallel_to_aec_wrapper):
-    """PettingZoo's AEC form of the parallel env, saying why a done agent's action is refused.
+    """PettingZoo's AEC form of the parallel env, checking each action on the call that gives it.
 
     The AEC API steps a done agent with ``None`` (``env.last()`` reports it done); PettingZoo's
     converter refuses anything else with a bare ``AssertionError``.
@@ -21,12 +22,17 @@ class _AecEnv(parallel_to_aec_wrapper):
 
     def step(self, action: Any) -> None:
         agent = self.agent_selection
-        if action is not None and (self.terminations[agent] or self.truncations[agent]):
+        done = self.terminations[agent] or self.truncations[agent]
+        if action is not None and done:
             fail(
                 f"action of {agent!r}",
                 action,
                 "None: the agent is done and has left the world (env.last() says so); the AEC API steps it with None",
             )
+        if not done:  # checked on the call that gives it, not when the last agent's step runs the world
+            if action is None:
+                fail(f"action of {agent!r}", action, f"an array of shape ({ACTION_DIM},): the agent is alive")
+            finite_array(f"action of {agent!r}", action, (ACTION_DIM,))
         super().step(action)
 
 

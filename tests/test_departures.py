@@ -123,3 +123,19 @@ def test_aec_form_refuses_an_action_for_a_done_agent_clearly():
         env.step(rng.uniform(-1, 1, 3).astype(np.float32))
     else:
         raise AssertionError("no agent left")
+
+
+@pytest.mark.parametrize(
+    ("action", "message"),
+    [
+        (np.array([np.nan, 0.0, 0.0]), "finite numbers"),
+        (None, "the agent is alive"),
+        (np.zeros(7), r"shape.* = \(7,\)"),
+    ],
+)
+def test_aec_form_refuses_a_bad_action_on_the_call_that_gives_it(action, message):
+    """It used to be accepted, and refused only when the last agent's step ran the world."""
+    env = darrms_env.env(n_coop=3, n_noncoop=1)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=f"action of 'coop_0'.*{message}"):
+        env.step(action)
