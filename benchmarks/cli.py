@@ -487,11 +487,15 @@ def _report(records: list[dict], names: list[str], task: Any, out: Path, plots: 
     try:
         summary = summarize(records, names, config=task.settings)
     except (KeyError, TypeError, ValueError) as e:  # a resumed records file with a field of the wrong kind
-        return _fail(
-            "run",
-            f"{out / 'records.jsonl'}: cannot summarise the records ({type(e).__name__}: {e}); "
-            "the records file is damaged",
+        fields = [frozenset(r) for r in records]
+        uneven = sorted(frozenset.union(*fields) - frozenset.intersection(*fields)) if fields else []
+        why = (
+            f"some records lack {uneven}: they were written with different metrics (a metric registered at run "
+            "time reaches only an inline --workers 1 run; register it on import of a --policies module)"
+            if uneven
+            else "the records file is damaged"
         )
+        return _fail("run", f"{out / 'records.jsonl'}: cannot summarise the records ({type(e).__name__}: {e}); {why}")
     paths = write_summary(summary, out)
     plot_paths: list[str] = []
     if plots:
