@@ -115,7 +115,10 @@ def _setting(text: str) -> tuple[str, str, Any]:
 
 
 def _policy_names(text: str) -> list[str]:
-    return [p.strip() for p in text.split(",") if p.strip()]
+    names = [p.strip() for p in text.split(",")]
+    if any(names) and not all(names):  # "fixed,,darrms": a name lost between commas, not silently dropped
+        raise argparse.ArgumentTypeError(f"{text!r}: an empty name between commas; allowed: names, comma-separated")
+    return [p for p in names if p]
 
 
 def _int_list(name: str, low: int) -> Callable[[str], tuple[int, ...]]:

@@ -110,6 +110,7 @@ def _bad_option_cases(tmp_path: Path):
         "unknown policy": (["--policies", "goal_seeking,nope"], "known policies"),
         "duplicate policy": (["--policies", "goal_seeking,goal_seeking"], "twice"),
         "empty policies": (["--policies", ","], "'policies' = []"),
+        "a name lost between commas": (["--policies", "goal_seeking,,fixed"], "an empty name between commas"),
         "zero scenarios": (["--scenarios", "0"], "positive integer"),
         "negative scenarios": (["--scenarios", "-3"], "positive integer"),
         "zero workers": (["--workers", "0"], "positive integer"),
