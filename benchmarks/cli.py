@@ -349,6 +349,8 @@ def _run(args: argparse.Namespace) -> int:
         return _fail("run", problem)
     if args.layouts and args.scenarios is not None:
         return _fail("run", "--layouts plays one scenario per entry of its file; drop --scenarios")
+    if args.layouts and args.scenario_family is not None:
+        return _fail("run", "--layouts gives every start and goal, so --scenario-family would be ignored; drop it")
     try:
         env_overrides, policy_overrides = _overrides(args)
         layouts = _load_layouts(args.layouts, env_overrides)

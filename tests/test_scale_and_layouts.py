@@ -238,6 +238,8 @@ def test_unreadable_layouts_exit_2_naming_the_file(tmp_path, capsys):
         assert path.name in err and re.search(fragment, err)
     code = cli.main(["run", "--layouts", str(_write(tmp_path, ENCOUNTERS)), "--scenarios", "3", "--out", "x"])
     assert code == 2 and "drop --scenarios" in capsys.readouterr().err
+    code = cli.main(["run", "--layouts", str(_write(tmp_path, ENCOUNTERS)), "--scenario-family", "random"])
+    assert code == 2 and "--scenario-family would be ignored" in capsys.readouterr().err
 
 
 def test_the_layouts_are_part_of_the_run_identity(tmp_path, capsys):
