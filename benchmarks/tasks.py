@@ -322,7 +322,7 @@ def run_identity(tasks: Sequence[EpisodeTask]) -> dict[str, Any]:
     keys = sorted(t.key for t in tasks)
     configs = {t.config_hash: t.settings for t in tasks}
     names = list(dict.fromkeys(t.policy for t in tasks))
-    user_code = {n: user_code_sha256(n) for n in names if user_code_sha256(n) is not None}
+    user_code = {n: h for n, h in ((n, user_code_sha256(n)) for n in names) if h is not None}
     return {
         **({"user_code_sha256": user_code} if user_code else {}),
         "schema_version": SCHEMA_VERSION,
