@@ -521,7 +521,7 @@ def _report(records: list[dict], names: list[str], task: Any, out: Path, plots: 
         "episodes": len(records),
         "baseline": names[0],
         "ratios": key_ratios(summary),
-        "collisions": {p: s["collisions"] for p, s in summary["policies"].items()},
+        "collisions": {p: s["collisions"] if s["episodes"] else None for p, s in summary["policies"].items()},
         **({"timed_out": failed} if failed else {}),
     }
     print(json.dumps(final))

@@ -168,6 +168,8 @@ def _fmt(value: Any, spec: str) -> str:
 
 
 def _cell(metric: metrics.Metric, policy: Mapping[str, Any]) -> str:
+    if not policy.get("episodes", 1) and metric.key != "episodes":
+        return "n/a"  # every episode timed out: "0 collisions" would claim a safety no episode showed
     if callable(metric.fmt):
         return metric.fmt(policy)
     return _fmt(policy[metric.key], metric.fmt)

@@ -163,3 +163,15 @@ def test_plots_are_written(tmp_path, synthetic):
     paths = write_plots(base + other, tmp_path, ["fixed", "darrms"], collision_distance_m=4.0)
     assert [p.name for p in paths] == list(PLOT_FILES)
     assert all(p.stat().st_size > 10_000 for p in paths)
+
+
+def test_a_policy_with_no_finished_episode_reads_n_a_not_zero_collisions():
+    """Every episode timed out: 0 collisions would claim a safety no episode showed."""
+    from benchmarks import metrics
+    from benchmarks.summary import _cell
+
+    collisions = next(m for m in metrics.summarised() if m.key == "collisions")
+    episodes = next(m for m in metrics.summarised() if m.key == "episodes")
+    none_finished = {"episodes": 0, "collisions": 0, "collision_episodes": 0}
+    assert _cell(collisions, none_finished) == "n/a" and _cell(episodes, none_finished) == "0"
+    assert _cell(collisions, {**none_finished, "episodes": 2}) == "0 / 0"
