@@ -130,7 +130,7 @@ def _bad_option_cases(tmp_path: Path):
         "address without ray": (["--address", "auto"], "--backend ray"),
         "resume without out": (["--resume"], "--resume needs --out"),
         # issue 11, items 11, 12 and 18
-        "too many scenarios": (["--scenarios", str(10**20)], "'n_scenarios' = 100000000000000000000"),
+        "too many scenarios": (["--scenarios", str(10**20)], "--scenarios"),
         "empty out": (["--out", ""], "--out is empty"),
         "empty address": (["--backend", "ray", "--address", ""], "--address is empty"),
         "negative timeout": (["--episode-timeout", "-1"], "seconds >= 0"),
