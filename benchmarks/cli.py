@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import os
@@ -493,7 +492,7 @@ def _report(records: list[dict], names: list[str], task: Any, out: Path, plots: 
     try:
         summary = summarize(records, names, config=task.settings)
     except (KeyError, TypeError, ValueError) as e:  # a resumed records file with a field of the wrong kind
-        fields = [frozenset(r) for r in records]
+        fields = [frozenset(r) for r in records if not timed_out(r)]  # a timed-out record has no metrics
         uneven = sorted(frozenset.union(*fields) - frozenset.intersection(*fields)) if fields else []
         why = (
             f"some records lack {uneven}: they were written with different metrics (a metric registered at run "
@@ -622,16 +621,16 @@ def _throughput(args: argparse.Namespace) -> int:
 def _import_user_modules(argv: Sequence[str]) -> None:
     """Import the modules ``--policies``/``--policy`` name as ``module:factory`` before the parser is built,
     so the scenarios and behaviours they register on import are choices of ``--scenario-family`` and
-    ``--noncoop-behavior``. An import that fails is left to the policy check, which names the error."""
-    from benchmarks.tasks import user_module
+    ``--noncoop-behavior`` (:func:`benchmarks.tasks.import_early`; its failures reach the policy check)."""
+    from benchmarks.tasks import import_early
 
+    names = []
     for i, arg in enumerate(argv):
         flag, eq, value = arg.partition("=")
         if flag in ("--policies", "--policy"):
             value = value if eq else (argv[i + 1] if i + 1 < len(argv) else "")
-            for name in value.split(","):
-                with contextlib.suppress(Exception):  # a user module may raise anything on import
-                    user_module(name)
+            names += [name.strip() for name in value.split(",")]
+    import_early(names)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

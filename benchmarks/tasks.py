@@ -83,7 +83,7 @@ def _user_factory(name: str) -> tuple[Any, str | None]:
     if not module.strip() or not attr.strip():
         return None, f"policy {name!r}: expected package.module:factory, both parts non-empty"
     try:
-        mod = importlib.import_module(module)
+        mod = _import(module)
     except Exception as e:  # noqa: BLE001 - a user module may raise anything on import, a SyntaxError included
         return None, f"policy {name!r}: cannot import module {module!r} ({type(e).__name__}: {e})"
     factory = getattr(mod, attr, None)
@@ -107,19 +107,46 @@ def _factory_problem(name: str, factory: Any) -> str | None:
     return None
 
 
+_EARLY_IMPORT_ERRORS: dict[str, Exception] = {}
+"""What :func:`import_early` met, raised again by the same command's policy check."""
+
+
+def import_early(names: Sequence[str]) -> None:
+    """Import the modules of the ``module:factory`` names now (the CLI, before it builds its parser, so the
+    scenarios and behaviours they register are choices). A failure is kept for the policy check to
+    report: importing a half-run module twice (one that registered a scenario, then failed) would report
+    the duplicate registration instead of the real error."""
+    _EARLY_IMPORT_ERRORS.clear()
+    for name in names:
+        try:
+            user_module(name)
+        except Exception as e:  # noqa: BLE001 - a user module may raise anything on import
+            _EARLY_IMPORT_ERRORS[name.partition(":")[0].strip()] = e
+
+
+def _import(module: str) -> Any:
+    if module in _EARLY_IMPORT_ERRORS:
+        raise _EARLY_IMPORT_ERRORS[module]
+    return importlib.import_module(module)
+
+
 def user_module(name: str) -> Any | None:
     """The module a ``module:factory`` policy name names, imported (``None`` for other names)."""
-    if ":" not in name or learned_path(name) is not None or not name.partition(":")[0].strip():
+    module = name.partition(":")[0].strip()
+    if ":" not in name or learned_path(name) is not None or not module:
         return None
-    return importlib.import_module(name.partition(":")[0])
+    return _import(module)
 
 
 def user_code_sha256(name: str) -> str | None:
-    """The sha256 of the source file of the module a ``module:factory`` policy names (``None`` for others),
-    so ``--resume`` refuses to mix episodes of an edited policy with the old one's."""
-    module = user_module(name)
-    path = getattr(module, "__file__", None)
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest() if path else None
+    """The sha256 of the source file of the module a ``module:factory`` policy names (that file only, not
+    what it imports; ``None`` for other names, or a file that cannot be read), so ``--resume`` refuses to
+    mix episodes of an edited policy with the old one's."""
+    path = getattr(user_module(name), "__file__", None)
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest() if path else None
+    except OSError:  # a module from a zip archive, say
+        return None
 
 
 def policy_problem(name: str) -> str | None:
@@ -164,7 +191,7 @@ class EpisodeTask:
 
     def import_user_modules(self) -> None:
         for module in self.user_modules:
-            importlib.import_module(module)
+            _import(module)
 
     @property
     def config(self) -> DarrmsConfig:
@@ -236,7 +263,7 @@ def make_tasks(
         digest = layouts_sha256(entries)
     else:
         _check_layout(overrides, derive_seed(base_seed, 0))
-    mods = tuple(n.partition(":")[0] for n in policy_names if user_module(n) is not None)
+    mods = tuple(m.__name__ for m in map(user_module, policy_names) if m is not None)
     weights = _weights_hashes(policy_names, cfg)
     return [
         EpisodeTask(

@@ -289,6 +289,27 @@ def test_render_reports_a_policy_that_fails_mid_episode_without_a_traceback(tmp_
     assert "Traceback" not in err
 
 
+def test_a_module_that_registers_then_fails_reports_its_own_error(tmp_path, capsys, monkeypatch):
+    """Imported early (for the CLI's choices) and again by the policy check, a half-run module used to
+    report its scenario as already registered instead of the error that stopped it."""
+    import sys
+
+    import darrms_env
+
+    source = USER_EXTENSION.replace('"cli_line", Line(), replace=True', '"half_line", Line()') + "\nundefined_name\n"
+    (tmp_path / "user_half.py").write_text(source)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    try:
+        argv = ["run", "--policies", "goal_seeking,user_half:make", "--scenarios", "1", "--out", str(tmp_path / "o")]
+        assert _exit_code(argv) == 2
+        err = capsys.readouterr().err
+        assert "cannot import module 'user_half' (NameError" in err and "not yet registered" not in err
+    finally:
+        if "half_line" in darrms_env.scenario_names():
+            darrms_env.unregister_scenario("half_line")
+        sys.modules.pop("user_half", None)
+
+
 def test_a_figure_matplotlib_cannot_write_is_refused_before_the_video(tmp_path, capsys):
     out = tmp_path / "a.gif"
     assert _exit_code(["render", "--policy", "goal_seeking", "--out", str(out), "--figure", "1.5"]) == 2
