@@ -192,7 +192,7 @@ METRICS: tuple[Metric, ...] = (
         label="Average time to destination (s)",
         fmt=".3f",
         paper_row=2,
-        paired="time to destination (s)",
+        paired="time to destination (s), mean per episode",  # the Table pools arrived agents
         pairs_on="mean_time_to_goal_s",
         plot=Plot(
             "time_to_goal.png",
