@@ -55,7 +55,6 @@ DEFAULT_SCENARIOS = 20
 _rounds = _number(int, 1, strict=False, allowed="an integer in [1, 1000]", high=1000)
 _round_seconds = _number(float, 0.0, strict=True, allowed="a number of seconds in (0, 600]", high=600.0)
 _timeout = _number(float, 0.0, strict=False, allowed="a number of seconds >= 0 (0: no timeout)")
-_scenario_count = _number(int, 1, strict=False, allowed="a positive integer, at most 100000", high=100_000)
 
 
 def _non_empty(option: str, wanted: str) -> Callable[[str], str]:
@@ -173,6 +172,11 @@ def _add_world_options(p: argparse.ArgumentParser, default_family: str | None, c
 
 
 def _add_run_parser(sub: argparse._SubParsersAction) -> None:
+    from benchmarks.tasks import MAX_SCENARIOS  # imported already: main imports the user modules through it
+
+    scenario_count = _number(
+        int, 1, strict=False, allowed=f"a positive integer, at most {MAX_SCENARIOS}", high=MAX_SCENARIOS
+    )
     run = sub.add_parser(
         "run",
         help="the paired benchmark: every policy on the same seeded scenarios",
@@ -180,7 +184,9 @@ def _add_run_parser(sub: argparse._SubParsersAction) -> None:
         "OUT/records.jsonl, then write OUT/summary.{md,csv,json} and plots. The first policy is the baseline.",
     )
     run.add_argument(
-        "--scenarios", type=_scenario_count, help="scenarios per policy (default 20; the paper ran 500; at most 100000)"
+        "--scenarios",
+        type=scenario_count,
+        help=f"scenarios per policy (default {DEFAULT_SCENARIOS}; the paper ran 500; at most {MAX_SCENARIOS})",
     )
     run.add_argument(
         "--layouts",

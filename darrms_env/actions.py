@@ -43,7 +43,12 @@ def to_physical(actions: np.ndarray, cfg: DarrmsConfig) -> np.ndarray:
         fail("actions shape", u.shape, f"(..., {ACTION_DIM}): rows of (a, omega, r_att) in [-1, 1]")
     if u.size and np.abs(u).max() > 1.0:
         fail("actions", actions, "values in [-1, 1] (the action box; clip first)")
-    up, down, offset = scales(_config(cfg))
+    return scaled(u, _config(cfg))
+
+
+def scaled(u: np.ndarray, cfg: DarrmsConfig) -> np.ndarray:
+    """:func:`to_physical` without its checks: for float actions already clipped into the box (``env.step``'s)."""
+    up, down, offset = scales(cfg)
     return u * np.where(u >= 0, up, down) + offset
 
 

@@ -38,7 +38,7 @@ from darrms_env.rewards import BaseWeights
 if TYPE_CHECKING:
     from darrms_env.config import DarrmsConfig
 
-SOURCES_DIGEST = "f3373ba370c6734fda89243355f8d4b9ff31024a05b0117c9b508bb8f883fb6c"
+SOURCES_DIGEST = "f9c5c3e98934457a9a9b3ab558a7d5ada60feb57302819767e59302aee9b7f0b"
 """:func:`~darrms_env.compiled.sources_digest` of :data:`_SOURCES`. numba re-validates a cached kernel by
 this file's text alone, so this line changes whenever a function compiled in does; with a stale digest
 the kernels compile uncached (correct, slower) and ``tests/test_kernels.py`` says the digest to write."""
@@ -284,7 +284,7 @@ def actuate(u: np.ndarray, cfg: DarrmsConfig, radii: np.ndarray, controls: np.nd
     if ENABLED:
         _actuate(u, *actions.scales(cfg), radii, controls)
         return
-    phys = actions.to_physical(u, cfg)
+    phys = actions.scaled(np.asarray(u, dtype=np.float64), cfg)  # clipped by step already: no second check
     radii[:, : u.shape[1]] = phys[..., _RADIUS]
     controls[:, : u.shape[1]] = phys[..., :_RADIUS]
 
