@@ -469,7 +469,7 @@ def test_the_team_is_perceived_in_one_batch_as_each_agent_alone():
         actions = policy.act(obs, infos)
         obs, *_, infos = env.step({a: np.array([*u[:2], 1.0], dtype=np.float32) for a, u in actions.items()})
     infos[env.agents[0]]["neighbor_vel"][0] = np.nan  # one unsound slot, dropped and counted
-    seen, dropped = perceive_team(env.agents, obs, infos)
+    seen, dropped, _full = perceive_team(env.agents, obs, infos)
     alone = {a: perceive(obs[a], infos[a]) for a in env.agents}
     assert sum(len(s) for s in seen.values()) > 0
     assert dropped == sum(d for _, d in alone.values())
@@ -482,6 +482,35 @@ def test_the_team_is_perceived_in_one_batch_as_each_agent_alone():
     obs[env.agents[1]] = obs[env.agents[1]][:-1]
     with pytest.raises(ValueError, match="observations"):
         perceive_team(env.agents, obs, infos)
+
+
+def test_an_agent_with_full_slots_is_told_of_the_agents_they_left_out():
+    """K = 1: coop_0's slot holds coop_1; the team tells it of coop_2 and coop_3 (their own pose) and of the
+    non-cooperative agent coop_1 perceives, within its reach only; an agent with a free slot is told nothing."""
+    from policies.darrms.perception import Roster, beyond_slots, own_velocity, perceive_team
+
+    env = darrms_env.parallel_env(n_coop=4, n_noncoop=1, k_neighbors=1)
+    layout = {
+        "starts": [[0, 0], [10, 0], [40, 0], [140, 0], [16, 0]],
+        "goals": [[0, 300], [10, 300], [40, 300], [140, 300], [16, 300]],
+    }
+    obs, infos = env.reset(seed=0, options=layout)
+    team = [a for a in env.agents if not infos[a]["is_noncoop"]]
+    seen, _, full = perceive_team(team, obs, infos)
+    assert full == set(team)  # every agent perceives someone within its radius
+    assert [n.id for n in seen["coop_0"]] == [1] and [n.id for n in seen["coop_1"]] == [4]
+    roster = Roster.of(team, infos)
+    pose = {a: np.array([infos[a][k] for k in ("x", "y", "v", "theta")]) for a in team}
+    told, count = beyond_slots(seen, {"coop_0"}, pose, {"coop_0": 50.0}, roster)
+    extra = told["coop_0"][1:]
+    assert sorted(n.id for n in extra) == [2, 4] and count == 2  # coop_3 (140 m) is beyond reach
+    mate = next(n for n in extra if n.id == 2)
+    np.testing.assert_array_equal(mate.pos, pose["coop_2"][:2])
+    np.testing.assert_array_equal(mate.vel, own_velocity(pose["coop_2"]))
+    assert next(n for n in extra if n.id == 4) is seen["coop_1"][0]  # coop_1's reading, relayed as it is
+    assert all(told[a] is seen[a] for a in team[1:])  # only agents with full slots are told
+    told, _ = beyond_slots(seen, {"coop_0"}, pose, {"coop_0": 200.0}, roster)
+    assert sorted(n.id for n in told["coop_0"]) == [1, 2, 3, 4]
 
 
 @pytest.mark.parametrize("key", ["x", "theta", "goal_y"])

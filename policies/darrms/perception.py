@@ -33,9 +33,10 @@ def perceive(obs: np.ndarray, info: dict[str, Any]) -> tuple[list[Neighbour], in
 
 def perceive_team(
     agents: list[str], observations: dict[str, np.ndarray], infos: dict[str, dict[str, Any]]
-) -> tuple[dict[str, list[Neighbour]], int]:
+) -> tuple[dict[str, list[Neighbour]], int, set[str]]:
     """:func:`perceive` for every agent, decoding the team's observations in one batch (one decode per step,
-    not one per agent); the second value counts the slots left out, over the team."""
+    not one per agent); the second value counts the slots left out, over the team, the third names the
+    agents whose every slot is taken (they may not see everyone within their radius)."""
     obs = [np.asarray(observations[a]) for a in agents]
     shapes = {o.shape for o in obs}
     if len(shapes) > 1:
@@ -45,7 +46,8 @@ def perceive_team(
     for i, a in enumerate(agents):
         seen[a], d = _neighbours(view.present[i], view.noncoop[i], infos[a])
         dropped += d
-    return seen, dropped
+    full = set(np.array(agents)[view.present.all(axis=1)].tolist()) if view.present.shape[-1] else set()
+    return seen, dropped, full
 
 
 def _neighbours(present_mask: np.ndarray, noncoop: np.ndarray, info: dict[str, Any]) -> tuple[list[Neighbour], int]:
@@ -56,6 +58,42 @@ def _neighbours(present_mask: np.ndarray, noncoop: np.ndarray, info: dict[str, A
     sound = np.isfinite(pos[present]).all(axis=1) & np.isfinite(vel[present]).all(axis=1)
     neighbours = [Neighbour(id=int(ids[k]), pos=pos[k], vel=vel[k], noncoop=bool(noncoop[k])) for k in present[sound]]
     return neighbours, int(len(present) - sound.sum())
+
+
+def beyond_slots(
+    seen: dict[str, list[Neighbour]],
+    full: set[str],
+    pose: dict[str, np.ndarray],
+    reach_m: dict[str, float],
+    roster: Roster,
+) -> tuple[dict[str, list[Neighbour]], int]:
+    """What the team tells each agent with full slots about the agents within its ``reach_m`` those slots left out.
+
+    Slots are filled nearest first, so an agent whose K slots are all taken may not see everyone
+    within its radius: in a 32-agent crowd a teammate coming head-on at twice ``v_max`` stayed hidden
+    behind sixteen nearer ones until 1.4 s before contact. Teammates are told by their own message
+    (their pose, which every teammate sends); a non-cooperative agent by the reading of a teammate
+    the agent perceives. The second value counts the messages taken in.
+    """
+    out, told = dict(seen), 0
+    for a in full:
+        here, reach = pose[a][:2], reach_m[a]
+        known = {n.id for n in seen[a]} | {roster.ids[a]}
+        extra = [
+            Neighbour(roster.ids[b], p[:2].copy(), own_velocity(p), False)
+            for b, p in pose.items()
+            if roster.ids[b] not in known and float(np.hypot(*(p[:2] - here))) <= reach
+        ]
+        known.update(n.id for n in extra)
+        for mate in seen[a]:  # a non-cooperative id names no teammate, so has no view here
+            for n in seen.get(roster.names.get(mate.id), ()):
+                if n.noncoop and n.id not in known and float(np.hypot(*(n.pos - here))) <= reach:
+                    known.add(n.id)
+                    extra.append(n)
+        if extra:
+            out[a] = seen[a] + extra
+            told += len(extra)
+    return out, told
 
 
 def own_velocity(pose: np.ndarray) -> np.ndarray:

@@ -18,7 +18,9 @@ overrides are counted.
 
 Information: an agent uses its own pose and goal (its info), its radius-
 limited observation, and what attended teammates send (their goal and plan).
-Interaction components relay those messages along attention edges. The policy
+Interaction components relay those messages along attention edges. An agent
+whose observation slots are all taken is also told of the agents within its
+radius that they left out (:func:`.perception.beyond_slots`). The policy
 never reads the env's hidden state, so an agent outside every radius cannot
 change any decision (``tests/test_darrms.py`` checks this).
 """
@@ -43,7 +45,7 @@ from policies.base import (
 )
 from policies.darrms.interaction import InteractionState, LinkRule, components
 from policies.darrms.params import DarrmsParams
-from policies.darrms.perception import Neighbour, Roster, perceive_team
+from policies.darrms.perception import Neighbour, Roster, beyond_slots, perceive_team
 from policies.darrms.plans import KeepRule, TeamPlans
 from policies.darrms.radius_strategy import RADIUS_STRATEGIES, RadiusStrategy
 from policies.darrms.safety import SafetyCheck
@@ -59,6 +61,8 @@ from policies.planning import (
 )
 
 Poses = dict[str, np.ndarray]
+TOLD_BYTES = 5 * 8
+"""A message about an agent beyond the slots: its id, position and velocity, as float64."""
 Seen = dict[str, list[Neighbour]]
 
 
@@ -134,7 +138,7 @@ class DarrmsPolicy:
             self.accounting.agent_steps += len(actions)
             agents, states, goals = [a for a, ok in zip(agents, sound, strict=True) if ok], states[sound], goals[sound]
         pose, goal = dict(zip(agents, states, strict=True)), dict(zip(agents, goals, strict=True))
-        seen = self._observe(agents, observations, infos)
+        seen = self._observe(agents, observations, infos, pose)
         self.tracks.update(self._step, agents, seen)
         tick = self._step % self.params.replan_period == 0
         linked = self._links(agents, pose, seen, filtered=False)
@@ -162,13 +166,17 @@ class DarrmsPolicy:
         return actions
 
     # --- 1. observe ---------------------------------------------------------------
-    def _observe(self, agents: list[str], observations: Observations, infos: Infos) -> Seen:
+    def _observe(self, agents: list[str], observations: Observations, infos: Infos, pose: Poses) -> Seen:
         self._roster = Roster.of(agents, infos)
-        seen, dropped = perceive_team(agents, observations, infos)
+        seen, dropped, full = perceive_team(agents, observations, infos)
         self.accounting.input_faults += dropped
         for a in agents:
             self.radius.radius(a)
             self.accounting.perception_bytes += infos[a]["perception_bytes"]
+        if full:
+            reach = {a: min(self.radius.radius(a), self._require_reset().r_obs) for a in full}
+            seen, told = beyond_slots(seen, full, pose, reach, self._roster)
+            self.accounting.message_bytes += told * TOLD_BYTES
         return seen
 
     # --- 4.-6. interaction set, order of play, Stackelberg solves --------------------
