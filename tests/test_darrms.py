@@ -400,6 +400,8 @@ def test_checks_keeps_and_budget_are_counted_and_deterministic():
     assert acct["check_bytes"] > 0 and acct["data_bytes"] >= acct["check_bytes"]
     tight = counts(decision_budget_solves=2)
     assert tight["decision_overruns"] > 0 and acct["decision_overruns"] == 0
+    heavy = counts(decision_budget_work=2.0)  # two small solves' work: one solve against obstacles spends it
+    assert heavy["decision_overruns"] > 0 and heavy == counts(decision_budget_work=2.0)
 
 
 # --------------------------------------------------------------------------
@@ -577,7 +579,7 @@ def test_agents_are_where_their_standing_plans_say_through_repairs():
     policy.reset(env.config, 2)
     worst, checked, repairs = 0.0, 0, 0
     while env.agents:
-        flagged = set(policy.interaction.replan_next)  # overridden or deferred last step: off their plans
+        flagged = set(policy.interaction.overridden)  # overridden last step: off their plans (deferred fly theirs)
         ws = env.world_state
         for i, a in enumerate(env.world_agents):
             if a in env.agents and a not in flagged and policy.plans.plan(a) is not None:

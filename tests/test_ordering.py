@@ -175,7 +175,7 @@ def test_budget_caps_a_search_and_leaves_it_unsettled(planner):
     ((followers, leader),) = cases(4, 1, 37)
     planner.accounting = ComputeAccounting()
     cache = OrderCache()
-    budget = SolveBudget(planner.accounting, limit_solves=6)
+    budget = SolveBudget(planner, limit_solves=6)
     result = choose_order(planner, followers, leader, cache=cache, budget=budget)
     assert result.capped and planner.accounting.decision_overruns == 1
     assert sorted(result.order) == [0, 1, 2, 3]
@@ -184,7 +184,7 @@ def test_budget_caps_a_search_and_leaves_it_unsettled(planner):
     assert again.method.startswith("incremental") and not again.capped
     assert cache.get(followers) is not None
     with pytest.raises(ValueError, match="limit_solves"):
-        SolveBudget(planner.accounting, limit_solves=0)
+        SolveBudget(planner, limit_solves=0)
 
 
 def test_a_search_cut_twice_in_a_row_settles_on_its_best_order(planner):
@@ -195,14 +195,57 @@ def test_a_search_cut_twice_in_a_row_settles_on_its_best_order(planner):
     planner.accounting = ComputeAccounting()
     cache = OrderCache()
     ids = frozenset(f.id for f in followers)
-    first = choose_order(planner, followers, leader, cache=cache, budget=SolveBudget(planner.accounting, 14))
+    first = choose_order(planner, followers, leader, cache=cache, budget=SolveBudget(planner, 14))
     assert first.capped and cache.cut(followers) and not cache.settled(ids)
-    second = choose_order(planner, followers, leader, cache=cache, budget=SolveBudget(planner.accounting, 14))
+    second = choose_order(planner, followers, leader, cache=cache, budget=SolveBudget(planner, 14))
     assert second.capped and second.method.startswith("incremental")
     assert cache.settled(ids) and not cache.cut(followers) and cache.get(followers) == second.order
-    third = choose_order(planner, followers, leader, cache=cache, budget=SolveBudget(planner.accounting, 14))
+    third = choose_order(planner, followers, leader, cache=cache, budget=SolveBudget(planner, 14))
     assert third.method == "cached" and third.order == second.order and not third.capped
     assert planner.accounting.decision_overruns == 2
+
+
+def test_a_budget_charges_each_solve_its_obstacle_rows(planner):
+    """A solve count does not bound CPU (a solve against 8 obstacles costs ~7 blind ones): the work does."""
+    from policies.planning.budget import WORK_ROW_ITERATIONS, solve_work
+
+    assert solve_work(0, 8) == WORK_ROW_ITERATIONS and solve_work(12, 3) == WORK_ROW_ITERATIONS + 36
+    ((followers, leader),) = cases(4, 1, 37)
+    planner.accounting = ComputeAccounting()
+    work0 = planner.work
+    budget = SolveBudget(planner, limit_work=3.0)
+    result = choose_order(planner, followers, leader, budget=budget)  # the blind nodes are solved before any check
+    assert result.capped and budget.exhausted and planner.accounting.decision_overruns == 1
+    assert budget.spent_work == (planner.work - work0) / WORK_ROW_ITERATIONS
+    assert budget.spent_work > budget.spent_solves  # every solve against an obstacle costs more than a small one
+    assert budget.remaining_solves == 0
+    fresh = SolveBudget(planner, limit_work=10.0)
+    assert fresh.remaining_solves == 10.0 and not fresh.exhausted  # a small solve each, before the first
+    with pytest.raises(ValueError, match="limit_work"):
+        SolveBudget(planner, limit_work=0.5)
+
+
+def test_a_spent_budget_defers_players_to_their_standing_plans(planner):
+    """Anytime at the player level: once the budget is spent, a player whose plan failed its check against
+    moved plans flies that plan one more step (deferred, counted) instead of being solved beyond the budget."""
+    ((followers, leader),) = cases(3, 1, 41)
+    cache = OrderCache()
+    first = choose_order(planner, followers, leader, cache=cache)
+    blocker = first.plans[first.order[0]]
+    crossing = {j: blocker for j in first.order}  # every standing plan drives through the first one: none clears
+    planner.accounting = ComputeAccounting()
+    spent = SolveBudget(planner, limit_solves=1)
+    result = choose_order(
+        planner, followers, leader, cache=cache, standing=crossing, keep_tolerance_m=0.5, budget=spent
+    )
+    # the first player's plan is the blocker itself and clears the leader; the second is solved (the budget's
+    # one solve); the third, whose plan still drives through the first's, is deferred to it
+    assert result.method == "cached" and planner.accounting.solves == 1
+    assert result.deferred == first.order[2:] and result.plans[first.order[2]] is blocker
+    assert planner.accounting.decision_overruns == 1
+    planner.accounting = ComputeAccounting()  # without a budget, every failing player is solved
+    full = choose_order(planner, followers, leader, cache=cache, standing=crossing, keep_tolerance_m=0.5)
+    assert full.deferred == () and planner.accounting.solves == 2 and planner.accounting.decision_overruns == 0
 
 
 def test_repair_solves_from_the_first_replaced_player_on(planner):
@@ -265,11 +308,11 @@ def test_a_search_the_budget_cannot_bound_is_not_deferred(planner):
     """A re-decision whose blind bound alone would overrun the budget keeps its order, settled, not deferred."""
     ((followers, leader),) = cases(4, 1, 37)
     planner.accounting = ComputeAccounting()
-    budget = SolveBudget(planner.accounting, limit_solves=6)
+    budget = SolveBudget(planner, limit_solves=6)
     result = incremental_order(planner, followers, (3, 2, 1, 0), leader, budget=budget)
     assert result.method == "incremental_unsearched" and not result.capped
     assert planner.accounting.solves == 4  # the order's own plans; no blind node
-    assert SolveBudget(planner.accounting).remaining_solves == float("inf")
+    assert SolveBudget(planner).remaining_solves == float("inf")
 
 
 def test_order_memory_outlives_a_dissolved_set(planner):

@@ -81,14 +81,17 @@ class InteractionState:
     links); ``seen_noncoop``: the non-cooperative agents it perceived then;
     ``interacting``: agents in a component that plays the game;
     ``replan_next``: agents whose component replans next step (after a
-    safety override, or a decision deferred by the budget); ``orders``: the
-    order of play of every live interaction set.
+    safety override, or a decision deferred by the budget); ``overridden``:
+    those of them whose plan the safety check overrode, so must be solved
+    again (a deferred player's standing plan may still be kept); ``orders``:
+    the order of play of every live interaction set.
     """
 
     partners: dict[str, frozenset[int]] = field(default_factory=dict)
     seen_noncoop: dict[str, frozenset[int]] = field(default_factory=dict)
     interacting: set[str] = field(default_factory=set)
     replan_next: set[str] = field(default_factory=set)
+    overridden: set[str] = field(default_factory=set)
     orders: OrderCache = field(default_factory=OrderCache)
 
     def news(self, agents: list[str], linked: dict[str, list[Neighbour]], seen: dict[str, list[Neighbour]]) -> set[str]:

@@ -95,10 +95,18 @@ class DarrmsParams(ParamSet):
     decision_budget_solves: int | None = param(
         20,
         "-",
-        "solves one team decision (one step) may spend before it defers searches to the next step "
-        "(about dt = 100 ms of CPU here); None: unlimited",
+        "solves one team decision (one step) may spend before it defers searches to the next step; None: unlimited",
         1,
         kind="int",
+        optional=True,
+    )
+    decision_budget_work: float | None = param(
+        40.0,
+        "-",
+        "solver work one team decision may spend before it defers searches, in small solves "
+        "(a solve costs 1 + iterations x obstacles / 40; 40 is about 90 ms of CPU here); None: unlimited",
+        1.0,
+        kind="real",
         optional=True,
     )
     decision_budget_ms: float | None = param(

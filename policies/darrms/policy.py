@@ -148,7 +148,7 @@ class DarrmsPolicy:
             self._replan(agents, pose, goal, seen, triggered, urgent)
         if tick:
             self._update_radii(agents, pose, seen)
-        self.interaction.replan_next = self._deferred
+        self.interaction.replan_next, self.interaction.overridden = self._deferred, set()
         self._evading = {}
         planned = self._controls(agents, states, goals)
         controls = {a: self._checked_control(a, pose[a], planned[a], seen[a]) for a in agents}
@@ -203,7 +203,7 @@ class DarrmsPolicy:
         linked = self._links(agents, pose, seen, filtered=True)
         if triggered.issuperset(agents):
             inter.interacting = set()  # a full replan re-derives who interacts
-        budget = SolveBudget(self.accounting, p.decision_budget_solves, p.decision_budget_ms)
+        budget = SolveBudget(planner, p.decision_budget_solves, p.decision_budget_ms, p.decision_budget_work)
         keys, done = set(), set()
         self._deferred = set()
         parts = sorted(components(agents, ids, linked), key=lambda c: not urgent.intersection(c[0]))
@@ -227,7 +227,7 @@ class DarrmsPolicy:
             done.update(members)
             # News inside an unchanged, settled set changes nothing in its game: check, maybe keep;
             # an agent whose plan was overridden re-solves alone, in its place in the order.
-            forced = self.interaction.replan_next.intersection(members)
+            forced = self.interaction.overridden.intersection(members)
             if forced or not self._keep(members, pose, leaders, key):
                 self._play(members, pose, goal, leaders, key[1], budget, forced)
         inter.settle(done, linked, seen, keys, self._step)
@@ -300,6 +300,7 @@ class DarrmsPolicy:
             return
         if result.capped and budget.exhausted and not cache.settled(frozenset(s.id for s in specs), context):
             self._deferred.update(members)  # the search goes on next step, from the best order found
+        self._deferred.update(members[i] for i in result.deferred)  # re-decided next step
         # A standing plan kept in its place is not stored again: it keeps the step it started at.
         new = {i: q for i, q in result.plans.items() if q is not warm.get(i)}
         self._count_messages(members, goal, leaders, new)
@@ -358,6 +359,7 @@ class DarrmsPolicy:
             return u
         self.accounting.safety_overrides += 1
         self.interaction.replan_next.add(agent)
+        self.interaction.overridden.add(agent)
         # Teammates checked after this one avoid the evasive path, not the plan it leaves: two
         # neighbours overriding at once, each against the other's abandoned plan, turned into each
         # other in dense crowds. The path reaches them as a message.

@@ -31,6 +31,7 @@ from darrms_env import CONTROL_DIM, STATE_DIM, THETA, ControlBounds, DarrmsConfi
 from darrms_env.checks import fail, fail_type, finite_array, integer
 from policies.base import ComputeAccounting
 from policies.planning import backends
+from policies.planning.budget import solve_work
 from policies.planning.config import PlannerConfig
 from policies.planning.nlp import SCALARS, Compiled, Layout, ObstacleRows, compiled_problem, prepare_compiled
 from policies.planning.plan import Plan, Trajectory, keeps_clear, model_step, rollout
@@ -96,6 +97,8 @@ class FollowerPlanner:
         self.cfg = cfg if cfg is not None else PlannerConfig()
         self.bounds = ControlBounds.from_config(env_cfg)
         self.accounting = accounting if accounting is not None else ComputeAccounting()
+        self.work = 0
+        """Solver work done, in :func:`~policies.planning.budget.solve_work` iteration-rows (what budgets spend)."""
         self._shapes: dict[int, _Shape] = {}
 
     @property
@@ -260,9 +263,11 @@ class FollowerPlanner:
         try:
             out, solver_stats = self._call(inst, guess, duals)
         except Exception as exc:  # noqa: BLE001 - a solver crash must not end the episode
+            self.work += solve_work(0, inst.shape.layout.n_obs)
             return None, f"exception: {type(exc).__name__}: {exc}", 0
         ok, status, iters = backends.status(solver_stats)
         self.accounting.solver_iterations += iters
+        self.work += solve_work(iters, inst.shape.layout.n_obs)
         w = out["x"]
         if not ok or not np.all(np.isfinite(w)):
             return None, f"solver failed: {status}", iters

@@ -89,6 +89,9 @@ class OrderResult:
     method: str = ""
     order_costs: dict[tuple[int, ...], float] = field(default_factory=dict)
     """Every order's total cost (exhaustive search only)."""
+    deferred: tuple[int, ...] = ()
+    """Players flying their standing plan one more step because the budget was spent before their
+    solve (:meth:`_GameTree.result`): the caller re-decides them next step."""
 
     @property
     def total_cost(self) -> float:
@@ -302,8 +305,32 @@ class _GameTree:
         rest = [j for j in range(len(self.followers)) if j not in prefix]
         return self.cost(prefix) + sum(self.floor.get(j, self.plan((), j).cost) for j in rest)
 
-    def result(self, order: tuple[int, ...], nodes: int, capped: bool, method: str) -> OrderResult:
-        plans = {j: self.plan(order[:i], j) for i, j in enumerate(order)}
+    def result(
+        self,
+        order: tuple[int, ...],
+        nodes: int,
+        capped: bool,
+        method: str,
+        budget: SolveBudget | None = None,
+        standing: Mapping[int, Plan] | None = None,
+    ) -> OrderResult:
+        """The plans along ``order``, solving the nodes not solved yet.
+
+        Anytime at the player level: once ``budget`` is spent, a player whose
+        node still needs a solve and who has a ``standing`` plan flies that plan
+        one more step instead (``deferred``; ``capped`` still means a cut search). Its
+        plan failed a check against plans that changed, not a safety check, and
+        the next step solves it first. Without this, a 16-player set whose
+        leaders moved re-solved every failing player in one step, whatever the
+        budget.
+        """
+        plans, deferred = {}, []
+        for i, j in enumerate(order):
+            key = (order[:i], j)
+            if standing and j in standing and key not in self.memo and budget is not None and budget.exhausted:
+                self.keep(order[:i], j, standing[j])
+                deferred.append(j)
+            plans[j] = self.plan(order[:i], j)
         return OrderResult(
             order=order,
             plans=plans,
@@ -311,6 +338,7 @@ class _GameTree:
             nodes_expanded=nodes,
             capped=capped,
             method=method,
+            deferred=tuple(deferred),
         )
 
     def _obstacle_items(self, prefix: tuple[int, ...], j: int) -> dict[object, Trajectory]:
@@ -513,7 +541,7 @@ def incremental_order(
     order = tuple(integer("incumbent", i, 0, n - 1) for i in incumbent)
     if len(set(order)) != len(order):
         fail("incumbent", order, "distinct follower indices")
-    budget = budget if budget is not None else SolveBudget.unlimited(planner.accounting)
+    budget = budget if budget is not None else SolveBudget.unlimited(planner)
     if standing:
         _keep_standing(tree, order, standing, keep_tolerance_m, check_all=True)
     for new in (j for j in range(n) if j not in order):
@@ -533,7 +561,7 @@ def incremental_order(
             bnb = _BranchAndBound(tree, node_cap, order, cost, False, budget)
             bnb.visit(())
             order, capped, expanded, method = bnb.best_order, bnb.capped, bnb.expanded, "incremental_search"
-    return tree.result(order, expanded, capped, method)
+    return tree.result(order, expanded, capped, method, budget, standing)
 
 
 def _insert(tree: _GameTree, order: tuple[int, ...], new: int, min_gain: float, budget: SolveBudget) -> tuple[int, ...]:
@@ -667,7 +695,9 @@ def choose_order(
         tree = _GameTree(planner, followers, leader, warm, parents="none")
         if standing:
             _keep_standing(tree, cached, standing, keep_tolerance_m, check_all=True)
-        return tree.result(cached, 0, False, "cached")
+        result = tree.result(cached, 0, False, "cached", budget, standing)
+        acct.decision_overruns += bool(result.deferred)
+        return result
     if incumbent is not None:
         order, search = incumbent
         result = incremental_order(
@@ -680,7 +710,7 @@ def choose_order(
         else:
             result = branch_and_bound_order(planner, followers, leader, node_cap, warm, budget=budget)
     acct.order_searches += result.method == "incremental_search"
-    acct.decision_overruns += result.capped and budget is not None and budget.exhausted
+    acct.decision_overruns += (result.capped and budget is not None and budget.exhausted) or bool(result.deferred)
     if cache is not None:
         # A search cut twice in a row stops: each step it starts again from the blind nodes
         # with the same budget, so it gets no further than the last one (the best order stands).
