@@ -44,11 +44,13 @@ LAYOUT = {
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("k_neighbors", [None, 1])
 @pytest.mark.parametrize("name", ["darrms", "fixed"])
-def test_an_agent_outside_every_radius_changes_no_decision(name):
-    """Moving the non-cooperative agent around far away must leave every action unchanged."""
+def test_an_agent_outside_every_radius_changes_no_decision(name, k_neighbors):
+    """Moving the non-cooperative agent around far away must leave every action unchanged, also when
+    one slot leaves teammates out and the team tells each agent of them (``beyond_slots``)."""
     moved = {"starts": [*LAYOUT["starts"][:3], [-500, -420]], "goals": [*LAYOUT["goals"][:3], [-900, -420]]}
-    env = darrms_env.parallel_env()
+    env = darrms_env.parallel_env(k_neighbors=k_neighbors)
     a = _episode(make_policy(name), env, LAYOUT, steps=80)
     b = _episode(make_policy(name), env, moved, steps=80)
     assert len(a) == len(b) == 80
@@ -489,7 +491,7 @@ def test_the_team_is_perceived_in_one_batch_as_each_agent_alone():
 def test_an_agent_with_full_slots_is_told_of_the_agents_they_left_out():
     """K = 1: coop_0's slot holds coop_1; the team tells it of coop_2 and coop_3 (their own pose) and of the
     non-cooperative agent coop_1 perceives, within its reach only; an agent with a free slot is told nothing."""
-    from policies.darrms.perception import Roster, beyond_slots, own_velocity, perceive_team
+    from policies.darrms.perception import SCANNED_BYTES, TOLD_BYTES, Roster, beyond_slots, own_velocity, perceive_team
 
     env = darrms_env.parallel_env(n_coop=4, n_noncoop=1, k_neighbors=1)
     layout = {
@@ -503,9 +505,11 @@ def test_an_agent_with_full_slots_is_told_of_the_agents_they_left_out():
     assert [n.id for n in seen["coop_0"]] == [1] and [n.id for n in seen["coop_1"]] == [4]
     roster = Roster.of(team, infos)
     pose = {a: np.array([infos[a][k] for k in ("x", "y", "v", "theta")]) for a in team}
-    told, count = beyond_slots(seen, {"coop_0"}, pose, {"coop_0": 50.0}, roster)
+    told, nbytes = beyond_slots(seen, {"coop_0"}, pose, {"coop_0": 50.0}, roster)
     extra = told["coop_0"][1:]
-    assert sorted(n.id for n in extra) == [2, 4] and count == 2  # coop_3 (140 m) is beyond reach
+    assert sorted(n.id for n in extra) == [2, 4]  # coop_3 (140 m) is beyond reach
+    # three teammates' poses and coop_1's one non-cooperative reading compared, two messages taken in
+    assert nbytes == 3 * SCANNED_BYTES + SCANNED_BYTES + 2 * TOLD_BYTES
     mate = next(n for n in extra if n.id == 2)
     np.testing.assert_array_equal(mate.pos, pose["coop_2"][:2])
     np.testing.assert_array_equal(mate.vel, own_velocity(pose["coop_2"]))
@@ -513,6 +517,16 @@ def test_an_agent_with_full_slots_is_told_of_the_agents_they_left_out():
     assert all(told[a] is seen[a] for a in team[1:])  # only agents with full slots are told
     told, _ = beyond_slots(seen, {"coop_0"}, pose, {"coop_0": 200.0}, roster)
     assert sorted(n.id for n in told["coop_0"]) == [1, 2, 3, 4]
+
+
+def test_a_team_whose_every_own_info_is_unsound_brakes_without_raising():
+    env = darrms_env.parallel_env()
+    obs, infos = env.reset(seed=0)
+    policy = DarrmsPolicy()
+    policy.reset(env.config)
+    actions = policy.act(obs, {a: {**info, "x": np.nan} for a, info in infos.items()})
+    coop = [a for a in env.agents if not infos[a]["is_noncoop"]]
+    assert sorted(actions) == coop and policy.accounting.input_faults == len(coop)
 
 
 @pytest.mark.parametrize("key", ["x", "theta", "goal_y"])

@@ -60,6 +60,12 @@ def _neighbours(present_mask: np.ndarray, noncoop: np.ndarray, info: dict[str, A
     return neighbours, int(len(present) - sound.sum())
 
 
+TOLD_BYTES = 5 * 8
+"""A message about an agent beyond the slots: its id, position and velocity, as float64."""
+SCANNED_BYTES = 2 * 8
+"""A position compared against the reach: a teammate's sent pose, or a reading in a teammate's view."""
+
+
 def beyond_slots(
     seen: dict[str, list[Neighbour]],
     full: set[str],
@@ -70,12 +76,13 @@ def beyond_slots(
     """What the team tells each agent with full slots about the agents within its ``reach_m`` those slots left out.
 
     Slots are filled nearest first, so an agent whose K slots are all taken may not see everyone
-    within its radius: in a 32-agent crowd a teammate coming head-on at twice ``v_max`` stayed hidden
-    behind sixteen nearer ones until 1.4 s before contact. Teammates are told by their own message
-    (their pose, which every teammate sends); a non-cooperative agent by the reading of a teammate
-    the agent perceives. The second value counts the messages taken in.
+    within its radius: in a 32-agent crowd a teammate coming head-on at twice ``v_max`` was within
+    an agent's radius from 65 m but stayed hidden behind sixteen nearer ones until 33 m, 1.6 s
+    before contact. Teammates are told by their own message (the pose every teammate sends); a
+    non-cooperative agent by the reading of a teammate the agent perceives. The second value is
+    the bytes handled: every position compared against the reach, and every message taken in.
     """
-    out, told = dict(seen), 0
+    out, nbytes = dict(seen), 0
     for a in full:
         here, reach = pose[a][:2], reach_m[a]
         known = {n.id for n in seen[a]} | {roster.ids[a]}
@@ -84,16 +91,19 @@ def beyond_slots(
             for b, p in pose.items()
             if roster.ids[b] not in known and float(np.hypot(*(p[:2] - here))) <= reach
         ]
+        nbytes += SCANNED_BYTES * (len(pose) - 1)
         known.update(n.id for n in extra)
         for mate in seen[a]:  # a non-cooperative id names no teammate, so has no view here
             for n in seen.get(roster.names.get(mate.id), ()):
-                if n.noncoop and n.id not in known and float(np.hypot(*(n.pos - here))) <= reach:
-                    known.add(n.id)
-                    extra.append(n)
+                if n.noncoop:
+                    nbytes += SCANNED_BYTES
+                    if n.id not in known and float(np.hypot(*(n.pos - here))) <= reach:
+                        known.add(n.id)
+                        extra.append(n)
         if extra:
             out[a] = seen[a] + extra
-            told += len(extra)
-    return out, told
+            nbytes += TOLD_BYTES * len(extra)
+    return out, nbytes
 
 
 def own_velocity(pose: np.ndarray) -> np.ndarray:

@@ -61,8 +61,6 @@ from policies.planning import (
 )
 
 Poses = dict[str, np.ndarray]
-TOLD_BYTES = 5 * 8
-"""A message about an agent beyond the slots: its id, position and velocity, as float64."""
 Seen = dict[str, list[Neighbour]]
 
 
@@ -137,6 +135,9 @@ class DarrmsPolicy:
             self.accounting.input_faults += int((~sound).sum())
             self.accounting.agent_steps += len(actions)
             agents, states, goals = [a for a, ok in zip(agents, sound, strict=True) if ok], states[sound], goals[sound]
+            if not agents:
+                self._step += 1
+                return actions
         pose, goal = dict(zip(agents, states, strict=True)), dict(zip(agents, goals, strict=True))
         seen = self._observe(agents, observations, infos, pose)
         self.tracks.update(self._step, agents, seen)
@@ -148,7 +149,9 @@ class DarrmsPolicy:
             self._replan(agents, pose, goal, seen, triggered, urgent)
         if tick:
             self._update_radii(agents, pose, seen)
-        self.interaction.replan_next, self.interaction.overridden = self._deferred, set()
+        # An overridden player whose set was deferred stays overridden until its set is decided.
+        inter = self.interaction
+        inter.replan_next, inter.overridden = self._deferred, inter.overridden & self._deferred
         self._evading = {}
         planned = self._controls(agents, states, goals)
         controls = {a: self._checked_control(a, pose[a], planned[a], seen[a]) for a in agents}
@@ -173,10 +176,11 @@ class DarrmsPolicy:
         for a in agents:
             self.radius.radius(a)
             self.accounting.perception_bytes += infos[a]["perception_bytes"]
-        if full:
-            reach = {a: min(self.radius.radius(a), self._require_reset().r_obs) for a in full}
-            seen, told = beyond_slots(seen, full, pose, reach, self._roster)
-            self.accounting.message_bytes += told * TOLD_BYTES
+        cfg = self._require_reset()
+        if full and cfg.k_slots < cfg.n_agents - 1:  # with a slot for every other agent, none is left out
+            reach = {a: min(float(infos[a]["attention_radius"]), cfg.r_obs) for a in full}  # the env's radius
+            seen, nbytes = beyond_slots(seen, full, pose, reach, self._roster)
+            self.accounting.message_bytes += nbytes
         return seen
 
     # --- 4.-6. interaction set, order of play, Stackelberg solves --------------------
@@ -206,7 +210,11 @@ class DarrmsPolicy:
         budget = SolveBudget(planner, p.decision_budget_solves, p.decision_budget_ms, p.decision_budget_work)
         keys, done = set(), set()
         self._deferred = set()
-        parts = sorted(components(agents, ids, linked), key=lambda c: not urgent.intersection(c[0]))
+        # Sets holding deferred or overridden players first, so a deferral is not deferred again behind news.
+        parts = sorted(
+            components(agents, ids, linked),
+            key=lambda c: (not inter.replan_next.intersection(c[0]), not urgent.intersection(c[0])),
+        )
         for members, leader_ids in parts:
             key = (frozenset(ids[a] for a in members), tuple(leader_ids))
             keys.add(key)
