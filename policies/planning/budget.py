@@ -7,8 +7,8 @@ The default units are counted by the planner, so records stay deterministic;
 machine.
 
 A count of solves alone does not bound CPU: at 16 + 2 agents a solve against
-8 obstacles took 7x the CPU of a blind one (8.1 against 1.2 ms, 2.3x the
-iterations at 2.2x the cost each). So each solve is also charged its
+8 obstacles took 7x the CPU of a blind one (8.1 against 1.2 ms, 3.4x the
+iterations at 2.0x the cost each). So each solve is also charged its
 :func:`solve_work`, which tracks a step's CPU far better (correlation 0.96
 against 0.83 for the solve count over 527 deciding steps; benchmarks in the
 README).
