@@ -519,6 +519,33 @@ def test_an_agent_with_full_slots_is_told_of_the_agents_they_left_out():
     assert sorted(n.id for n in told["coop_0"]) == [1, 2, 3, 4]
 
 
+def test_an_overridden_player_whose_set_is_deferred_stays_overridden(monkeypatch):
+    """Deferral must not forget an override: the player's standing plan is the one the safety check threw out."""
+    from policies.planning import SolveBudget
+
+    env = darrms_env.parallel_env()
+    up, down = np.pi / 2, -np.pi / 2
+    head_on = {  # coop_0 and coop_1 close head-on at 10 m/s each: one set, which needs a solve
+        "starts": [[0, 0, 10, up], [0, 80, 10, down], [300, 0, 0, up], [-400, -400, 0, up]],
+        "goals": [[0, 300], [0, -220], [300, 300], [-400, 0]],
+    }
+    obs, infos = env.reset(seed=0, options=head_on)
+    policy = DarrmsPolicy()
+    policy.reset(env.config, 0)
+    policy.interaction.overridden, policy.interaction.replan_next = {"coop_0"}, {"coop_0"}  # overridden last step
+    monkeypatch.setattr(SolveBudget, "exhausted", property(lambda self: True))  # and no budget this step
+    controls, marked = policy._controls, []
+
+    def spy(*args):  # the step's deferred and overridden players, before its safety checks mark anyone
+        marked.append((set(policy._deferred), set(policy.interaction.overridden)))
+        return controls(*args)
+
+    policy._controls = spy
+    policy.act(obs, infos)
+    deferred, overridden = marked[0]
+    assert "coop_0" in deferred and "coop_0" in overridden
+
+
 def test_a_team_whose_every_own_info_is_unsound_brakes_without_raising():
     env = darrms_env.parallel_env()
     obs, infos = env.reset(seed=0)
