@@ -83,13 +83,15 @@ def beyond_slots(
     the bytes handled: every position compared against the reach, and every message taken in.
     """
     out, nbytes = dict(seen), 0
+    names = list(pose)
+    ids = [roster.ids[b] for b in names]
+    xy = np.array([pose[b][:2] for b in names]).reshape(-1, 2)  # the team's positions, once per step
     for a in full:
         here, reach = pose[a][:2], reach_m[a]
         known = {n.id for n in seen[a]} | {roster.ids[a]}
+        near = np.flatnonzero(np.hypot(*(xy - here).T) <= reach)
         extra = [
-            Neighbour(roster.ids[b], p[:2].copy(), own_velocity(p), False)
-            for b, p in pose.items()
-            if roster.ids[b] not in known and float(np.hypot(*(p[:2] - here))) <= reach
+            Neighbour(ids[k], xy[k].copy(), own_velocity(pose[names[k]]), False) for k in near if ids[k] not in known
         ]
         nbytes += SCANNED_BYTES * (len(pose) - 1)
         known.update(n.id for n in extra)
