@@ -201,7 +201,10 @@ class DarrmsParallelEnv(ParallelEnv):
             self.ignored_agents = ()
             return actions
         departed = tuple(a for a in actions if a not in self._agent_set and a in self.action_spaces)
-        if self.config.strict_actions or len(departed) + len(self._agent_set) != len(actions):
+        # Keys must be exactly the living agents plus departed ones: an unknown name in place of a living
+        # agent's keeps the count, so the count alone does not tell.
+        exact = len(departed) + len(self._agent_set) == len(actions) and self._agent_set <= actions.keys()
+        if self.config.strict_actions or not exact:
             self._raise_for_agents(actions)
         self.ignored_agents = departed
         return {a: u for a, u in actions.items() if a in self._agent_set}

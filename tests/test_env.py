@@ -96,6 +96,17 @@ def test_bad_actions_raise_naming_the_agent(actions, fragment):
         env.step(full)
 
 
+@pytest.mark.parametrize("wrong", ["coop_3", "noncoop_0", 2])
+def test_an_unknown_name_in_place_of_a_living_agent_raises_naming_it(wrong):
+    """The same number of actions as living agents, one of them under a wrong name: the count alone used to
+    pass, and the stacking then raised a bare KeyError for the agent left out."""
+    env = darrms_env.parallel_env()
+    env.reset(seed=0)
+    actions = {a: ZERO for a in env.agents[:-1]} | {wrong: ZERO}
+    with pytest.raises(ValueError, match=f"'actions agent' = {wrong!r} is not allowed.*is unknown"):
+        env.step(actions)
+
+
 def test_missing_action_and_non_dict_raise():
     env = darrms_env.parallel_env()
     env.reset(seed=0)
