@@ -9,12 +9,13 @@ never reads the env's hidden state, which the benchmark checks.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from darrms_env import ControlBounds, DarrmsConfig
+from darrms_env import ControlBounds, DarrmsConfig, checks
 
 Observations = dict[str, np.ndarray]
 Infos = dict[str, dict[str, Any]]
@@ -86,9 +87,42 @@ class TeamPolicy(Protocol):
         """Actions for the cooperative agents present in ``observations``."""
 
 
-def coop_agents(observations: Observations, infos: Infos) -> list[str]:
-    """The agents a team policy acts for: the cooperative ones, by agent id, whatever the dicts' order."""
-    return sorted((a for a in observations if not infos[a]["is_noncoop"]), key=lambda a: infos[a]["agent_id"])
+OWN_INFO_KEYS = ("agent_id", "is_noncoop", "x", "y", "v", "theta", "goal_x", "goal_y", "perception_bytes")
+"""The keys of an agent's info (the env's ``infos[a]``) that every team policy reads."""
+
+
+def checked_reset(env_config: Any, seed: Any) -> DarrmsConfig:
+    """``reset``'s arguments, refused as ``env.reset`` refuses them: given the env instead of its ``config``,
+    a policy used to fail deep inside its set-up with an ``AttributeError``."""
+    if not isinstance(env_config, DarrmsConfig):
+        checks.fail_type("env_config", env_config, "a DarrmsConfig: the env's .config, not the env")
+    if seed is not None:
+        checks.integer("seed", seed, 0)
+    return env_config
+
+
+def coop_agents(observations: Observations, infos: Infos, cfg: DarrmsConfig) -> list[str]:
+    """The agents a team policy acts for: the cooperative ones, by agent id, whatever the dicts' order.
+
+    Refuses what is not the env's ``(observations, infos)`` of the world the policy was reset for: a bare
+    ``KeyError`` from deep inside the policy named neither the argument nor the agent.
+    """
+    for name, arg in (("observations", observations), ("infos", infos)):
+        if not isinstance(arg, Mapping):
+            checks.fail_type(name, arg, "a dict keyed by agent, as env.reset and env.step return it")
+    for a in observations:
+        info = infos.get(a)
+        if not isinstance(info, Mapping):
+            checks.fail("infos", sorted(infos), f"an info dict for every agent of observations ({a!r} has none)")
+        missing = [k for k in OWN_INFO_KEYS if k not in info]
+        if missing:
+            checks.fail(f"infos[{a!r}]", sorted(info), f"the env's info of the agent; missing {missing}")
+    agents = sorted((a for a in observations if not infos[a]["is_noncoop"]), key=lambda a: infos[a]["agent_id"])
+    if len(agents) > cfg.n_coop or (agents and infos[agents[-1]]["agent_id"] >= cfg.n_coop):
+        checks.fail(
+            "observations", agents, f"the agents of the world reset() was given (n_coop = {cfg.n_coop}); reset again"
+        )
+    return agents
 
 
 def sound_rows(states: np.ndarray, goals: np.ndarray) -> np.ndarray:

@@ -11,6 +11,7 @@ from policies.base import (
     Infos,
     Observations,
     brake,
+    checked_reset,
     coop_agents,
     own_states,
     sound_rows,
@@ -31,14 +32,14 @@ class GoalSeekingPolicy:
         self._cfg: DarrmsConfig | None = None
 
     def reset(self, env_config: DarrmsConfig, seed: int | None = None) -> None:
-        del seed  # deterministic
+        env_config = checked_reset(env_config, seed)  # deterministic
         self._cfg = env_config
         self._bounds = ControlBounds.from_config(env_config)
         self.accounting = ComputeAccounting()
 
     def act(self, observations: Observations, infos: Infos) -> Actions:
         cfg = self._require_reset()
-        agents = coop_agents(observations, infos)
+        agents = coop_agents(observations, infos, cfg)
         if not agents:
             return {}
         states, goals = own_states(agents, infos)

@@ -32,7 +32,7 @@ import numpy as np
 
 import darrms_env
 from darrms_env import ACTION_DIM, ControlBounds, DarrmsConfig, checks, from_physical
-from policies.base import Actions, ComputeAccounting, Infos, Observations, brake, coop_agents
+from policies.base import Actions, ComputeAccounting, Infos, Observations, brake, checked_reset, coop_agents
 
 PREFIX = "learned:"
 """A policy name ``learned:PATH`` loads the weights file at ``PATH``."""
@@ -314,7 +314,7 @@ class LearnedPolicy:
         return cls(load_mlp(path), name or f"{PREFIX}{path}")
 
     def reset(self, env_config: DarrmsConfig, seed: int | None = None) -> None:
-        del seed  # deterministic
+        env_config = checked_reset(env_config, seed)  # deterministic
         self.mlp.check_fits(env_config, f"{self.name}: ")
         self._cfg = env_config
         self._bounds = ControlBounds.from_config(env_config)
@@ -323,7 +323,7 @@ class LearnedPolicy:
     def act(self, observations: Observations, infos: Infos) -> Actions:
         if self._cfg is None:
             raise RuntimeError(f"{type(self).__name__}.act() called before reset(env_config)")
-        agents = coop_agents(observations, infos)
+        agents = coop_agents(observations, infos, self._cfg)
         if not agents:
             return {}
         obs = np.stack([np.asarray(observations[a], dtype=np.float64).reshape(-1) for a in agents])

@@ -66,6 +66,8 @@ def make_policy(name: str, sections: Sections | None = None) -> TeamPolicy:
     a policy without parameters (``goal_seeking``, ``learned:PATH``) ignores
     them, so one ``--set`` serves every policy of a paired run.
     """
+    if not isinstance(name, str):
+        checks.fail_type("policy", name, f"a policy name: one of {sorted(POLICIES)} or learned:PATH")
     path = learned_path(name)
     if path is not None:
         darrms_params(sections)  # a bad section is refused for every policy alike

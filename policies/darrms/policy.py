@@ -39,6 +39,7 @@ from policies.base import (
     Infos,
     Observations,
     brake,
+    checked_reset,
     coop_agents,
     own_states,
     sound_rows,
@@ -90,7 +91,7 @@ class DarrmsPolicy:
         RADIUS_STRATEGIES[self.params.radius_mode](env_config, self.params)
 
     def reset(self, env_config: DarrmsConfig, seed: int | None = None) -> None:
-        del seed  # the policy is deterministic given its observations
+        env_config = checked_reset(env_config, seed)  # the policy is deterministic given its observations
         p = self.params
         self.radius: RadiusStrategy = RADIUS_STRATEGIES[p.radius_mode](env_config, p)
         if self._planner is None or self._cfg != env_config:
@@ -121,7 +122,7 @@ class DarrmsPolicy:
 
     def act(self, observations: Observations, infos: Infos) -> Actions:
         cfg = self._require_reset()
-        agents = coop_agents(observations, infos)
+        agents = coop_agents(observations, infos, cfg)
         if not agents:
             self._step += 1
             return {}
