@@ -28,7 +28,7 @@ import numpy as np
 from darrms_env import actions as act
 from darrms_env import kernels
 from darrms_env import observation as ob
-from darrms_env.checks import fail, integer
+from darrms_env.checks import fail, fail_type, integer
 from darrms_env.config import DarrmsConfig
 from darrms_env.dynamics import CONTROL_DIM, THETA, XY, V, X, Y
 from darrms_env.noncoop import get_noncoop_behavior
@@ -99,6 +99,8 @@ class BatchedCore:
     """
 
     def __init__(self, config: DarrmsConfig, batch_size: int = 1) -> None:
+        if not isinstance(config, DarrmsConfig):
+            fail_type("config", config, "a DarrmsConfig (darrms_env.make_config(...))")
         cfg = self.config = config
         self.batch_size = b = integer("batch_size", batch_size, 1)
         self.scenario = get_scenario(cfg.scenario)
@@ -130,7 +132,7 @@ class BatchedCore:
 
     # --- reset --------------------------------------------------------------------
     def seeded(self, world: int) -> bool:
-        return self._rngs[world] is not None
+        return self._rngs[integer("world", world, 0, self.batch_size - 1)] is not None
 
     def reset(
         self,
@@ -145,6 +147,8 @@ class BatchedCore:
         """
         cfg = self.config
         worlds = np.asarray(worlds, dtype=np.int64)
+        if worlds.ndim != 1 or not ((worlds >= 0) & (worlds < self.batch_size)).all():
+            fail("worlds", worlds.tolist(), f"a list of world indices in [0, {self.batch_size - 1}]")
         seeds = [None] * len(worlds) if seeds is None else seeds
         if len(seeds) != len(worlds):
             fail("seeds", seeds, f"one seed (or None) per reset world, {len(worlds)} of them")
@@ -184,14 +188,13 @@ class BatchedCore:
     def step(self, u: np.ndarray) -> list[Group]:
         """Advance every running world one step under normalised actions ``u`` ``(B, n_acting, 3)``.
 
-        ``u`` must be finite and inside ``[-1, 1]`` (the env clips and reports);
+        ``u`` must be finite (else a ``ValueError``) and inside ``[-1, 1]`` (the env clips and reports);
         rows of agents that are not alive are ignored. Agents that end leave
         the world; a world without acting agents stops until it is reset.
         """
         cfg = self.config
         n_act = self.n_acting
-        if np.shape(u) != (self.batch_size, n_act, act.ACTION_DIM):
-            fail("actions shape", np.shape(u), f"{(self.batch_size, n_act, act.ACTION_DIM)} (worlds, acting agents, 3)")
+        u = check_finite(u, (self.batch_size, n_act, act.ACTION_DIM))  # a NaN would spread through the world
         controls = np.zeros((self.batch_size, self.n_agents, CONTROL_DIM))
         if self.alive.all():  # the common case: one full group
             kernels.actuate(u, cfg, self.radii, controls)

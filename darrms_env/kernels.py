@@ -38,7 +38,7 @@ from darrms_env.rewards import BaseWeights
 if TYPE_CHECKING:
     from darrms_env.config import DarrmsConfig
 
-SOURCES_DIGEST = "f9c5c3e98934457a9a9b3ab558a7d5ada60feb57302819767e59302aee9b7f0b"
+SOURCES_DIGEST = "7825b736f68941b2a52155dd3f23410e921170daac7d67d3d4c723e5f70393c2"
 """:func:`~darrms_env.compiled.sources_digest` of :data:`_SOURCES`. numba re-validates a cached kernel by
 this file's text alone, so this line changes whenever a function compiled in does; with a stale digest
 the kernels compile uncached (correct, slower) and ``tests/test_kernels.py`` says the digest to write."""

@@ -20,7 +20,7 @@ import numpy as np
 from gymnasium import spaces
 from scipy.spatial import cKDTree
 
-from darrms_env.checks import fail
+from darrms_env.checks import fail, fail_type
 from darrms_env.config import DarrmsConfig
 from darrms_env.dynamics import THETA, XY, V
 from darrms_env.proximity import KDTREE_MIN_AGENTS
@@ -265,10 +265,15 @@ class DecodedObservation:
 
 def decode(obs: np.ndarray) -> DecodedObservation:
     """Structured view of a flat observation; works for one or a batch."""
+    if isinstance(obs, dict):
+        fail_type("obs", obs, "one agent's observation (or a batch of them), e.g. decode(observations['coop_0'])")
     obs = np.asarray(obs)
+    if obs.ndim == 0 or obs.dtype.kind not in "biuf":
+        fail_type("obs", obs, "a real array of one agent's observation (or a batch of them)")
     if obs.shape[-1] < EGO_DIM or (obs.shape[-1] - EGO_DIM) % SLOT_DIM:
         fail("observation last dimension", obs.shape[-1], f"{EGO_DIM} + {SLOT_DIM} * K for K >= 0")
-    slots = obs[..., EGO_DIM:].reshape(*obs.shape[:-1], -1, SLOT_DIM)
+    k = (obs.shape[-1] - EGO_DIM) // SLOT_DIM  # not -1: an empty batch has no size to infer it from
+    slots = obs[..., EGO_DIM:].reshape(*obs.shape[:-1], k, SLOT_DIM)
     return DecodedObservation(
         speed=obs[..., 0],
         heading=np.arctan2(obs[..., 2], obs[..., 1]),

@@ -30,7 +30,7 @@ except ImportError as e:  # an optional stack: say which extra brings it
 from darrms_env import actions as act
 from darrms_env import observation as ob
 from darrms_env.actions import clip_actions
-from darrms_env.checks import fail
+from darrms_env.checks import fail, integer
 from darrms_env.config import DarrmsConfig, make_config
 from darrms_env.core import BatchedCore, check_finite
 
@@ -58,6 +58,7 @@ class DarrmsVecEnv(VecEnv):
         return self._obs.reshape(self.num_envs, -1).copy()
 
     def seed(self, seed: int | None = None) -> list[int | None]:
+        seed = None if seed is None else integer("seed", seed, 0)
         self._seeds = [None if seed is None else seed + b for b in range(self.core.batch_size)]
         return [None if seed is None else seed + b for b in range(self.core.batch_size) for _ in range(self.n)]
 
@@ -66,7 +67,10 @@ class DarrmsVecEnv(VecEnv):
 
     def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
         b, n = self.core.batch_size, self.n
-        u = check_finite(np.asarray(self._actions).reshape(b, n, act.ACTION_DIM), (b, n, act.ACTION_DIM))
+        raw = np.asarray(self._actions)
+        if raw.shape != (self.num_envs, act.ACTION_DIM):  # a reshape would accept a flat array, or fail unnamed
+            fail("actions shape", raw.shape, f"{(self.num_envs, act.ACTION_DIM)}: one action per sub-env")
+        u = check_finite(raw.reshape(b, n, act.ACTION_DIM), (b, n, act.ACTION_DIM))
         u, clipped = clip_actions(u)
         out = self.core.dense(self.core.step(u), clipped, infos=False)
         active = out["active"]

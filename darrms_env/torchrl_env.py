@@ -30,6 +30,7 @@ except ImportError as e:  # an optional stack: say which extra brings it
 
 from darrms_env import observation as ob
 from darrms_env.actions import ACTION_DIM, clip_actions
+from darrms_env.checks import fail, integer
 from darrms_env.config import DarrmsConfig, make_config
 from darrms_env.core import BatchedCore, check_finite
 
@@ -82,6 +83,7 @@ class DarrmsTorchEnv(EnvBase):
     # --- EnvBase ------------------------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:
         b = self.batch_size[0]
+        seed = None if seed is None else integer("seed", seed, 0)
         self._next_seeds = [None if seed is None else seed + w for w in range(b)]
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
@@ -109,7 +111,12 @@ class DarrmsTorchEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         b = self.batch_size[0]
-        parts = [tensordict.get((group, "action")).detach().cpu().numpy() for group in self.group_map]
+        parts = []
+        for group in self.group_map:
+            action = tensordict.get((group, "action"), None)
+            if action is None:
+                fail("tensordict", sorted(map(str, tensordict.keys(True, True))), f"an entry ({group!r}, 'action')")
+            parts.append(action.detach().cpu().numpy())
         u = check_finite(np.concatenate(parts, axis=1), (b, self.core.n_acting, ACTION_DIM))
         u, clipped = clip_actions(u)
         out = self.core.dense(self.core.step(u), clipped, infos=False)

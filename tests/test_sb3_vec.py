@@ -68,3 +68,14 @@ def test_an_adapter_without_its_stack_names_the_extra(monkeypatch, module, missi
     monkeypatch.delitem(sys.modules, module, raising=False)
     with pytest.raises(ImportError, match=rf"pip install 'darrms-env\[{extra}\]'"):
         importlib.import_module(module)
+
+
+def test_bad_actions_and_seeds_are_named():
+    venv = DarrmsVecEnv(num_worlds=2, n_coop=3, n_noncoop=1)
+    venv.reset()
+    for actions in (np.zeros((venv.num_envs - 1, 3)), np.zeros(venv.num_envs * 3)):  # a flat array used to pass
+        with pytest.raises(ValueError, match=r"'actions shape' = .*\(6, 3\): one action per sub-env"):
+            venv.step(actions)
+    for seed in ("a", -1):
+        with pytest.raises(ValueError, match="'seed' = .*an integer >= 0"):
+            venv.seed(seed)

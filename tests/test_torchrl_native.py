@@ -134,3 +134,13 @@ def test_benchmarl_task_builds_the_native_env():
     assert task.max_steps(env) == 50 and ("coop", "observation") in task.observation_spec(env).keys(True)
     with pytest.raises(ValueError, match="continuous_actions"):
         task.get_env_fun(1, False, 0, "cpu")
+
+
+def test_a_missing_action_and_bad_seeds_are_named():
+    env = DarrmsTorchEnv(num_envs=2, n_coop=2, n_noncoop=1)
+    td = env.reset()
+    with pytest.raises(ValueError, match=r"'tensordict' = .*an entry \('coop', 'action'\)"):
+        env.step(td)
+    for seed in ("a", -1):
+        with pytest.raises(ValueError, match="'seed' = .*an integer >= 0"):
+            env.set_seed(seed)
