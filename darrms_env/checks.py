@@ -27,6 +27,10 @@ import numpy as np
 
 KINDS = ("real", "int", "choice", "flag", "nested")
 _REPR_LIMIT = 80
+REAL_LIMIT = 1e9
+"""The upper bound of a real parameter declared without one. Far beyond any setting that means something here,
+and far below where the squares and products the planner and the radius form overflow: ``d_safe_m = 1e300``
+passed the checks and crashed an episode with an ``OverflowError``."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -48,10 +52,14 @@ def fail_type(name: str, value: Any, allowed: str) -> NoReturn:
     raise TypeError(f"{name!r} = {short(value)} is not allowed; allowed: {allowed}")
 
 
+def _bound(x: float | None) -> str:
+    return f"{x:g}" if isinstance(x, float) and abs(x) >= 1e6 else str(x)  # 1e+09, not 1000000000.0
+
+
 def _range_text(low: float | None, high: float | None, unit: str = "", open_low: bool = False) -> str:
     unit = f" {unit}" if unit and unit != "-" else ""
     if low is not None and high is not None:
-        return f"in {'(' if open_low else '['}{low}, {high}]{unit}"
+        return f"in {'(' if open_low else '['}{_bound(low)}, {_bound(high)}]{unit}"
     if low is not None:
         return f"{'>' if open_low else '>='} {low}{unit}"
     if high is not None:
@@ -181,6 +189,8 @@ def param(
         kind = _infer_kind(sample)
     if kind not in KINDS:
         fail("kind", kind, f"one of {list(KINDS)}")
+    if kind == "real" and high is None:
+        high = REAL_LIMIT
     meta = {
         "unit": unit,
         "doc": doc,
@@ -294,7 +304,7 @@ def parameter_rows(cls: type) -> list[dict[str, str]]:
         elif meta["kind"] == "flag":
             allowed = "True, False"
         else:
-            allowed = f"{'(' if meta['open_low'] else '['}{meta['low']}, {meta['high']}]"
+            allowed = f"{'(' if meta['open_low'] else '['}{_bound(meta['low'])}, {_bound(meta['high'])}]"
         if meta["optional"]:
             allowed += " or None"
         default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default

@@ -88,3 +88,13 @@ def test_batched_core_names_bad_worlds_and_configs():
         core.seeded(5)
     with pytest.raises(TypeError, match="'config' = None .*a DarrmsConfig"):
         BatchedCore(None, batch_size=2)
+
+
+def test_a_real_parameter_declared_without_a_bound_is_still_bounded():
+    """``planner.d_safe_m = 1e300`` passed the checks and crashed an episode with an OverflowError, and a
+    ``safety_horizon_s`` of 1e9 s asked for 75 GiB: both are refused before any episode."""
+    with pytest.raises(ValueError, match=r"'d_safe_m' = 1e\+300 .*in \[0.0, 1e\+09\] m"):
+        make_policy("darrms", {"planner": {"d_safe_m": 1e300}})
+    with pytest.raises(ValueError, match=r"'safety_horizon_s' = .*in \[0.0, 60.0\] s"):
+        make_policy("darrms", {"policy": {"safety_horizon_s": 1e9}})
+    make_policy("darrms", {"planner": {"d_safe_m": 1e9}})  # the bound itself is allowed

@@ -46,7 +46,9 @@ class DarrmsParams(ParamSet):
     radius: RadiusWeights = param(unit="-", doc="the radius weights (section 'radius')", factory=RadiusWeights)
     exhaustive_max: int = param(3, "-", "most followers searched exhaustively; branch and bound beyond", 0)
     node_cap: int = param(64, "-", "branch-and-bound expansions per decision", 1)
-    safety_horizon_s: float = param(2.0, "s", "look-ahead of the every-step safety check (0: off)", 0.0)
+    safety_horizon_s: float = param(
+        2.0, "s", "look-ahead of the every-step safety check (0: off); it rolls out every step of it", 0.0, 60.0
+    )
     safety_margin_m: float = param(
         1.5,
         "m",
