@@ -418,7 +418,20 @@ def _execute(args: argparse.Namespace, tasks: list, out: Path, run_info: dict) -
             episode_timeout_s=args.episode_timeout,
         )
 
+    _note_nothing_to_resume("run", out, args.resume)
     return _guarded("run", out, go)
+
+
+def _note_nothing_to_resume(command: str, out: Path, resume: bool) -> None:
+    """``--resume`` where no episode is recorded starts the run afresh, and says so: a mistyped ``--out``
+    used to pass unnoticed."""
+    from benchmarks.records import RECORDS_FILE
+
+    if resume and not any(p.stat().st_size for p in out.rglob(RECORDS_FILE)):
+        print(
+            f"darrms-bench {command}: --resume: {out} holds no recorded episode; starting the run afresh",
+            file=sys.stderr,
+        )
 
 
 def _guarded(command: str, out: Path, go: Callable[[], Any]) -> tuple[int | None, Any]:
@@ -484,6 +497,7 @@ def _scale(args: argparse.Namespace) -> int:
             episode_timeout_s=args.episode_timeout,
         )
 
+    _note_nothing_to_resume("scale", out, args.resume)
     code, result = _guarded("scale", out, go)
     if code is not None:
         return code

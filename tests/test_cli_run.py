@@ -367,6 +367,16 @@ def test_existing_records_without_resume_exit_2(tmp_path, capsys):
     assert "config dt: stored 0.1, now 0.05" in capsys.readouterr().err
 
 
+def test_resume_where_nothing_is_recorded_says_it_starts_afresh(tmp_path, capsys):
+    """A mistyped --out with --resume used to start a new run without a word."""
+    out = tmp_path / "typo"
+    argv = ["run", "--policies", "goal_seeking", "--scenarios", "1", "--out", str(out), "--no-plots", "--no-progress"]
+    assert cli.main(argv + ["--resume"]) == 0
+    assert f"--resume: {out} holds no recorded episode; starting the run afresh" in capsys.readouterr().err
+    assert cli.main(argv + ["--resume"]) == 0  # now it has one: a true resume, no note
+    assert "holds no recorded episode" not in capsys.readouterr().err
+
+
 def _complete_lines(path: Path) -> list[str]:
     if not path.exists():
         return []
