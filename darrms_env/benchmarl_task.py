@@ -15,6 +15,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from darrms_env.config import make_config
+
 try:  # BenchMARL >= 1.3
     from benchmarl.environments.common import TaskClass as _Base
 except ImportError:  # importable without BenchMARL: the protocol only
@@ -27,6 +29,7 @@ class DarrmsTask(_Base):  # type: ignore[misc, valid-type]
     def __init__(self, name: str = "darrms", config: dict[str, Any] | None = None) -> None:
         self.name = name
         self.config = dict(config or {})
+        make_config(**self.config)  # refuse an unknown or out-of-range field here, not when a run builds the env
 
     def _probe(self) -> Any:
         from darrms_env.torchrl_env import DarrmsTorchEnv

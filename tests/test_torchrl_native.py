@@ -134,6 +134,8 @@ def test_benchmarl_task_builds_the_native_env():
     assert task.max_steps(env) == 50 and ("coop", "observation") in task.observation_spec(env).keys(True)
     with pytest.raises(ValueError, match="continuous_actions"):
         task.get_env_fun(1, False, 0, "cpu")
+    with pytest.raises(ValueError, match="foo"):  # at construction, not when a run first builds the env
+        DarrmsTask(config={"foo": 1})
 
 
 def test_a_missing_action_and_bad_seeds_are_named():
