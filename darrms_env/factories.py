@@ -35,6 +35,11 @@ class _AecEnv(parallel_to_aec_wrapper):
             finite_array(f"action of {agent!r}", action, (ACTION_DIM,))
         super().step(action)
 
+    def observe(self, agent: str) -> Any:
+        if agent not in self.possible_agents:  # the converter's bare KeyError named no parameter
+            fail("agent", agent, f"one of the env's agents {self.possible_agents}")
+        return super().observe(agent)
+
 
 def parallel_env(**kwargs: Any) -> DarrmsParallelEnv:
     """The native parallel env; keyword arguments are config fields, ``config``, ``render_mode``."""

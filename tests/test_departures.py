@@ -139,3 +139,11 @@ def test_aec_form_refuses_a_bad_action_on_the_call_that_gives_it(action, message
     env.reset(seed=0)
     with pytest.raises(ValueError, match=f"action of 'coop_0'.*{message}"):
         env.step(action)
+
+
+def test_aec_observe_names_an_unknown_agent():
+    env = darrms_env.env()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"'agent' = 'bob' is not allowed; allowed: one of the env's agents \["):
+        env.observe("bob")
+    assert env.observe("coop_0").shape == env.observation_space("coop_0").shape
