@@ -95,10 +95,14 @@ def _read_npz(path: Path) -> list[dict[str, np.ndarray]]:
             if missing:
                 fail(f"{path} arrays", sorted(data.files), f"arrays {list(FIELDS)} (missing {missing})")
             starts, goals = (np.asarray(data[k]) for k in FIELDS)
-    except (OSError, zipfile.BadZipFile) as e:
-        fail("--layouts", str(path), f"a readable .npz file with arrays 'starts' and 'goals' ({e})")
-    if starts.ndim != 3 or goals.ndim != 3 or len(starts) != len(goals):
-        fail(f"{path} shapes", {"starts": starts.shape, "goals": goals.shape}, "starts (S, n, 2|4) and goals (S, n, 2)")
+    except (OSError, zipfile.BadZipFile, ValueError) as e:  # ValueError: object arrays, which need pickle
+        fail("--layouts", str(path), f"a readable .npz file with numeric arrays 'starts' and 'goals' ({e})")
+    if starts.ndim != 3 or goals.ndim != 3 or len(starts) != len(goals) or not len(starts):
+        fail(
+            f"{path} shapes",
+            {"starts": starts.shape, "goals": goals.shape},
+            "starts (S, n, 2|4) and goals (S, n, 2), S >= 1",
+        )
     return [{"starts": s, "goals": g} for s, g in zip(starts, goals, strict=True)]
 
 

@@ -37,8 +37,8 @@ passed the checks and crashed an episode with an ``OverflowError``."""
 # the message
 # --------------------------------------------------------------------------------------------
 def short(value: Any, limit: int = _REPR_LIMIT) -> str:
-    """``repr(value)`` cut to ``limit`` characters, so a huge array cannot flood a message."""
-    text = repr(value)
+    """``repr(value)`` on one line, cut to ``limit`` characters, so a huge array cannot flood a message."""
+    text = " ".join(repr(value).split())  # numpy wraps a long array's repr over several lines
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
@@ -145,7 +145,8 @@ def finite_array(name: str, value: Any, shape: Sequence[int | None] | None = Non
     ):
         fail(f"{name} shape", arr.shape, _shape_text(shape))
     if not np.all(np.isfinite(arr)):
-        fail(name, value, "finite numbers (no NaN or inf)")
+        at = tuple(np.argwhere(~np.isfinite(arr))[0].tolist())  # in a big array, say where: the repr is cut
+        fail(name, value, f"finite numbers (no NaN or inf; the first is at index {at})")
     return arr
 
 

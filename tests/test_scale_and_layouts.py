@@ -207,7 +207,7 @@ def test_json_and_npz_layouts_load_alike_and_reach_the_episode(tmp_path):
     [
         (lambda e: e[1].update(starts=[[0, 0, 1]] * 4), r"entry 1 'starts' shape"),
         (lambda e: e[0].update(goals=[[0, 0]] * 3), r"entry 0 agents.*n_coop \+ n_noncoop = 3 \+ 1 = 4"),
-        (lambda e: e[0]["starts"].__setitem__(2, [float("nan"), 0]), r"entry 0 'starts'"),
+        (lambda e: e[0]["starts"].__setitem__(2, [float("nan"), 0]), r"entry 0 'starts'.*first is at index \(2, 0\)"),
         (lambda e: e[1]["starts"].__setitem__(1, [-59, 5, 8, 0]), r"entry 1 'starts'.*collide"),
         (lambda e: e[0].update(speed=3), r"entry 0 keys"),
         (lambda e: e.clear(), r"non-empty list"),
@@ -227,10 +227,15 @@ def test_unreadable_layouts_exit_2_naming_the_file(tmp_path, capsys):
     broken.write_text("[{")
     npz = tmp_path / "missing.npz"
     np.savez(npz, starts=np.zeros((1, 4, 2)))
+    empty, objects = tmp_path / "empty.npz", tmp_path / "objects.npz"
+    np.savez(empty, starts=np.zeros((0, 4, 2)), goals=np.zeros((0, 4, 2)))
+    np.savez(objects, starts=np.array([None, 1], dtype=object), goals=np.zeros((1, 4, 2)))
     for path, fragment in [
         (tmp_path / "absent.json", "readable"),
         (broken, "valid JSON"),
         (npz, "missing \\['goals'\\]"),
+        (empty, "S >= 1"),  # it used to say "'empty.npz' = 'list'"
+        (objects, "'--layouts' = .*numeric arrays"),  # it used to be numpy's message alone
     ]:
         code = cli.main(["run", "--layouts", str(path), "--out", str(tmp_path / "o"), "--no-progress"])
         assert code == 2
