@@ -44,9 +44,12 @@ class DarrmsTorchEnv(EnvBase):
         cfg = self.config = make_config(config, **overrides)
         self.core = BatchedCore(cfg, num_envs)
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
-        self.group_map = {"coop": [f"coop_{i}" for i in range(cfg.n_coop)]}
+        groups = {"coop": [f"coop_{i}" for i in range(cfg.n_coop)]}
         if self.core.n_acting > cfg.n_coop:
-            self.group_map["noncoop"] = [f"noncoop_{i}" for i in range(cfg.n_noncoop)]
+            groups["noncoop"] = [f"noncoop_{i}" for i in range(cfg.n_noncoop)]
+        self.group_map = {g: agents for g, agents in groups.items() if agents}  # an empty group has no specs
+        if not self.group_map:
+            fail("n_coop", cfg.n_coop, ">= 1, or noncoop_behavior='external': TorchRL needs an agent that acts")
         self._slices = {}
         start = 0
         for group, agents in self.group_map.items():

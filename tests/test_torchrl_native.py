@@ -146,3 +146,14 @@ def test_a_missing_action_and_bad_seeds_are_named():
     for seed in ("a", -1):
         with pytest.raises(ValueError, match="'seed' = .*an integer >= 0"):
             env.set_seed(seed)
+
+
+def test_a_world_of_non_cooperative_agents_alone_has_one_group():
+    """``n_coop = 0`` with external drivers used to fail at construction on the empty coop group's specs."""
+    from torchrl.envs.utils import check_env_specs
+
+    env = DarrmsTorchEnv(num_envs=2, n_coop=0, n_noncoop=2, noncoop_behavior="external")
+    assert env.group_map == {"noncoop": ["noncoop_0", "noncoop_1"]}
+    check_env_specs(env, seed=0)
+    with pytest.raises(ValueError, match="'n_coop' = 0 .*TorchRL needs an agent that acts"):
+        DarrmsTorchEnv(num_envs=2, n_coop=0, n_noncoop=2)  # scripted drivers: nobody to act
