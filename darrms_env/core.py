@@ -185,16 +185,18 @@ class BatchedCore:
         """``(B,)`` worlds with an acting agent left: the ones :meth:`step` advances."""
         return self.alive[:, : self.n_acting].any(axis=1)
 
-    def step(self, u: np.ndarray) -> list[Group]:
+    def step(self, u: np.ndarray, *, checked: bool = False) -> list[Group]:
         """Advance every running world one step under normalised actions ``u`` ``(B, n_acting, 3)``.
 
-        ``u`` must be finite (else a ``ValueError``) and inside ``[-1, 1]`` (the env clips and reports);
+        ``u`` must be finite (else a ``ValueError``; ``checked``: the caller has checked it, as the env and the
+        adapters do, so it is not checked twice) and inside ``[-1, 1]`` (the env clips and reports);
         rows of agents that are not alive are ignored. Agents that end leave
         the world; a world without acting agents stops until it is reset.
         """
         cfg = self.config
         n_act = self.n_acting
-        u = check_finite(u, (self.batch_size, n_act, act.ACTION_DIM))  # a NaN would spread through the world
+        if not checked:
+            u = check_finite(u, (self.batch_size, n_act, act.ACTION_DIM))  # a NaN would spread through the world
         controls = np.zeros((self.batch_size, self.n_agents, CONTROL_DIM))
         if self.alive.all():  # the common case: one full group
             kernels.actuate(u, cfg, self.radii, controls)

@@ -72,7 +72,7 @@ class DarrmsVecEnv(VecEnv):
             fail("actions shape", raw.shape, f"{(self.num_envs, act.ACTION_DIM)}: one action per sub-env")
         u = check_finite(raw.reshape(b, n, act.ACTION_DIM), (b, n, act.ACTION_DIM))
         u, clipped = clip_actions(u)
-        out = self.core.dense(self.core.step(u), clipped, infos=False)
+        out = self.core.dense(self.core.step(u, checked=True), clipped, infos=False)
         active = out["active"]
         self._obs[active] = out["obs"][active]
         self._obs[~active] = self._departed

@@ -122,7 +122,7 @@ class DarrmsTorchEnv(EnvBase):
             parts.append(action.detach().cpu().numpy())
         u = check_finite(np.concatenate(parts, axis=1), (b, self.core.n_acting, ACTION_DIM))
         u, clipped = clip_actions(u)
-        out = self.core.dense(self.core.step(u), clipped, infos=False)
+        out = self.core.dense(self.core.step(u, checked=True), clipped, infos=False)
         active = out["active"]
         self._left |= out["terminated"]
         self._truncated |= out["truncated"].any(axis=1)
