@@ -173,7 +173,7 @@ class DarrmsParallelEnv(ParallelEnv):
             self._u[0] = u
         else:
             self._u[0, self._agent_idx] = u
-        (group,) = self._core.step(self._u, checked=True)  # _validate has
+        (group,) = self._core.step(self._u, checked=True)  # _validate checked the actions
         if self._trails is not None:
             self._trails[self.step_count % len(self._trails)] = self._core.states[0, :, XY]
         stepping = self.agents
