@@ -87,8 +87,9 @@ class TeamPolicy(Protocol):
         """Actions for the cooperative agents present in ``observations``."""
 
 
-OWN_INFO_KEYS = ("agent_id", "is_noncoop", "x", "y", "v", "theta", "goal_x", "goal_y", "perception_bytes")
-"""The keys of an agent's info (the env's ``infos[a]``) that every team policy reads."""
+OWN_INFO_KEYS = ("agent_id", "is_noncoop", "x", "y", "v", "theta", "goal_x", "goal_y")
+"""The keys of a cooperative agent's info (the env's ``infos[a]``) that :func:`coop_agents` and :func:`own_states`
+read; a non-cooperative agent's is read for ``is_noncoop`` alone."""
 
 
 def checked_reset(env_config: Any, seed: Any) -> DarrmsConfig:
@@ -101,12 +102,29 @@ def checked_reset(env_config: Any, seed: Any) -> DarrmsConfig:
     return env_config
 
 
-def coop_agents(observations: Observations, infos: Infos, cfg: DarrmsConfig) -> list[str]:
+def coop_agents(observations: Observations, infos: Infos, cfg: DarrmsConfig | None = None) -> list[str]:
     """The agents a team policy acts for: the cooperative ones, by agent id, whatever the dicts' order.
 
-    Refuses what is not the env's ``(observations, infos)`` of the world the policy was reset for: a bare
-    ``KeyError`` from deep inside the policy named neither the argument nor the agent.
+    An agent whose info is empty is not acted for: SuperSuit's ``black_death`` gives a departed agent's so.
+    Given ``cfg``, the world the policy was reset for, observations of a bigger world are refused.
     """
+    try:
+        agents = sorted(
+            (a for a in observations if infos[a] and not infos[a]["is_noncoop"]), key=lambda a: infos[a]["agent_id"]
+        )
+    except (KeyError, TypeError, AttributeError, ValueError):
+        _refuse(observations, infos, ("agent_id", "is_noncoop"))
+        raise
+    if cfg is not None and agents and (len(agents) > cfg.n_coop or infos[agents[-1]]["agent_id"] >= cfg.n_coop):
+        checks.fail(
+            "observations", agents, f"the agents of the world reset() was given (n_coop = {cfg.n_coop}); reset again"
+        )
+    return agents
+
+
+def _refuse(observations: Any, infos: Any, keys: tuple[str, ...]) -> None:
+    """Name what makes ``(observations, infos)`` unreadable. Called once a read has failed, so a valid step pays
+    nothing; the bare ``KeyError`` or ``TypeError`` it replaces named neither the argument nor the agent."""
     for name, arg in (("observations", observations), ("infos", infos)):
         if not isinstance(arg, Mapping):
             checks.fail_type(name, arg, "a dict keyed by agent, as env.reset and env.step return it")
@@ -114,15 +132,10 @@ def coop_agents(observations: Observations, infos: Infos, cfg: DarrmsConfig) -> 
         info = infos.get(a)
         if not isinstance(info, Mapping):
             checks.fail("infos", sorted(infos), f"an info dict for every agent of observations ({a!r} has none)")
-        missing = [k for k in OWN_INFO_KEYS if k not in info]
-        if missing:
+        need = ("is_noncoop",) if info.get("is_noncoop", False) else keys
+        missing = [k for k in need if k not in info]
+        if info and missing:
             checks.fail(f"infos[{a!r}]", sorted(info), f"the env's info of the agent; missing {missing}")
-    agents = sorted((a for a in observations if not infos[a]["is_noncoop"]), key=lambda a: infos[a]["agent_id"])
-    if len(agents) > cfg.n_coop or (agents and infos[agents[-1]]["agent_id"] >= cfg.n_coop):
-        checks.fail(
-            "observations", agents, f"the agents of the world reset() was given (n_coop = {cfg.n_coop}); reset again"
-        )
-    return agents
 
 
 def sound_rows(states: np.ndarray, goals: np.ndarray) -> np.ndarray:
@@ -137,6 +150,10 @@ def brake(bounds: ControlBounds) -> np.ndarray:
 
 def own_states(agents: list[str], infos: Infos) -> tuple[np.ndarray, np.ndarray]:
     """``(n, 4)`` poses and ``(n, 2)`` goals of ``agents``, from their own infos."""
-    states = np.array([[infos[a]["x"], infos[a]["y"], infos[a]["v"], infos[a]["theta"]] for a in agents])
-    goals = np.array([[infos[a]["goal_x"], infos[a]["goal_y"]] for a in agents])
+    try:
+        states = np.array([[infos[a]["x"], infos[a]["y"], infos[a]["v"], infos[a]["theta"]] for a in agents])
+        goals = np.array([[infos[a]["goal_x"], infos[a]["goal_y"]] for a in agents])
+    except KeyError:
+        _refuse(dict.fromkeys(agents), infos, OWN_INFO_KEYS)
+        raise
     return states.reshape(-1, 4), goals.reshape(-1, 2)

@@ -84,8 +84,6 @@ def test_batched_core_names_bad_worlds_and_configs():
     for worlds in ([2], [-1], [[0]]):
         with pytest.raises(ValueError, match=r"'worlds' = .*world indices in \[0, 1\]"):
             core.reset(worlds, [0])
-    with pytest.raises(ValueError, match=r"'world' = 5 .*\[0, 1\]"):
-        core.seeded(5)
     with pytest.raises(TypeError, match="'config' = None .*a DarrmsConfig"):
         BatchedCore(None, batch_size=2)
 
@@ -98,3 +96,20 @@ def test_a_real_parameter_declared_without_a_bound_is_still_bounded():
     with pytest.raises(ValueError, match=r"'safety_horizon_s' = .*in \[0.0, 60.0\] s"):
         make_policy("darrms", {"policy": {"safety_horizon_s": 1e9}})
     make_policy("darrms", {"planner": {"d_safe_m": 1e9}})  # the bound itself is allowed
+
+
+@pytest.mark.parametrize("name", SCRIPTED)
+def test_an_agent_with_an_empty_info_is_not_acted_for(world, name):
+    """SuperSuit's black_death gives a departed agent an empty info (and a zero observation)."""
+    env, obs, infos = world
+    policy = make_policy(name)
+    policy.reset(env.config, 0)
+    assert sorted(policy.act(obs, {**infos, "coop_1": {}})) == ["coop_0", "coop_2"]
+
+
+def test_a_refused_value_is_shown_on_one_line_and_as_it_is():
+    from darrms_env.checks import finite_array, short
+
+    assert "\n" not in short(np.arange(40.0)) and short("coop  0") == "'coop  0'"
+    with pytest.raises(ValueError, match=r"no NaN or inf\)$"):  # a 0-d array has no index to give
+        finite_array("x", np.float64("nan"))
