@@ -91,12 +91,14 @@ def _read_json(path: Path) -> Any:
 def _read_npz(path: Path) -> list[dict[str, np.ndarray]]:
     try:
         with np.load(path, allow_pickle=False) as data:
-            missing = [k for k in FIELDS if k not in data.files]
-            if missing:
-                fail(f"{path} arrays", sorted(data.files), f"arrays {list(FIELDS)} (missing {missing})")
-            starts, goals = (np.asarray(data[k]) for k in FIELDS)
+            arrays = {k: np.asarray(data[k]) for k in FIELDS if k in data.files}
+            files = sorted(data.files)
     except (OSError, zipfile.BadZipFile, ValueError) as e:  # ValueError: object arrays, which need pickle
         fail("--layouts", str(path), f"a readable .npz file with numeric arrays 'starts' and 'goals' ({e})")
+    missing = [k for k in FIELDS if k not in arrays]
+    if missing:
+        fail(f"{path} arrays", files, f"arrays {list(FIELDS)} (missing {missing})")
+    starts, goals = arrays["starts"], arrays["goals"]
     if starts.ndim != 3 or goals.ndim != 3 or len(starts) != len(goals) or not len(starts):
         fail(
             f"{path} shapes",

@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
+import re
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, NoReturn, TypeVar
 
@@ -38,7 +39,7 @@ passed the checks and crashed an episode with an ``OverflowError``."""
 # --------------------------------------------------------------------------------------------
 def short(value: Any, limit: int = _REPR_LIMIT) -> str:
     """``repr(value)`` on one line, cut to ``limit`` characters, so a huge array cannot flood a message."""
-    text = " ".join(repr(value).split())  # numpy wraps a long array's repr over several lines
+    text = re.sub(r"\n\s*", " ", repr(value))  # numpy wraps a long array's repr (a str's repr escapes newlines)
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
@@ -61,9 +62,9 @@ def _range_text(low: float | None, high: float | None, unit: str = "", open_low:
     if low is not None and high is not None:
         return f"in {'(' if open_low else '['}{_bound(low)}, {_bound(high)}]{unit}"
     if low is not None:
-        return f"{'>' if open_low else '>='} {low}{unit}"
+        return f"{'>' if open_low else '>='} {_bound(low)}{unit}"
     if high is not None:
-        return f"<= {high}{unit}"
+        return f"<= {_bound(high)}{unit}"
     return ""
 
 
@@ -145,8 +146,8 @@ def finite_array(name: str, value: Any, shape: Sequence[int | None] | None = Non
     ):
         fail(f"{name} shape", arr.shape, _shape_text(shape))
     if not np.all(np.isfinite(arr)):
-        at = tuple(np.argwhere(~np.isfinite(arr))[0].tolist())  # in a big array, say where: the repr is cut
-        fail(name, value, f"finite numbers (no NaN or inf; the first is at index {at})")
+        at = f"; the first is at index {tuple(np.argwhere(~np.isfinite(arr))[0].tolist())}" if arr.ndim else ""
+        fail(name, value, f"finite numbers (no NaN or inf{at})")  # in a big array, say where: the repr is cut
     return arr
 
 

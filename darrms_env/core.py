@@ -31,7 +31,7 @@ from darrms_env import observation as ob
 from darrms_env.checks import fail, fail_type, integer
 from darrms_env.config import DarrmsConfig
 from darrms_env.dynamics import CONTROL_DIM, THETA, XY, V, X, Y
-from darrms_env.noncoop import get_noncoop_behavior
+from darrms_env.noncoop import get_noncoop_behavior, noncoop_behavior_names
 from darrms_env.rewards import rewards as step_rewards
 from darrms_env.scenarios import get_scenario, reset_layout
 
@@ -64,13 +64,13 @@ STREAMS = 3
 """Seeded streams per world: scenario, sensor noise, non-cooperative behaviour (in that spawn order)."""
 
 
-def check_finite(u: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
-    """A batch of actions of ``shape``, finite: else a ``ValueError`` naming the problem."""
+def check_finite(u: np.ndarray, shape: tuple[int, ...], axes: str = "worlds, acting agents, 3") -> np.ndarray:
+    """A batch of actions of ``shape`` (its ``axes`` named in the message), finite: else a ``ValueError``."""
     if isinstance(u, np.ma.MaskedArray) and np.ma.is_masked(u):
         fail("actions", "<masked array>", "an array without masked entries")
     u = np.asarray(u)
     if u.shape != shape:
-        fail("actions shape", u.shape, f"{shape} (worlds, acting agents, 3)")
+        fail("actions shape", u.shape, f"{shape} ({axes})")
     if u.dtype.kind not in "biuf" or not np.isfinite(u).all():
         fail("actions", "non-finite or non-numeric entries", "finite real numbers")
     return u
@@ -109,6 +109,14 @@ class BatchedCore:
         self.n_coop = cfg.n_coop
         scripted = self.behavior.scripted
         self.n_acting = cfg.n_coop if scripted else n
+        if not self.n_acting:  # every front end (the env, the SB3 and TorchRL adapters) needs an agent that acts
+            acting = [b for b in noncoop_behavior_names() if b not in set(noncoop_behavior_names(scripted_only=True))]
+            fail(
+                "n_coop",
+                cfg.n_coop,
+                f">= 1, since noncoop_behavior = {cfg.noncoop_behavior!r} is scripted and no agent would take "
+                f"actions; or a behaviour whose agents act, one of {acting}",
+            )
         self.noncoop_mask = np.arange(n) >= cfg.n_coop
         self.scripted_ids = np.arange(cfg.n_coop, n) if scripted else np.empty(0, dtype=np.int64)
         self.states = np.zeros((b, n, 4))
@@ -132,7 +140,7 @@ class BatchedCore:
 
     # --- reset --------------------------------------------------------------------
     def seeded(self, world: int) -> bool:
-        return self._rngs[integer("world", world, 0, self.batch_size - 1)] is not None
+        return self._rngs[world] is not None
 
     def reset(
         self,

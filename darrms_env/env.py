@@ -23,7 +23,6 @@ from darrms_env.checks import fail, finite_array
 from darrms_env.config import DarrmsConfig, make_config
 from darrms_env.core import INFO_KEYS, BatchedCore, Group
 from darrms_env.dynamics import THETA, XY, V, X, Y
-from darrms_env.noncoop import noncoop_behavior_names
 from darrms_env.rendering import RENDER_MODES, Renderer, RenderFrame
 
 __all__ = ["INFO_KEYS", "STATE_FIELDS", "DarrmsParallelEnv"]
@@ -107,13 +106,6 @@ class DarrmsParallelEnv(ParallelEnv):
         self.world_agents = self.coop_agents + self.noncoop_agents
         # The acting agents are the world ids 0 .. n_acting - 1 (the core's convention).
         self.possible_agents = self.world_agents[: core.n_acting]
-        if not self.possible_agents:
-            fail(
-                "n_coop",
-                cfg.n_coop,
-                f">= 1, since noncoop_behavior = {cfg.noncoop_behavior!r} is scripted and no agent would take "
-                f"actions; or a behaviour whose agents act, one of {_acting_behaviors()}",
-            )
         self._world_index = {name: i for i, name in enumerate(self.world_agents)}
         self._acting = np.arange(cfg.n_agents) < core.n_acting
         self._u = np.zeros((1, core.n_acting, act.ACTION_DIM))
@@ -433,8 +425,3 @@ def _state_space(cfg: DarrmsConfig) -> spaces.Box:
     }
     low, high = np.array([limits[f] for f in STATE_FIELDS], dtype=np.float32).T
     return spaces.Box(np.tile(low, cfg.n_agents), np.tile(high, cfg.n_agents))
-
-
-def _acting_behaviors() -> list[str]:
-    scripted = set(noncoop_behavior_names(scripted_only=True))
-    return [b for b in noncoop_behavior_names() if b not in scripted]

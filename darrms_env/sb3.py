@@ -67,10 +67,8 @@ class DarrmsVecEnv(VecEnv):
 
     def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
         b, n = self.core.batch_size, self.n
-        raw = np.asarray(self._actions)
-        if raw.shape != (self.num_envs, act.ACTION_DIM):  # a reshape would accept a flat array, or fail unnamed
-            fail("actions shape", raw.shape, f"{(self.num_envs, act.ACTION_DIM)}: one action per sub-env")
-        u = check_finite(raw.reshape(b, n, act.ACTION_DIM), (b, n, act.ACTION_DIM))
+        # Checked before the reshape, which would accept a flat array or fail naming nothing.
+        u = check_finite(self._actions, (self.num_envs, act.ACTION_DIM), "sub-envs, 3").reshape(b, n, act.ACTION_DIM)
         u, clipped = clip_actions(u)
         out = self.core.dense(self.core.step(u, checked=True), clipped, infos=False)
         active = out["active"]

@@ -48,8 +48,6 @@ class DarrmsTorchEnv(EnvBase):
         if self.core.n_acting > cfg.n_coop:
             groups["noncoop"] = [f"noncoop_{i}" for i in range(cfg.n_noncoop)]
         self.group_map = {g: agents for g, agents in groups.items() if agents}  # an empty group has no specs
-        if not self.group_map:
-            fail("n_coop", cfg.n_coop, ">= 1, or noncoop_behavior='external': TorchRL needs an agent that acts")
         self._slices = {}
         start = 0
         for group, agents in self.group_map.items():
@@ -118,7 +116,8 @@ class DarrmsTorchEnv(EnvBase):
         for group in self.group_map:
             action = tensordict.get((group, "action"), None)
             if action is None:
-                fail("tensordict", sorted(map(str, tensordict.keys(True, True))), f"an entry ({group!r}, 'action')")
+                keys = sorted(map(str, tensordict.keys(True, True)))
+                fail(f"tensordict[({group!r}, 'action')]", None, f"the group's actions; the tensordict holds {keys}")
             parts.append(action.detach().cpu().numpy())
         u = check_finite(np.concatenate(parts, axis=1), (b, self.core.n_acting, ACTION_DIM))
         u, clipped = clip_actions(u)

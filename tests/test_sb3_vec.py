@@ -74,7 +74,7 @@ def test_bad_actions_and_seeds_are_named():
     venv = DarrmsVecEnv(num_worlds=2, n_coop=3, n_noncoop=1)
     venv.reset()
     for actions in (np.zeros((venv.num_envs - 1, 3)), np.zeros(venv.num_envs * 3)):  # a flat array used to pass
-        with pytest.raises(ValueError, match=r"'actions shape' = .*\(6, 3\): one action per sub-env"):
+        with pytest.raises(ValueError, match=r"'actions shape' = .*\(6, 3\) \(sub-envs, 3\)"):
             venv.step(actions)
     for seed in ("a", -1):
         with pytest.raises(ValueError, match="'seed' = .*an integer >= 0"):

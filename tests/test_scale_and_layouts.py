@@ -233,7 +233,7 @@ def test_unreadable_layouts_exit_2_naming_the_file(tmp_path, capsys):
     for path, fragment in [
         (tmp_path / "absent.json", "readable"),
         (broken, "valid JSON"),
-        (npz, "missing \\['goals'\\]"),
+        (npz, "^(?!.*'--layouts').*missing\\.npz arrays' = \\['starts'\\] .*missing \\['goals'\\]"),  # not nested
         (empty, "S >= 1"),  # it used to say "'empty.npz' = 'list'"
         (objects, "'--layouts' = .*numeric arrays"),  # it used to be numpy's message alone
     ]:

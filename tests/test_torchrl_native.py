@@ -141,7 +141,7 @@ def test_benchmarl_task_builds_the_native_env():
 def test_a_missing_action_and_bad_seeds_are_named():
     env = DarrmsTorchEnv(num_envs=2, n_coop=2, n_noncoop=1)
     td = env.reset()
-    with pytest.raises(ValueError, match=r"'tensordict' = .*an entry \('coop', 'action'\)"):
+    with pytest.raises(ValueError, match=r"\"tensordict\[\('coop', 'action'\)\]\" = None .*the group's actions"):
         env.step(td)
     for seed in ("a", -1):
         with pytest.raises(ValueError, match="'seed' = .*an integer >= 0"):
@@ -155,5 +155,5 @@ def test_a_world_of_non_cooperative_agents_alone_has_one_group():
     env = DarrmsTorchEnv(num_envs=2, n_coop=0, n_noncoop=2, noncoop_behavior="external")
     assert env.group_map == {"noncoop": ["noncoop_0", "noncoop_1"]}
     check_env_specs(env, seed=0)
-    with pytest.raises(ValueError, match="'n_coop' = 0 .*TorchRL needs an agent that acts"):
+    with pytest.raises(ValueError, match="'n_coop' = 0 .*no agent would take actions"):
         DarrmsTorchEnv(num_envs=2, n_coop=0, n_noncoop=2)  # scripted drivers: nobody to act
