@@ -110,7 +110,8 @@ class BatchedCore:
         scripted = self.behavior.scripted
         self.n_acting = cfg.n_coop if scripted else n
         if not self.n_acting:  # every front end (the env, the SB3 and TorchRL adapters) needs an agent that acts
-            acting = [b for b in noncoop_behavior_names() if b not in set(noncoop_behavior_names(scripted_only=True))]
+            scripted_names = set(noncoop_behavior_names(scripted_only=True))
+            acting = [b for b in noncoop_behavior_names() if b not in scripted_names]
             fail(
                 "n_coop",
                 cfg.n_coop,

@@ -132,9 +132,10 @@ def _refuse(observations: Any, infos: Any, keys: tuple[str, ...]) -> None:
         info = infos.get(a)
         if not isinstance(info, Mapping):
             checks.fail("infos", sorted(infos), f"an info dict for every agent of observations ({a!r} has none)")
-        need = ("is_noncoop",) if info.get("is_noncoop", False) else keys
-        missing = [k for k in need if k not in info]
-        if info and missing:
+        if not info:  # black_death's departed agent
+            continue
+        missing = [k for k in (("is_noncoop",) if info.get("is_noncoop", False) else keys) if k not in info]
+        if missing:
             checks.fail(f"infos[{a!r}]", sorted(info), f"the env's info of the agent; missing {missing}")
 
 
