@@ -79,12 +79,19 @@ def clip_actions(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.minimum(np.maximum(u, -1.0, out=u), 1.0, out=u), clipped
 
 
-def from_physical(accel: np.ndarray, omega: np.ndarray, radius_m: np.ndarray, cfg: DarrmsConfig) -> np.ndarray:
+def from_physical(
+    accel: np.ndarray, omega: np.ndarray, radius_m: np.ndarray, cfg: DarrmsConfig, *, checked: bool = True
+) -> np.ndarray:
     """Inverse of :func:`to_physical`, clipped into the action box (float32).
 
     Non-finite inputs are refused here: clipping would pass a NaN on to ``step``,
-    far from the code that made it.
+    far from the code that made it. ``checked=False`` skips that check and the
+    broadcast, for a caller whose arrays are already finite and of one shape
+    (a team policy's own controls): the checks were a ninth of DARRMS's
+    ``act()`` in the paper's scenario.
     """
+    if not checked:
+        return _normalised(accel, omega, radius_m, cfg)
     cfg = _config(cfg)
     parts = {"accel": accel, "omega": omega, "radius_m": radius_m}
     accel, omega, radius_m = (finite_array(name, value) for name, value in parts.items())
@@ -95,6 +102,10 @@ def from_physical(accel: np.ndarray, omega: np.ndarray, radius_m: np.ndarray, cf
         fail(
             "accel, omega, radius_m shapes", shapes, "shapes that broadcast together (one value per agent, or scalars)"
         )
+    return _normalised(accel, omega, radius_m, cfg)
+
+
+def _normalised(accel: np.ndarray, omega: np.ndarray, radius_m: np.ndarray, cfg: DarrmsConfig) -> np.ndarray:
     a = np.where(accel >= 0, accel / cfg.a_max, -accel / cfg.a_min)
     w = omega / cfg.omega_max
     r = 2.0 * (radius_m - cfg.r_min) / (cfg.r_max - cfg.r_min) - 1.0

@@ -82,27 +82,23 @@ def real(
     allow_inf: bool = False,
 ) -> float:
     """A real number in range, as a ``float`` (numpy scalars and Fractions are converted)."""
-    what = "a real number" if allow_inf else "a finite number"
-    allowed = " ".join(filter(None, (what, _range_text(low, high, unit, open_low))))
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        fail(name, value, allowed)
-    x = float(value)
-    if math.isnan(x) or (math.isinf(x) and not allow_inf):
-        fail(name, value, allowed)
-    if (low is not None and (x < low or (open_low and x == low))) or (high is not None and x > high):
-        fail(name, value, allowed)
-    return x
+    if not isinstance(value, (bool, np.bool_)) and isinstance(value, numbers.Real):
+        x = float(value)
+        finite = not math.isnan(x) and (allow_inf or not math.isinf(x))
+        above = low is None or x > low or (x == low and not open_low)
+        if finite and above and (high is None or x <= high):
+            return x
+    what = "a real number" if allow_inf else "a finite number"  # the message is built only for a refusal
+    fail(name, value, " ".join(filter(None, (what, _range_text(low, high, unit, open_low)))))
 
 
 def integer(name: str, value: Any, low: int | None = None, high: int | None = None, *, unit: str = "") -> int:
     """An integer in range, as an ``int`` (numpy integers accepted; bools and floats refused)."""
-    allowed = " ".join(filter(None, ("an integer", _range_text(low, high, unit))))
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
-        fail(name, value, allowed)
-    n = int(value)
-    if (low is not None and n < low) or (high is not None and n > high):
-        fail(name, value, allowed)
-    return n
+    if not isinstance(value, (bool, np.bool_)) and isinstance(value, numbers.Integral):
+        n = int(value)
+        if not (low is not None and n < low) and not (high is not None and n > high):
+            return n
+    fail(name, value, " ".join(filter(None, ("an integer", _range_text(low, high, unit)))))
 
 
 def choice(name: str, value: Any, choices: Iterable[str]) -> str:

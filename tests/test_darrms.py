@@ -556,6 +556,18 @@ def test_a_team_whose_every_own_info_is_unsound_brakes_without_raising():
     assert sorted(actions) == coop and policy.accounting.input_faults == len(coop)
 
 
+def test_a_non_finite_radius_brakes_at_the_widest_radius_never_a_nan_action():
+    env = darrms_env.parallel_env()
+    obs, infos = env.reset(seed=0)
+    policy = make_policy("fixed")  # a radius that no update replaces this step
+    policy.reset(env.config)
+    policy.radius.radii["coop_1"] = float("nan")  # a radius strategy gone wrong
+    actions = policy.act(obs, infos)
+    assert np.isfinite(np.stack(list(actions.values()))).all()
+    np.testing.assert_allclose(actions["coop_1"], [-1.0, 0.0, 1.0])  # full braking, widest radius
+    assert policy.accounting.input_faults == 1
+
+
 @pytest.mark.parametrize("key", ["x", "theta", "goal_y"])
 @pytest.mark.parametrize("name", ["darrms", "goal_seeking"])
 def test_a_nan_in_an_agents_own_info_makes_it_brake_never_a_nan_action(name, key):

@@ -130,6 +130,11 @@ def test_action_mapping_round_trips_and_zero_holds_speed():
     np.testing.assert_allclose(phys, [[0, 0, 10], [3, -1, 150], [-5, 0.5, 80]])
     back = from_physical(phys[:, 0], phys[:, 1], phys[:, 2], cfg)
     np.testing.assert_allclose(back, [[0, 0, -1], [1, -1, 1], [-1, 0.5, 0]], atol=1e-7)
+    # The unchecked path a policy takes for its own finite controls is the same map, clip included.
+    wide = phys * 2.0
+    unchecked = from_physical(wide[:, 0], wide[:, 1], wide[:, 2], cfg, checked=False)
+    np.testing.assert_array_equal(unchecked, from_physical(wide[:, 0], wide[:, 1], wide[:, 2], cfg))
+    assert unchecked.dtype == np.float32 and np.abs(unchecked).max() == 1.0
 
 
 @pytest.mark.parametrize(

@@ -158,11 +158,12 @@ class DarrmsPolicy:
         controls = {a: self._checked_control(a, pose[a], planned[a], seen[a]) for a in agents}
         controls.update(self._re_evade(pose, seen))
         u = np.array([controls[a] for a in agents], dtype=float)
-        bad = ~np.isfinite(u).all(axis=1)
-        if bad.any():  # never hand the env a NaN
-            u[bad] = brake(self._bounds)
+        radii = np.array([self.radius.radius(a) for a in agents])
+        bad = ~(np.isfinite(u).all(axis=1) & np.isfinite(radii))
+        if bad.any():  # never hand the env a NaN: brake, and look as far as allowed
+            u[bad], radii[bad] = brake(self._bounds), cfg.r_max
             self.accounting.input_faults += int(bad.sum())
-        out = from_physical(u[:, 0], u[:, 1], np.array([self.radius.radius(a) for a in agents]), cfg)
+        out = from_physical(u[:, 0], u[:, 1], radii, cfg, checked=False)  # finite and of one shape: checked here
         actions.update(zip(agents, out, strict=True))  # one conversion for the team, not one per agent
         self.accounting.agent_steps += len(agents)
         self.accounting.interacting_agent_steps += sum(a in self.interaction.interacting for a in agents)
