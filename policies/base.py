@@ -113,7 +113,7 @@ def coop_agents(observations: Observations, infos: Infos, cfg: DarrmsConfig | No
             (a for a in observations if infos[a] and not infos[a]["is_noncoop"]), key=lambda a: infos[a]["agent_id"]
         )
     except (KeyError, TypeError, AttributeError, ValueError):
-        _refuse(observations, infos, ("agent_id", "is_noncoop"))
+        refuse_unreadable(observations, infos, ("agent_id", "is_noncoop"))
         raise
     if cfg is not None and agents and (len(agents) > cfg.n_coop or infos[agents[-1]]["agent_id"] >= cfg.n_coop):
         checks.fail(
@@ -122,8 +122,10 @@ def coop_agents(observations: Observations, infos: Infos, cfg: DarrmsConfig | No
     return agents
 
 
-def _refuse(observations: Any, infos: Any, keys: tuple[str, ...]) -> None:
-    """Name what makes ``(observations, infos)`` unreadable. Called once a read has failed, so a valid step pays
+def refuse_unreadable(observations: Any, infos: Any, keys: tuple[str, ...]) -> None:
+    """Name what makes ``(observations, infos)`` unreadable: the argument, the agent and the missing ``keys``.
+
+    Call it once a read has failed, then re-raise (it returns when it finds no fault), so a valid step pays
     nothing; the bare ``KeyError`` or ``TypeError`` it replaces named neither the argument nor the agent."""
     for name, arg in (("observations", observations), ("infos", infos)):
         if not isinstance(arg, Mapping):
@@ -155,6 +157,6 @@ def own_states(agents: list[str], infos: Infos) -> tuple[np.ndarray, np.ndarray]
         states = np.array([[infos[a]["x"], infos[a]["y"], infos[a]["v"], infos[a]["theta"]] for a in agents])
         goals = np.array([[infos[a]["goal_x"], infos[a]["goal_y"]] for a in agents])
     except KeyError:
-        _refuse(dict.fromkeys(agents), infos, OWN_INFO_KEYS)
+        refuse_unreadable(dict.fromkeys(agents), infos, OWN_INFO_KEYS)
         raise
     return states.reshape(-1, 4), goals.reshape(-1, 2)

@@ -42,6 +42,7 @@ from policies.base import (
     checked_reset,
     coop_agents,
     own_states,
+    refuse_unreadable,
     sound_rows,
 )
 from policies.darrms.interaction import InteractionState, LinkRule, components
@@ -63,6 +64,9 @@ from policies.planning import (
 
 Poses = dict[str, np.ndarray]
 Seen = dict[str, list[Neighbour]]
+
+OBSERVE_INFO_KEYS = ("agent_id", "neighbor_ids", "neighbor_pos", "neighbor_vel", "perception_bytes", "attention_radius")
+"""What perception reads from a cooperative agent's info, beyond its own state."""
 
 
 class DarrmsPolicy:
@@ -140,7 +144,7 @@ class DarrmsPolicy:
                 self._step += 1
                 return actions
         pose, goal = dict(zip(agents, states, strict=True)), dict(zip(agents, goals, strict=True))
-        seen = self._observe(agents, observations, infos, pose)
+        seen = self._observe(agents, observations, infos, pose, cfg)
         self.tracks.update(self._step, agents, seen)
         tick = self._step % self.params.replan_period == 0
         linked = self._links(agents, pose, seen, filtered=False)
@@ -171,16 +175,22 @@ class DarrmsPolicy:
         return actions
 
     # --- 1. observe ---------------------------------------------------------------
-    def _observe(self, agents: list[str], observations: Observations, infos: Infos, pose: Poses) -> Seen:
-        self._roster = Roster.of(agents, infos)
-        seen, dropped, full = perceive_team(agents, observations, infos)
+    def _observe(
+        self, agents: list[str], observations: Observations, infos: Infos, pose: Poses, cfg: DarrmsConfig
+    ) -> Seen:
+        try:
+            self._roster = Roster.of(agents, infos)
+            seen, dropped, full = perceive_team(agents, observations, infos)
+            nbytes = sum(infos[a]["perception_bytes"] for a in agents)
+            reach = {a: min(float(infos[a]["attention_radius"]), cfg.r_obs) for a in full}  # the env's radius
+        except (KeyError, TypeError, IndexError):
+            refuse_unreadable(dict.fromkeys(agents), infos, OBSERVE_INFO_KEYS)
+            raise
         self.accounting.input_faults += dropped
+        self.accounting.perception_bytes += nbytes
         for a in agents:
             self.radius.radius(a)
-            self.accounting.perception_bytes += infos[a]["perception_bytes"]
-        cfg = self._require_reset()
         if full and cfg.k_slots < cfg.n_agents - 1:  # with a slot for every other agent, none is left out
-            reach = {a: min(float(infos[a]["attention_radius"]), cfg.r_obs) for a in full}  # the env's radius
             seen, nbytes = beyond_slots(seen, full, pose, reach, self._roster)
             self.accounting.message_bytes += nbytes
         return seen
