@@ -182,6 +182,8 @@ class DarrmsPolicy:
             self._roster = Roster.of(agents, infos)
             seen, dropped, full = perceive_team(agents, observations, infos)
             nbytes = sum(infos[a]["perception_bytes"] for a in agents)
+            if cfg.k_slots >= cfg.n_agents - 1:  # with a slot for every other agent, none is left out
+                full = set()
             reach = {a: min(float(infos[a]["attention_radius"]), cfg.r_obs) for a in full}  # the env's radius
         except (KeyError, TypeError, IndexError):
             refuse_unreadable(dict.fromkeys(agents), infos, OBSERVE_INFO_KEYS)
@@ -190,7 +192,7 @@ class DarrmsPolicy:
         self.accounting.perception_bytes += nbytes
         for a in agents:
             self.radius.radius(a)
-        if full and cfg.k_slots < cfg.n_agents - 1:  # with a slot for every other agent, none is left out
+        if full:
             seen, nbytes = beyond_slots(seen, full, pose, reach, self._roster)
             self.accounting.message_bytes += nbytes
         return seen
