@@ -30,7 +30,17 @@ from ray.rllib.utils.metrics import ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LI
 from ray.tune.registry import register_env
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from training import LEARNABLE_REWARD, budget_flags, check_export, input_scale, parser, report, save_actor  # noqa: E402
+from training import (  # noqa: E402
+    LEARNABLE_REWARD,
+    budget_flags,
+    check_export,
+    input_scale,
+    parse,
+    parser,
+    positive,
+    report,
+    save_actor,
+)
 
 import darrms_env  # noqa: E402
 from policies.learned import layers_from_torch, load_mlp  # noqa: E402
@@ -84,8 +94,8 @@ def module_mean(module: Any, obs: np.ndarray) -> np.ndarray:
 def main(argv: list[str] | None = None) -> int:
     p = parser(__doc__, "results/learned/rllib_ppo.npz")
     budget_flags(p, "env steps")
-    p.add_argument("--batch", type=int, default=4000, help="env steps per PPO iteration")
-    args = p.parse_args(argv)
+    p.add_argument("--batch", type=positive(int), default=4000, help="env steps per PPO iteration")
+    args = parse(p, argv, {**ENV, **REWARD})
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)

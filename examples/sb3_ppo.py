@@ -17,7 +17,6 @@ the radius shrinks.
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -26,7 +25,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from training import LEARNABLE_REWARD, input_scale, parser, report  # noqa: E402
+from training import LEARNABLE_REWARD, input_scale, json_object, parse, parser, positive, report  # noqa: E402
 
 REWARD: dict[str, Any] = LEARNABLE_REWARD
 """Reward options passed to the world as overrides (``{}``: the env's documented defaults)."""
@@ -34,10 +33,10 @@ REWARD: dict[str, Any] = LEARNABLE_REWARD
 
 def main(argv: list[str] | None = None) -> int:
     p = parser(__doc__, "results/learned/sb3_ppo.npz")
-    p.add_argument("--timesteps", type=int, default=4_000_000, help="training budget in agent-steps")
-    p.add_argument("--worlds", type=int, default=16, help="worlds stepped together (x 3 agents)")
-    p.add_argument("--reward", type=json.loads, default=REWARD, help="world overrides to train with, as JSON")
-    args = p.parse_args(argv)
+    p.add_argument("--timesteps", type=positive(int), default=4_000_000, help="training budget in agent-steps")
+    p.add_argument("--worlds", type=positive(int), default=16, help="worlds stepped together (x 3 agents)")
+    p.add_argument("--reward", type=json_object, default=REWARD, help="world overrides to train with, as JSON")
+    args = parse(p, argv)
 
     import torch
     from stable_baselines3 import PPO

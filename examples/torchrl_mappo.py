@@ -36,7 +36,17 @@ except ImportError:  # torchrl < 0.11
     from torchrl.collectors import SyncDataCollector as Collector
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from training import LEARNABLE_REWARD, budget_flags, check_export, input_scale, parser, report, save_actor  # noqa: E402
+from training import (  # noqa: E402
+    LEARNABLE_REWARD,
+    budget_flags,
+    check_export,
+    input_scale,
+    parse,
+    parser,
+    positive,
+    report,
+    save_actor,
+)
 
 from darrms_env.torchrl_env import DarrmsTorchEnv  # noqa: E402
 from policies.learned import layers_from_torch, load_mlp  # noqa: E402
@@ -120,9 +130,9 @@ def exported_layers(actor_mlp: MultiAgentMLP) -> tuple[list[tuple[np.ndarray, np
 def main(argv: list[str] | None = None) -> int:
     p = parser(__doc__, "results/learned/torchrl_mappo.npz")
     budget_flags(p, "world-steps")
-    p.add_argument("--worlds", type=int, default=16, help="worlds stepped together")
-    p.add_argument("--steps-per-batch", type=int, default=200, help="steps per world per PPO batch")
-    args = p.parse_args(argv)
+    p.add_argument("--worlds", type=positive(int), default=16, help="worlds stepped together")
+    p.add_argument("--steps-per-batch", type=positive(int), default=200, help="steps per world per PPO batch")
+    args = parse(p, argv, {**ENV, **REWARD})
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)

@@ -10,8 +10,10 @@ paired benchmark, the same as ``darrms-bench run --policies fixed,darrms,learned
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +22,7 @@ import numpy as np
 import darrms_env
 from benchmarks.evaluate import evaluate_learned  # the submodule: torchrl ships a stray top-level `benchmarks` folder
 from policies.learned import MLP, save_mlp
+from policies.registry import make_policy
 
 Layers = list[tuple[np.ndarray, np.ndarray]]
 
@@ -62,24 +65,76 @@ def check_export(mlp: MLP, raw_obs: np.ndarray, want: np.ndarray) -> None:
         raise RuntimeError(f"the exported actor differs from the trained one by {np.abs(got - want).max():.3g}")
 
 
+def positive(kind: type) -> Callable[[str], Any]:
+    """An argparse type: a number of ``kind`` above 0 (a budget or count of 0 trained one rollout and saved it)."""
+
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            value = None
+        if value is None or not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(f"{text!r} is not allowed; allowed: a finite {kind.__name__} > 0")
+        return value
+
+    return parse
+
+
+def json_object(text: str) -> dict[str, Any]:
+    """An argparse type: a JSON object (world overrides)."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise argparse.ArgumentTypeError(f"{text!r} is not JSON ({e})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"{text!r} is not allowed; allowed: a JSON object of world overrides")
+    return value
+
+
 def parser(doc: str, out: str) -> argparse.ArgumentParser:
     """The flags every example takes: seed, threads, where to save, and the closing table's scenarios."""
     p = argparse.ArgumentParser(description=doc.split("\n")[0])
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.add_argument("--threads", type=positive(int), default=1, help="torch threads")
     p.add_argument("--out", default=out, help="where the weights-only .npz goes")
-    p.add_argument("--eval-scenarios", type=int, default=20, help="paired scenarios of the closing table")
+    p.add_argument("--eval-scenarios", type=positive(int), default=20, help="paired scenarios of the closing table")
     p.add_argument("--eval-seed", type=int, default=1000, help="first scenario seed of the closing table")
     p.add_argument("--compare", default="fixed,darrms", help="scripted policies beside the learned one")
     return p
 
 
+def parse(
+    p: argparse.ArgumentParser, argv: list[str] | None, overrides: dict[str, Any] | None = None
+) -> argparse.Namespace:
+    """``p``'s arguments, with what would fail only after training checked now: the compared policies, the
+    world ``overrides`` trained with (``None``: the ``--reward`` flag's), and where the weights go (a typo
+    there used to cost the whole run)."""
+    args = p.parse_args(argv)
+    try:
+        darrms_env.make_config(**(args.reward if overrides is None else overrides))
+        for name in filter(None, args.compare.split(",")):
+            make_policy(name)
+    except (TypeError, ValueError) as e:
+        p.error(str(e))
+    out = Path(args.out)
+    if out.is_dir() or any(parent.exists() and not parent.is_dir() for parent in out.parents):
+        p.error(f"--out {args.out!r} is not allowed; allowed: a file path whose folders are folders")
+    if args.seed < 0:
+        p.error(f"--seed {args.seed} is not allowed; allowed: an integer >= 0")
+    return args
+
+
 def budget_flags(p: argparse.ArgumentParser, unit: str) -> None:
     """The training budget both online examples take: wall time by default, or a count of ``unit``."""
     p.add_argument(
-        "--minutes", type=float, default=7.0, help="training wall-time budget (the closing table adds about a minute)"
+        "--minutes",
+        type=positive(float),
+        default=7.0,
+        help="training wall-time budget (the closing table adds about a minute)",
     )
-    p.add_argument("--frames", type=int, default=None, help=f"training budget in {unit} (overrides --minutes)")
+    p.add_argument(
+        "--frames", type=positive(int), default=None, help=f"training budget in {unit} (overrides --minutes)"
+    )
 
 
 def report(path: Path, overrides: dict[str, Any], args: argparse.Namespace) -> None:

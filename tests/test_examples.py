@@ -59,3 +59,31 @@ def test_sb3_ppo_tiny_budget(tmp_path):
     flags = ("--timesteps", "2000", "--worlds", "2")
     path, stdout = _run("sb3_ppo.py", ("torch", "stable_baselines3"), tmp_path, *flags)
     _check(path, stdout, "SB3 PPO")
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--threads", "0"], "argument --threads: '0' is not allowed; allowed: a finite int > 0"),
+        (["--eval-scenarios", "-2"], "argument --eval-scenarios: '-2' is not allowed"),
+        (["--minutes", "nan"], "argument --minutes: 'nan' is not allowed; allowed: a finite float > 0"),
+        (["--reward", "[]"], "allowed: a JSON object of world overrides"),
+        (["--reward", '{"dt": -1}'], "'dt' = -1 is not allowed"),
+        (["--compare", "fixed,nosuch"], "'policy' = 'nosuch' is not allowed"),
+        (["--out", str(ROOT / "README.md" / "x.npz")], "allowed: a file path whose folders are folders"),
+        (["--seed", "-1"], "--seed -1 is not allowed"),
+    ],
+)
+def test_the_examples_refuse_a_bad_flag_before_training(argv, message, capsys, monkeypatch):
+    """A typo in what is used only after training (the compared policies, the output path) used to surface
+    after the whole run; a budget of 0 trained one rollout and saved it."""
+    monkeypatch.syspath_prepend(str(EXAMPLES))
+    import training
+
+    p = training.parser("An example.", "policy.npz")
+    training.budget_flags(p, "steps")
+    p.add_argument("--reward", type=training.json_object, default={})
+    with pytest.raises(SystemExit) as exit_:
+        training.parse(p, argv)
+    assert exit_.value.code == 2 and message in capsys.readouterr().err
+    assert training.parse(p, []).compare == "fixed,darrms"  # the defaults pass
