@@ -273,8 +273,11 @@ def _dispatch(
     if backend == "ray":
         _run_ray(pending, workers, address, sink, timeout_s)
     elif workers == 1 or len(pending) == 1:
-        for task in pending:
-            sink(execute_task(task, timeout_s))
+        with _interrupts_noted() as interrupted:
+            for task in pending:
+                sink(execute_task(task, timeout_s))
+                if interrupted():  # a Ctrl-C that CasADi's glue swallowed inside the episode
+                    raise KeyboardInterrupt
     else:
         _run_local(pending, workers, sink, timeout_s)
 
@@ -414,13 +417,44 @@ def _run_local(pending: list[EpisodeTask], workers: int, sink: Sink, timeout_s: 
             consumed.add(fut)
             sink(record)
     except BaseException:
-        # Keep what is already running: let it finish and save it, then stop.
-        pool.shutdown(wait=True, cancel_futures=True)
-        for fut in futures:
-            if fut not in consumed and fut.done() and not fut.cancelled() and fut.exception() is None:
-                sink(fut.result())
+        try:  # keep what is already running: let it finish and save it, then stop
+            pool.shutdown(wait=True, cancel_futures=True)
+            for fut in futures:
+                if fut not in consumed and fut.done() and not fut.cancelled() and fut.exception() is None:
+                    sink(fut.result())
+        except KeyboardInterrupt:
+            # A second Ctrl-C: stop now, losing only the episodes still running. Cut short, the shutdown
+            # left a worker waiting for work forever, and the interpreter's exit joined it (a hang).
+            for process in list((getattr(pool, "_processes", None) or {}).values()):
+                process.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
+
+
+@contextlib.contextmanager
+def _interrupts_noted() -> Iterator[Callable[[], bool]]:
+    """Note every SIGINT while the inline run plays, and still raise it as Python does by default.
+
+    A ``KeyboardInterrupt`` raised inside CasADi's Python glue can be cleared there (as
+    :func:`_deadline` says of its timeout): an early Ctrl-C let the run play to its end. The note
+    lets the run stop after the episode it was in. Outside the main thread signals are not ours.
+    """
+    noted = threading.Event()
+    previous = signal.getsignal(signal.SIGINT)
+    if threading.current_thread() is not threading.main_thread() or not callable(previous):
+        yield noted.is_set  # another thread's, or SIGINT ignored: left as it is
+        return
+
+    def note(signum: int, frame: Any) -> None:
+        noted.set()
+        previous(signum, frame)
+
+    signal.signal(signal.SIGINT, note)
+    try:
+        yield noted.is_set
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _run_ray(

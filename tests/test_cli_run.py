@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -489,3 +490,57 @@ def test_a_policy_parameter_the_world_refuses_exits_2_before_any_episode(tmp_pat
     err = capsys.readouterr().err
     assert "'fixed_radius_m' = 5.0 is not allowed; allowed: [r_min, r_max] = [10.0, 150.0] m" in err
     assert "Traceback" not in err and not list(tmp_path.rglob("records.jsonl")) and not (tmp_path / "a.gif").exists()
+
+
+def test_a_second_ctrl_c_stops_a_pooled_run_at_once_keeping_its_finished_episodes(tmp_path):
+    """The first Ctrl-C lets the running episodes finish; a second one used to cut that shutdown short and
+    leave a worker waiting for work, which the interpreter's exit then joined forever."""
+    out = tmp_path / "twice"
+    argv = ["run", "--policies", "goal_seeking", "--scenarios", "400", "--out", str(out), "--no-plots"]
+    env = {**os.environ, "SDL_VIDEODRIVER": "dummy", "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "benchmarks.cli", *argv, "--workers", "2", "--no-progress"],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    records = out / "records.jsonl"
+    deadline = time.monotonic() + 60
+    try:
+        while len(_complete_lines(records)) < 2:
+            assert proc.poll() is None, proc.stderr.read().decode()
+            assert time.monotonic() < deadline, "the run never wrote two records"
+            time.sleep(0.01)
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=30)  # a hang fails here
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        stderr = proc.stderr.read().decode()
+        proc.stderr.close()
+    assert proc.returncode in (130, -signal.SIGINT), stderr
+    kept = [json.loads(line) for line in _complete_lines(records)]
+    assert 2 <= len(kept) < 400 and len({r["scenario_index"] for r in kept}) == len(kept)
+
+
+def test_a_ctrl_c_swallowed_inside_an_inline_episode_stops_the_run_after_it(tmp_path, monkeypatch):
+    """CasADi's glue can clear a KeyboardInterrupt raised inside it; the inline run then played to its end."""
+    from benchmarks import executors
+
+    played = []
+
+    def swallowing(task, timeout_s):
+        with contextlib.suppress(KeyboardInterrupt):  # it lands in a call that clears it
+            signal.raise_signal(signal.SIGINT)
+        played.append(task.scenario_index)
+        return {"scenario_index": task.scenario_index}
+
+    monkeypatch.setattr(executors, "execute_task", swallowing)
+    tasks = [EpisodeTask(i, i, "goal_seeking", {}) for i in range(3)]
+    sunk = []
+    with pytest.raises(KeyboardInterrupt):
+        executors._dispatch(tasks, 1, "local", None, sunk.append, None)
+    assert played == [0] and sunk == [{"scenario_index": 0}]  # the episode it was in is kept, no more run
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # and the handler is put back
