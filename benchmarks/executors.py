@@ -32,6 +32,7 @@ import logging
 import multiprocessing
 import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -469,7 +470,12 @@ def _run_ray(
         # The kernel switch reaches cluster workers, which do not inherit this process's environment.
         kernels = {k: os.environ[k] for k in ("DARRMS_ENV_NUMBA",) if k in os.environ}
         runtime_env = {"env_vars": kernels} if kernels else None
-        ray.init(**kwargs, runtime_env=runtime_env, include_dashboard=False, logging_level=logging.WARNING)
+        _check_reachable(address)
+        try:
+            ray.init(**kwargs, runtime_env=runtime_env, include_dashboard=False, logging_level=logging.WARNING)
+        except (ConnectionError, RuntimeError, ValueError) as e:  # Ray's ConnectionError read as a write failure
+            where = f"the Ray cluster at --address {address!r}" if address else "a local Ray cluster"
+            raise BackendUnavailable(f"cannot start or reach {where}: {e}") from None
         started = True
     remote = ray.remote(num_cpus=1, max_retries=0)(_execute_on_ray)
     refs = {remote.remote(t, timeout_s, list(sys.path)): t for t in pending}
@@ -486,6 +492,27 @@ def _run_ray(
     finally:
         if started:
             ray.shutdown()
+
+
+RAY_CONNECT_TIMEOUT_S = 5.0
+
+
+def _check_reachable(address: str | None) -> None:
+    """Refuse a ``host:port`` address that no server answers: ``ray.init`` retried one for minutes, silently.
+
+    ``auto``, ``ray://`` and other forms are left to Ray, which fails fast on them.
+    """
+    host, _, port = (address or "").rpartition(":")
+    if not host or not port.isdigit() or "/" in host:
+        return
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=RAY_CONNECT_TIMEOUT_S):
+            pass
+    except OSError as e:
+        raise BackendUnavailable(
+            f"--address {address!r}: no Ray head answers there ({e}); allowed: the host:port of a running "
+            "Ray head (`ray start --head` prints it), 'auto' on one of its nodes, or no --address for a local cluster"
+        ) from None
 
 
 def _execute_on_ray(task: EpisodeTask, timeout_s: float | None, sys_path: list[str]) -> dict[str, Any]:

@@ -353,3 +353,15 @@ def test_a_timeout_swallowed_inside_the_episode_is_raised_again():
             time.sleep(10)
         time.sleep(10)
     assert time.monotonic() - t0 < 5
+
+
+def test_a_ray_address_no_head_answers_is_refused_at_once(tmp_path, capsys):
+    """``ray.init`` retried an unreachable host:port for minutes, and Ray's own failure read as a write error."""
+    pytest.importorskip("ray")
+    from benchmarks import cli
+
+    for address, why in (("127.0.0.1:1", "Connection refused"), ("auto", "Could not find any running Ray")):
+        argv = ["run", "--scenarios", "1", "--backend", "ray", "--address", address, "--out", str(tmp_path / "r")]
+        assert cli.main([*argv, "--no-plots", "--no-progress"]) == 2
+        err = capsys.readouterr().err
+        assert f"{address!r}" in err and why in err and "cannot write" not in err
