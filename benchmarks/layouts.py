@@ -89,6 +89,8 @@ def _read_json(path: Path) -> Any:
 
 
 def _read_npz(path: Path) -> list[dict[str, np.ndarray]]:
+    if path.is_file() and not zipfile.is_zipfile(path):  # else numpy reads it as a pickle and says to trust it
+        fail("--layouts", str(path), "an .npz file (a zip of arrays, as numpy.savez writes); this one is not a zip")
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: np.asarray(data[k]) for k in FIELDS if k in data.files}

@@ -230,7 +230,10 @@ def test_unreadable_layouts_exit_2_naming_the_file(tmp_path, capsys):
     empty, objects = tmp_path / "empty.npz", tmp_path / "objects.npz"
     np.savez(empty, starts=np.zeros((0, 4, 2)), goals=np.zeros((0, 4, 2)))
     np.savez(objects, starts=np.array([None, 1], dtype=object), goals=np.zeros((1, 4, 2)))
+    text = tmp_path / "text.npz"
+    text.write_text("starts, goals\n")
     for path, fragment in [
+        (text, "an .npz file .*this one is not a zip"),  # numpy's message spoke of pickles to trust
         (tmp_path / "absent.json", "readable"),
         (broken, "valid JSON"),
         (npz, "^(?!.*'--layouts').*missing\\.npz arrays' = \\['starts'\\] .*missing \\['goals'\\]"),  # not nested
