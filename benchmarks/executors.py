@@ -276,9 +276,10 @@ def _dispatch(
     elif workers == 1 or len(pending) == 1:
         with _interrupts_noted() as interrupted:
             for task in pending:
-                sink(execute_task(task, timeout_s))
-                if interrupted():  # a Ctrl-C that CasADi's glue swallowed inside the episode
+                record = execute_task(task, timeout_s)
+                if interrupted():  # a Ctrl-C that CasADi's glue swallowed: the episode may be cut short, drop it
                     raise KeyboardInterrupt
+                sink(record)
     else:
         _run_local(pending, workers, sink, timeout_s)
 
@@ -439,7 +440,7 @@ def _interrupts_noted() -> Iterator[Callable[[], bool]]:
 
     A ``KeyboardInterrupt`` raised inside CasADi's Python glue can be cleared there (as
     :func:`_deadline` says of its timeout): an early Ctrl-C let the run play to its end. The note
-    lets the run stop after the episode it was in. Outside the main thread signals are not ours.
+    stops the run once the episode it was in returns. Outside the main thread signals are not ours.
     """
     noted = threading.Event()
     previous = signal.getsignal(signal.SIGINT)
@@ -498,13 +499,16 @@ RAY_CONNECT_TIMEOUT_S = 5.0
 
 
 def _check_reachable(address: str | None) -> None:
-    """Refuse a ``host:port`` address that no server answers: ``ray.init`` retried one for minutes, silently.
-
-    ``auto``, ``ray://`` and other forms are left to Ray, which fails fast on them.
+    """Refuse a ``host:port`` address where nothing accepts a connection within :data:`RAY_CONNECT_TIMEOUT_S`:
+    ``ray.init`` retried one for minutes, silently. Only the port is probed, so a listener that is not a Ray
+    head passes here and is left to Ray; so are ``auto``, ``ray://`` and other forms, which it fails fast on.
     """
     host, _, port = (address or "").rpartition(":")
-    if not host or not port.isdigit() or "/" in host:
+    bare_ipv6 = ":" in host and not host.startswith("[")
+    if not host or "/" in host or bare_ipv6 or not (port.isascii() and port.isdecimal()):
         return
+    if not 0 < int(port) < 65536:
+        raise BackendUnavailable(f"'--address' = {address!r} is not allowed; allowed: a port in [1, 65535]")
     try:
         with socket.create_connection((host.strip("[]"), int(port)), timeout=RAY_CONNECT_TIMEOUT_S):
             pass

@@ -89,7 +89,12 @@ def _read_json(path: Path) -> Any:
 
 
 def _read_npz(path: Path) -> list[dict[str, np.ndarray]]:
-    if path.is_file() and not zipfile.is_zipfile(path):  # else numpy reads it as a pickle and says to trust it
+    try:
+        with open(path, "rb") as f:
+            is_zip = f.read(4) == b"PK\x03\x04"
+    except OSError as e:
+        fail("--layouts", str(path), f"a readable .npz file with numeric arrays 'starts' and 'goals' ({e})")
+    if not is_zip:  # numpy would read it as a pickle and say to trust it
         fail("--layouts", str(path), "an .npz file (a zip of arrays, as numpy.savez writes); this one is not a zip")
     try:
         with np.load(path, allow_pickle=False) as data:

@@ -85,10 +85,10 @@ def from_physical(
     """Inverse of :func:`to_physical`, clipped into the action box (float32).
 
     Non-finite inputs are refused here: clipping would pass a NaN on to ``step``,
-    far from the code that made it. ``checked=False`` skips that check and the
-    broadcast, for a caller whose arrays are already finite and of one shape
-    (a team policy's own controls): the checks were a ninth of DARRMS's
-    ``act()`` in the paper's scenario.
+    far from the code that made it. ``checked=False`` skips those checks, the
+    config's type check and the broadcast, for a caller whose arrays are
+    already finite and of one shape (a team policy's own controls): the checks
+    were a ninth of DARRMS's ``act()`` in the paper's scenario.
     """
     if not checked:
         return _normalised(accel, omega, radius_m, cfg)

@@ -38,7 +38,7 @@ from darrms_env.rewards import BaseWeights
 if TYPE_CHECKING:
     from darrms_env.config import DarrmsConfig
 
-SOURCES_DIGEST = "0564a0fd01c5524c994ad0e125aab6b9a0b0432cbda629576972795a91b8e42d"
+SOURCES_DIGEST = "ff28609f12cab43ad613be59bf62b92024dfec03daa793ad674b3791ff4a314e"
 """:func:`~darrms_env.compiled.sources_digest` of :data:`_SOURCES`. numba re-validates a cached kernel by
 this file's text alone, so this line changes whenever a function compiled in does; with a stale digest
 the kernels compile uncached (correct, slower) and ``tests/test_kernels.py`` says the digest to write."""

@@ -95,11 +95,11 @@ def main(argv: list[str] | None = None) -> int:
     p = parser(__doc__, "results/learned/rllib_ppo.npz")
     budget_flags(p, "env steps")
     p.add_argument("--batch", type=positive(int), default=4000, help="env steps per PPO iteration")
-    args = parse(p, argv, {**ENV, **REWARD})
+    overrides = {**ENV, **REWARD}
+    args = parse(p, argv, overrides)
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
-    overrides = {**ENV, **REWARD}
     batch = args.batch if args.frames is None else max(200, min(args.batch, args.frames))
     register_env("darrms", ScaledPettingZooEnv)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)

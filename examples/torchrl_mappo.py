@@ -132,11 +132,11 @@ def main(argv: list[str] | None = None) -> int:
     budget_flags(p, "world-steps")
     p.add_argument("--worlds", type=positive(int), default=16, help="worlds stepped together")
     p.add_argument("--steps-per-batch", type=positive(int), default=200, help="steps per world per PPO batch")
-    args = parse(p, argv, {**ENV, **REWARD})
+    overrides = {**ENV, **REWARD}
+    args = parse(p, argv, overrides)
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
-    overrides = {**ENV, **REWARD}
     env = DarrmsTorchEnv(num_envs=args.worlds, **overrides)
     env.set_seed(args.seed)  # world b plays seed + b, then continues its own streams
     scale = input_scale(overrides)

@@ -13,7 +13,7 @@ import argparse
 import json
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -21,8 +21,8 @@ import numpy as np
 
 import darrms_env
 from benchmarks.evaluate import evaluate_learned  # the submodule: torchrl ships a stray top-level `benchmarks` folder
+from benchmarks.tasks import make_tasks
 from policies.learned import MLP, save_mlp
-from policies.registry import make_policy
 
 Layers = list[tuple[np.ndarray, np.ndarray]]
 
@@ -66,18 +66,19 @@ def check_export(mlp: MLP, raw_obs: np.ndarray, want: np.ndarray) -> None:
 
 
 def positive(kind: type) -> Callable[[str], Any]:
-    """An argparse type: a number of ``kind`` above 0 (a budget or count of 0 trained one rollout and saved it)."""
+    """An argparse type: a finite number of ``kind`` above 0 (a budget or count of 0 trained one rollout and
+    saved it)."""
 
-    def parse(text: str) -> Any:
+    def above_zero(text: str) -> Any:
         try:
             value = kind(text)
         except ValueError:
             value = None
-        if value is None or not (math.isfinite(value) and value > 0):
+        if value is None or not (value > 0 and (kind is int or math.isfinite(value))):
             raise argparse.ArgumentTypeError(f"{text!r} is not allowed; allowed: a finite {kind.__name__} > 0")
         return value
 
-    return parse
+    return above_zero
 
 
 def json_object(text: str) -> dict[str, Any]:
@@ -110,18 +111,25 @@ def parse(
     world ``overrides`` trained with (``None``: the ``--reward`` flag's), and where the weights go (a typo
     there used to cost the whole run)."""
     args = p.parse_args(argv)
+    for flag, seed in (("--seed", args.seed), ("--eval-seed", args.eval_seed)):
+        if seed < 0:
+            p.error(f"{flag} {seed} is not allowed; allowed: an integer >= 0")
     try:
-        darrms_env.make_config(**(args.reward if overrides is None else overrides))
-        for name in filter(None, args.compare.split(",")):
-            make_policy(name)
+        # The closing table's own checks (world, policies, seed, count), with goal seeking standing in for the
+        # policy not trained yet when nothing is compared.
+        world = args.reward if overrides is None else overrides
+        make_tasks(compared(args) or ["goal_seeking"], args.eval_scenarios, args.eval_seed, world)
     except (TypeError, ValueError) as e:
         p.error(str(e))
     out = Path(args.out)
     if out.is_dir() or any(parent.exists() and not parent.is_dir() for parent in out.parents):
         p.error(f"--out {args.out!r} is not allowed; allowed: a file path whose folders are folders")
-    if args.seed < 0:
-        p.error(f"--seed {args.seed} is not allowed; allowed: an integer >= 0")
     return args
+
+
+def compared(args: argparse.Namespace) -> list[str]:
+    """The scripted policies of ``--compare``, beside the learned one in the closing table."""
+    return [name for name in args.compare.split(",") if name]
 
 
 def budget_flags(p: argparse.ArgumentParser, unit: str) -> None:
@@ -139,10 +147,9 @@ def budget_flags(p: argparse.ArgumentParser, unit: str) -> None:
 
 def report(path: Path, overrides: dict[str, Any], args: argparse.Namespace) -> None:
     """Print the paired benchmark of the saved policy beside ``args.compare`` on ``args.eval_scenarios`` scenarios."""
-    compare: Sequence[str] = args.compare.split(",") if args.compare else []
     start = time.perf_counter()
     table = evaluate_learned(
-        path, scenarios=args.eval_scenarios, seed=args.eval_seed, overrides=overrides, policies=tuple(compare)
+        path, scenarios=args.eval_scenarios, seed=args.eval_seed, overrides=overrides, policies=compared(args)
     )
     print(
         f"\npaired benchmark, {args.eval_scenarios} scenarios from seed {args.eval_seed} "

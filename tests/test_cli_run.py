@@ -492,11 +492,12 @@ def test_a_policy_parameter_the_world_refuses_exits_2_before_any_episode(tmp_pat
     assert "Traceback" not in err and not list(tmp_path.rglob("records.jsonl")) and not (tmp_path / "a.gif").exists()
 
 
+@pytest.mark.slow
 def test_a_second_ctrl_c_stops_a_pooled_run_at_once_keeping_its_finished_episodes(tmp_path):
     """The first Ctrl-C lets the running episodes finish; a second one used to cut that shutdown short and
     leave a worker waiting for work, which the interpreter's exit then joined forever."""
-    out = tmp_path / "twice"
-    argv = ["run", "--policies", "goal_seeking", "--scenarios", "400", "--out", str(out), "--no-plots"]
+    out = tmp_path / "twice"  # episodes of seconds: the second Ctrl-C lands in the shutdown
+    argv = ["run", "--n-coop", "2", "--set", "max_steps=600", "--scenarios", "400", "--out", str(out), "--no-plots"]
     env = {**os.environ, "SDL_VIDEODRIVER": "dummy", "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
     proc = subprocess.Popen(
         [sys.executable, "-m", "benchmarks.cli", *argv, "--workers", "2", "--no-progress"],
@@ -505,27 +506,27 @@ def test_a_second_ctrl_c_stops_a_pooled_run_at_once_keeping_its_finished_episode
         stderr=subprocess.PIPE,
     )
     records = out / "records.jsonl"
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 120
     try:
         while len(_complete_lines(records)) < 2:
             assert proc.poll() is None, proc.stderr.read().decode()
             assert time.monotonic() < deadline, "the run never wrote two records"
             time.sleep(0.01)
         proc.send_signal(signal.SIGINT)
-        time.sleep(0.05)
+        time.sleep(0.5)
         proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=30)  # a hang fails here
+        proc.wait(timeout=20)  # a hang fails here
     finally:
         if proc.poll() is None:
             proc.kill()
         stderr = proc.stderr.read().decode()
         proc.stderr.close()
-    assert proc.returncode in (130, -signal.SIGINT), stderr
+    assert proc.returncode == 130 and "interrupted; finished episodes are kept" in stderr, stderr
     kept = [json.loads(line) for line in _complete_lines(records)]
-    assert 2 <= len(kept) < 400 and len({r["scenario_index"] for r in kept}) == len(kept)
+    assert 2 <= len(kept) < 800 and len({(r["policy"], r["scenario_index"]) for r in kept}) == len(kept)
 
 
-def test_a_ctrl_c_swallowed_inside_an_inline_episode_stops_the_run_after_it(tmp_path, monkeypatch):
+def test_a_ctrl_c_swallowed_inside_an_inline_episode_stops_the_run_there(tmp_path, monkeypatch):
     """CasADi's glue can clear a KeyboardInterrupt raised inside it; the inline run then played to its end."""
     from benchmarks import executors
 
@@ -542,5 +543,5 @@ def test_a_ctrl_c_swallowed_inside_an_inline_episode_stops_the_run_after_it(tmp_
     sunk = []
     with pytest.raises(KeyboardInterrupt):
         executors._dispatch(tasks, 1, "local", None, sunk.append, None)
-    assert played == [0] and sunk == [{"scenario_index": 0}]  # the episode it was in is kept, no more run
+    assert played == [0] and sunk == []  # the episode it cut short is not kept, and no other runs
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # and the handler is put back

@@ -556,15 +556,26 @@ def test_a_team_whose_every_own_info_is_unsound_brakes_without_raising():
     assert sorted(actions) == coop and policy.accounting.input_faults == len(coop)
 
 
-def test_a_non_finite_radius_brakes_at_the_widest_radius_never_a_nan_action():
+@pytest.mark.parametrize("broken", ["radius", "control", "radius of an unsound agent"])
+def test_a_non_finite_radius_or_control_is_mended_never_a_nan_action(broken):
+    """A NaN control brakes and keeps the agent's radius; a NaN radius (a radius strategy gone wrong) brakes and
+    looks as far as allowed. Either is counted; before, a NaN radius raised mid-episode."""
     env = darrms_env.parallel_env()
     obs, infos = env.reset(seed=0)
     policy = make_policy("fixed")  # a radius that no update replaces this step
     policy.reset(env.config)
-    policy.radius.radii["coop_1"] = float("nan")  # a radius strategy gone wrong
+    if broken.startswith("radius"):
+        policy.radius.radii["coop_1"] = float("nan")
+    if broken == "control":
+        controls = policy._controls
+        policy._controls = lambda *args: {**controls(*args), "coop_1": np.array([np.nan, 0.0])}
+    if broken.endswith("unsound agent"):
+        infos = {**infos, "coop_1": {**infos["coop_1"], "x": np.nan}}
     actions = policy.act(obs, infos)
     assert np.isfinite(np.stack(list(actions.values()))).all()
-    np.testing.assert_allclose(actions["coop_1"], [-1.0, 0.0, 1.0])  # full braking, widest radius
+    cfg = env.config
+    radius = 2 * (cfg.baseline_radius - cfg.r_min) / (cfg.r_max - cfg.r_min) - 1 if broken == "control" else 1.0
+    np.testing.assert_allclose(actions["coop_1"], [-1.0, 0.0, radius], atol=1e-7)  # full braking
     assert policy.accounting.input_faults == 1
 
 

@@ -52,11 +52,12 @@ def test_policy_act_refuses_what_is_not_this_worlds_observations_and_infos(world
     assert sorted(policy.act(obs, infos)) == ["coop_0", "coop_1", "coop_2"]  # and it still plays
 
 
-@pytest.mark.parametrize("key", ["perception_bytes", "neighbor_pos", "neighbor_ids"])
+@pytest.mark.parametrize("key", ["perception_bytes", "neighbor_pos", "neighbor_ids", "attention_radius"])
 @pytest.mark.parametrize("name", ["darrms", "fixed"])
 def test_darrms_names_a_perception_key_missing_from_a_hand_made_info(name, key):
-    env = darrms_env.parallel_env(n_coop=2, n_noncoop=0, scenario="symmetric", scenario_radius=20.0)
-    obs, infos = env.reset(seed=0)  # 40 m apart: each perceives the other
+    # 40 m apart, each perceives the others; one slot for two others, so the env's radius is read too
+    env = darrms_env.parallel_env(n_coop=3, n_noncoop=0, scenario="symmetric", scenario_radius=20.0, k_neighbors=1)
+    obs, infos = env.reset(seed=0)
     policy = make_policy(name)
     policy.reset(env.config, 0)
     infos = {a: {k: v for k, v in i.items() if not (a == "coop_1" and k == key)} for a, i in infos.items()}

@@ -72,6 +72,9 @@ def test_sb3_ppo_tiny_budget(tmp_path):
         (["--compare", "fixed,nosuch"], "'policy' = 'nosuch' is not allowed"),
         (["--out", str(ROOT / "README.md" / "x.npz")], "allowed: a file path whose folders are folders"),
         (["--seed", "-1"], "--seed -1 is not allowed"),
+        (["--eval-seed", "-1"], "--eval-seed -1 is not allowed"),
+        (["--compare", "fixed,fixed"], "none named twice"),
+        (["--eval-scenarios", "100000000"], "'n_scenarios' = 100000000 is not allowed"),
     ],
 )
 def test_the_examples_refuse_a_bad_flag_before_training(argv, message, capsys, monkeypatch):

@@ -8,6 +8,7 @@ import errno
 import json
 import os
 import re
+import socket
 import subprocess
 import sys
 import time
@@ -360,7 +361,11 @@ def test_a_ray_address_no_head_answers_is_refused_at_once(tmp_path, capsys):
     pytest.importorskip("ray")
     from benchmarks import cli
 
-    for address, why in (("127.0.0.1:1", "Connection refused"), ("auto", "Could not find any running Ray")):
+    with socket.socket() as free:  # a port nothing listens on once closed
+        free.bind(("127.0.0.1", 0))
+        port = free.getsockname()[1]
+    cases = ((f"127.0.0.1:{port}", "Connection refused"), ("auto", "Could not find any running Ray"))
+    for address, why in cases + (("127.0.0.1:70000", "a port in [1, 65535]"),):
         argv = ["run", "--scenarios", "1", "--backend", "ray", "--address", address, "--out", str(tmp_path / "r")]
         assert cli.main([*argv, "--no-plots", "--no-progress"]) == 2
         err = capsys.readouterr().err

@@ -134,10 +134,9 @@ class DarrmsPolicy:
         sound = sound_rows(states, goals)
         actions = {}
         if not sound.all():  # an agent that cannot trust its own pose or goal brakes, out of the game this step
-            for a in np.array(agents)[~sound].tolist():
-                u = brake(self._bounds)
-                actions[a] = from_physical(u[0], u[1], self.radius.radius(a), cfg)
-            self.accounting.input_faults += int((~sound).sum())
+            unsound = np.array(agents)[~sound].tolist()
+            actions, _ = self._actions(unsound, np.tile(brake(self._bounds), (len(unsound), 1)), cfg)
+            self.accounting.input_faults += len(unsound)
             self.accounting.agent_steps += len(actions)
             agents, states, goals = [a for a, ok in zip(agents, sound, strict=True) if ok], states[sound], goals[sound]
             if not agents:
@@ -161,18 +160,24 @@ class DarrmsPolicy:
         planned = self._controls(agents, states, goals)
         controls = {a: self._checked_control(a, pose[a], planned[a], seen[a]) for a in agents}
         controls.update(self._re_evade(pose, seen))
-        u = np.array([controls[a] for a in agents], dtype=float)
-        radii = np.array([self.radius.radius(a) for a in agents])
-        bad = ~(np.isfinite(u).all(axis=1) & np.isfinite(radii))
-        if bad.any():  # never hand the env a NaN: brake, and look as far as allowed
-            u[bad], radii[bad] = brake(self._bounds), cfg.r_max
-            self.accounting.input_faults += int(bad.sum())
-        out = from_physical(u[:, 0], u[:, 1], radii, cfg, checked=False)  # finite and of one shape: checked here
-        actions.update(zip(agents, out, strict=True))  # one conversion for the team, not one per agent
+        team, mended = self._actions(agents, np.array([controls[a] for a in agents], dtype=float), cfg)
+        actions.update(team)
+        self.accounting.input_faults += mended
         self.accounting.agent_steps += len(agents)
         self.accounting.interacting_agent_steps += sum(a in self.interaction.interacting for a in agents)
         self._step += 1
         return actions
+
+    def _actions(self, agents: list[str], u: np.ndarray, cfg: DarrmsConfig) -> tuple[Actions, int]:
+        """The env's actions for ``agents``' controls ``u`` ``(n, 2)`` and radii, in one conversion for the team,
+        and how many rows were mended. Never hand the env a NaN: a non-finite control brakes; a non-finite radius
+        brakes too (who was within it is unknown) and looks as far as allowed. Checked here, converted unchecked."""
+        radii = np.array([self.radius.radius(a) for a in agents])
+        bad_r = ~np.isfinite(radii)
+        bad = bad_r | ~np.isfinite(u).all(axis=1)
+        u[bad], radii[bad_r] = brake(self._bounds), cfg.r_max
+        out = from_physical(u[:, 0], u[:, 1], radii, cfg, checked=False)
+        return dict(zip(agents, out, strict=True)), int(bad.sum())
 
     # --- 1. observe ---------------------------------------------------------------
     def _observe(
@@ -181,7 +186,7 @@ class DarrmsPolicy:
         try:
             self._roster = Roster.of(agents, infos)
             seen, dropped, full = perceive_team(agents, observations, infos)
-            nbytes = sum(infos[a]["perception_bytes"] for a in agents)
+            perceived_bytes = sum(infos[a]["perception_bytes"] for a in agents)
             if cfg.k_slots >= cfg.n_agents - 1:  # with a slot for every other agent, none is left out
                 full = set()
             reach = {a: min(float(infos[a]["attention_radius"]), cfg.r_obs) for a in full}  # the env's radius
@@ -189,7 +194,7 @@ class DarrmsPolicy:
             refuse_unreadable(dict.fromkeys(agents), infos, OBSERVE_INFO_KEYS)
             raise
         self.accounting.input_faults += dropped
-        self.accounting.perception_bytes += nbytes
+        self.accounting.perception_bytes += perceived_bytes
         for a in agents:
             self.radius.radius(a)
         if full:
