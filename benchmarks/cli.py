@@ -337,6 +337,17 @@ def _execution_problem(args: argparse.Namespace) -> str | None:
     return None
 
 
+def _note_oversubscribed(command: str, args: argparse.Namespace) -> None:
+    """Say when more episodes run at once than this machine has CPUs (a cluster, ``--address``, brings its own)."""
+    cores = os.cpu_count() or 1
+    if args.workers > cores and not args.address:
+        print(
+            f"darrms-bench {command}: note: --workers {args.workers} on {cores} CPUs; the episodes share them, "
+            "so the CPU columns (planner CPU, team-decision CPU) read high",
+            file=sys.stderr,
+        )
+
+
 def _out_dir(args: argparse.Namespace) -> Path:
     from datetime import datetime, timezone
 
@@ -419,6 +430,7 @@ def _execute(args: argparse.Namespace, tasks: list, out: Path, run_info: dict) -
         )
 
     _note_nothing_to_resume("run", out, args.resume)
+    _note_oversubscribed("run", args)
     return _guarded("run", out, go)
 
 
@@ -498,6 +510,7 @@ def _scale(args: argparse.Namespace) -> int:
         )
 
     _note_nothing_to_resume("scale", out, args.resume)
+    _note_oversubscribed("scale", args)
     code, result = _guarded("scale", out, go)
     if code is not None:
         return code

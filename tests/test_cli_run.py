@@ -378,6 +378,15 @@ def test_resume_where_nothing_is_recorded_says_it_starts_afresh(tmp_path, capsys
     assert "holds no recorded episode" not in capsys.readouterr().err
 
 
+def test_more_workers_than_cpus_is_noted_as_skewing_the_cpu_columns(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    argv = ["run", "--policies", "goal_seeking", "--scenarios", "1", "--no-plots", "--no-progress"]
+    assert cli.main([*argv, "--workers", "3", "--out", str(tmp_path / "a")]) == 0
+    assert "note: --workers 3 on 2 CPUs; the episodes share them" in capsys.readouterr().err
+    assert cli.main([*argv, "--workers", "2", "--out", str(tmp_path / "b")]) == 0
+    assert "note: --workers" not in capsys.readouterr().err
+
+
 def _complete_lines(path: Path) -> list[str]:
     if not path.exists():
         return []
