@@ -489,7 +489,15 @@ def _scale(args: argparse.Namespace) -> int:
     problem = _writable_dir_problem(out)
     if problem:
         return _fail("scale", problem)
-    run_info = {"argv": _argv(args), "workers": args.workers, "backend": args.backend}
+    run_info = {  # the options a changed --resume names (a point's own size and count come with it)
+        "argv": _argv(args),
+        "policies": args.policies,
+        "seed": args.seed,
+        "env_overrides": env_overrides,
+        "policy_overrides": policy_overrides,
+        "workers": args.workers,
+        "backend": args.backend,
+    }
 
     def go() -> dict:
         return run_scale(

@@ -304,6 +304,8 @@ def test_scale_writes_one_table_and_one_plot_and_resumes(tmp_path, capsys):
     assert (out / "n2" / "records.jsonl").read_text() == before
     assert cli.main(args) == 2  # without --resume the records are refused
     assert "--resume" in capsys.readouterr().err
+    assert cli.main([*args, "--resume", "--seed", "8"]) == 2  # it used to name only tasks_sha256
+    assert "option seed: stored 0, now 8" in capsys.readouterr().err
 
 
 def test_scale_refuses_team_sizes_in_set(tmp_path, capsys):
