@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import design_schema
@@ -393,31 +394,39 @@ def _complete_lines(path: Path) -> list[str]:
     return [line + "\n" for line in path.read_text().split("\n")[:-1]]
 
 
-@pytest.mark.slow
-def test_a_killed_run_resumes_without_losing_or_repeating_episodes(tmp_path, capsys):
-    out = tmp_path / "killed"
-    n = 80
-    argv = ["run", "--policies", "goal_seeking", "--scenarios", str(n), "--out", str(out), "--no-plots"]
+@contextlib.contextmanager
+def _run_until_two_records(argv: list[str], records: Path, wait_s: float) -> Iterator[subprocess.Popen]:
+    """``darrms-bench argv`` in a subprocess, handed over once ``records`` holds two whole records; killed on the
+    way out if it still runs."""
     env = {**os.environ, "SDL_VIDEODRIVER": "dummy", "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "benchmarks.cli", *argv, "--workers", "1", "--no-progress"],
+        [sys.executable, "-m", "benchmarks.cli", *argv, "--no-progress"],
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
     )
-    records = out / "records.jsonl"
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + wait_s
     try:
         while len(_complete_lines(records)) < 2:
             assert proc.poll() is None, proc.stderr.read().decode()
             assert time.monotonic() < deadline, "the run never wrote two records"
             time.sleep(0.01)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=10)
+        yield proc
     finally:
         if proc.poll() is None:
             proc.kill()
         proc.stderr.close()
+
+
+@pytest.mark.slow
+def test_a_killed_run_resumes_without_losing_or_repeating_episodes(tmp_path, capsys):
+    out = tmp_path / "killed"
+    n = 80
+    argv = ["run", "--policies", "goal_seeking", "--scenarios", str(n), "--out", str(out), "--no-plots"]
+    records = out / "records.jsonl"
+    with _run_until_two_records([*argv, "--workers", "1"], records, wait_s=60) as proc:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
     before = _complete_lines(records)
     assert 2 <= len(before) < n, "the run must be cut part-way"
     with open(records, "a") as f:  # and a torn write on top of it
@@ -507,29 +516,13 @@ def test_a_second_ctrl_c_stops_a_pooled_run_at_once_keeping_its_finished_episode
     leave a worker waiting for work, which the interpreter's exit then joined forever."""
     out = tmp_path / "twice"  # episodes of seconds: the second Ctrl-C lands in the shutdown
     argv = ["run", "--n-coop", "2", "--set", "max_steps=600", "--scenarios", "400", "--out", str(out), "--no-plots"]
-    env = {**os.environ, "SDL_VIDEODRIVER": "dummy", "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "benchmarks.cli", *argv, "--workers", "2", "--no-progress"],
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-    )
     records = out / "records.jsonl"
-    deadline = time.monotonic() + 120
-    try:
-        while len(_complete_lines(records)) < 2:
-            assert proc.poll() is None, proc.stderr.read().decode()
-            assert time.monotonic() < deadline, "the run never wrote two records"
-            time.sleep(0.01)
+    with _run_until_two_records([*argv, "--workers", "2"], records, wait_s=120) as proc:
         proc.send_signal(signal.SIGINT)
         time.sleep(0.5)
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=20)  # a hang fails here
-    finally:
-        if proc.poll() is None:
-            proc.kill()
         stderr = proc.stderr.read().decode()
-        proc.stderr.close()
     assert proc.returncode == 130 and "interrupted; finished episodes are kept" in stderr, stderr
     kept = [json.loads(line) for line in _complete_lines(records)]
     assert 2 <= len(kept) < 800 and len({(r["policy"], r["scenario_index"]) for r in kept}) == len(kept)
