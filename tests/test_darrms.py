@@ -7,7 +7,7 @@ import pytest
 
 import darrms_env
 from policies.base import TeamPolicy
-from policies.darrms import DarrmsParams, DarrmsPolicy
+from policies.darrms import DarrmsParams, DarrmsPolicy, FixedRadiusPolicy
 from policies.planning import PlannerConfig
 from policies.registry import POLICIES, make_policy
 
@@ -285,6 +285,17 @@ def test_fixed_radius_outside_the_configs_range_is_rejected_at_reset():
     policy = DarrmsPolicy(DarrmsParams(radius_mode="fixed", fixed_radius_m=500.0))
     with pytest.raises(ValueError, match=r"'fixed_radius_m' = 500.0.*\[r_min, r_max\]"):
         policy.reset(darrms_env.DarrmsConfig())
+
+
+def test_a_world_without_neighbour_slots_is_refused_before_any_episode():
+    """With k_neighbors = 0 the team saw nobody and played every episode blind, into collisions."""
+    cfg = darrms_env.make_config(k_neighbors=0)
+    for policy in (DarrmsPolicy(), FixedRadiusPolicy()):
+        for call in (policy.check, policy.reset):
+            with pytest.raises(ValueError, match=r"'k_neighbors' = 0 .*at least 1"):
+                call(cfg)
+    DarrmsPolicy().check(darrms_env.make_config(k_neighbors=1))
+    DarrmsPolicy().check(darrms_env.make_config(n_coop=1, n_noncoop=0, k_neighbors=0))  # alone: nothing to see
 
 
 def test_every_attended_noncoop_is_a_leader(monkeypatch):

@@ -33,6 +33,7 @@ from functools import partial
 import numpy as np
 
 from darrms_env import ControlBounds, DarrmsConfig, from_physical, goal_seeking_controls
+from darrms_env.checks import fail
 from policies.base import (
     Actions,
     ComputeAccounting,
@@ -92,10 +93,12 @@ class DarrmsPolicy:
         :meth:`reset` would refuse them too, but only once an episode runs: a
         benchmark asks here first, before any episode does.
         """
+        _check_perceivable(env_config)
         RADIUS_STRATEGIES[self.params.radius_mode](env_config, self.params)
 
     def reset(self, env_config: DarrmsConfig, seed: int | None = None) -> None:
         env_config = checked_reset(env_config, seed)  # the policy is deterministic given its observations
+        _check_perceivable(env_config)
         p = self.params
         self.radius: RadiusStrategy = RADIUS_STRATEGIES[p.radius_mode](env_config, p)
         if self._planner is None or self._cfg != env_config:
@@ -457,6 +460,18 @@ class DarrmsPolicy:
         if self._planner is None:
             raise RuntimeError(f"{type(self).__name__}.act() called before reset(env_config)")
         return self._planner
+
+
+def _check_perceivable(cfg: DarrmsConfig) -> None:
+    """Refuse a world whose observations hold no neighbour slot: the team perceives through them (teammates
+    beyond the slots are told, but a non-cooperative agent only through some teammate's slot), so with
+    ``k_neighbors = 0`` every episode played blind, into collisions."""
+    if cfg.k_slots == 0 and cfg.n_agents > 1:
+        fail(
+            "k_neighbors",
+            cfg.k_neighbors,
+            "at least 1 (or None) for this team policy, which perceives through the slots",
+        )
 
 
 def _max_new_slack(plans: dict, warm: dict) -> float:
