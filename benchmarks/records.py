@@ -247,7 +247,7 @@ def check_manifest(
             **{f"the source of policy {k} (sha256)": d for k, d in code.items()},
         }
         shown = named or {k: (old.get(k), identity.get(k)) for k in differing}
-        details = "; ".join(f"{k}: stored {_short(a)}, now {_short(b)}" for k, (a, b) in shown.items())
+        details = "; ".join(f"{k}: {_was(a, 'stored')}, {_was(b, 'now')}" for k, (a, b) in shown.items())
         raise RunDirError(
             f"--resume: {out_dir} holds a different run ({details}); rerun with the original options or use a new --out"
         )
@@ -257,7 +257,11 @@ def _differences(
     old: Mapping[str, Any], new: Mapping[str, Any], skip: frozenset[str] = frozenset()
 ) -> dict[str, tuple]:
     keys = sorted(k for k in set(old) | set(new) if k not in skip and old.get(k) != new.get(k))
-    return {k: (old.get(k), new.get(k)) for k in keys}
+    return {k: (old.get(k, _ABSENT), new.get(k, _ABSENT)) for k in keys}
+
+
+_ABSENT = object()
+"""A field one side does not have: shown as "not set", not as a JSON null the user never wrote."""
 
 
 def _config_fields(configs: Any) -> dict[str, Any]:
@@ -270,6 +274,12 @@ def _config_fields(configs: Any) -> dict[str, Any]:
             if v not in values.setdefault(k, []):
                 values[k].append(v)
     return {k: v[0] if len(v) == 1 else v for k, v in values.items()}
+
+
+def _was(value: Any, when: str) -> str:
+    if value is _ABSENT:
+        return "not stored" if when == "stored" else "now not set"
+    return f"{when} {_short(value)}"
 
 
 def _short(value: Any, limit: int = 80) -> str:

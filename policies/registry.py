@@ -54,6 +54,34 @@ def darrms_params(sections: Sections | None = None) -> DarrmsParams:
     return _replace(current["policy"], {**dict(sections.get("policy", {})), **nested})
 
 
+def non_default(sections: Sections | None) -> dict[str, dict[str, Any]]:
+    """``sections`` (valid ones: :func:`darrms_params` first) without the values their sets hold by default.
+
+    Setting a default changes no episode, so it must not change a run's
+    identity: ``--resume`` refused ``--set planner.kappa=1.0`` (the default)
+    as a different run.
+    """
+    defaults = section_values()
+    out = {}
+    for name, values in (sections or {}).items():
+        kept = {k: v for k, v in values.items() if not _equal(getattr(defaults[name], k), v)}
+        if kept:
+            out[name] = kept
+    return out
+
+
+def _equal(a: Any, b: Any) -> bool:
+    """Whether ``b`` is the default ``a``: ``1`` is ``1.0``, but ``True`` is not ``1``."""
+    if isinstance(a, bool) or isinstance(b, bool):
+        return a is b
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+        return a == b
+    try:
+        return type(a) is type(b) and bool(a == b)
+    except Exception:  # noqa: BLE001 - an array-like value: never taken for the default
+        return False
+
+
 def _replace(obj: Any, changes: Mapping[str, Any]) -> Any:
     checks.known_names(f"{type(obj).__name__} parameter(s)", changes, [f.name for f in dataclasses.fields(obj)])
     return dataclasses.replace(obj, **changes) if changes else obj

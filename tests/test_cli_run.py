@@ -367,6 +367,8 @@ def test_existing_records_without_resume_exit_2(tmp_path, capsys):
     assert "different run (option seed: stored 0, now 5)" in capsys.readouterr().err
     assert _exit_code(argv + ["--resume", "--set", "dt=0.05"]) == 2
     assert "config dt: stored 0.1, now 0.05" in capsys.readouterr().err
+    assert _exit_code(argv + ["--resume", "--set", "planner.kappa=2"]) == 2
+    assert "config policy_overrides: not stored, now {" in capsys.readouterr().err
 
 
 def test_resume_where_nothing_is_recorded_says_it_starts_afresh(tmp_path, capsys):

@@ -228,6 +228,16 @@ def test_policy_overrides_reach_the_policy_and_the_run_identity():
     assert [t.seed for t in tuned] == [t.seed for t in default]
 
 
+def test_a_policy_default_set_by_hand_is_the_default_run():
+    """``--resume --set planner.kappa=1.0`` (the default) was refused as a different run."""
+    default = make_tasks(["darrms"], 2)
+    for same in ({"planner": {"kappa": 1}}, {"planner": {"kappa": 1.0}, "policy": {"replan_period": 10}}):
+        tasks = make_tasks(["darrms"], 2, policy_overrides=same)
+        assert tasks[0].policy_overrides == {} and run_identity(tasks) == run_identity(default)
+    mixed = make_tasks(["darrms"], 2, policy_overrides={"planner": {"kappa": 1.0, "d_safe_m": 9.0}})
+    assert mixed[0].policy_overrides == {"planner": {"d_safe_m": 9.0}}
+
+
 def test_policy_overrides_change_behaviour_and_resume_refuses_a_mix(tmp_path):
     tasks = make_tasks(["darrms"], 1, base_seed=2)
     tuned = make_tasks(["darrms"], 1, base_seed=2, policy_overrides={"policy": {"replan_period": 3}})
