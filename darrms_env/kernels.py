@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from darrms_env import actions, compiled, dynamics, observation, proximity, rewards
+from darrms_env import actions, checks, compiled, dynamics, observation, proximity, rewards
 from darrms_env.compiled import ENABLED, jit
 from darrms_env.dynamics import XY, ControlBounds, X, Y
 from darrms_env.rewards import BaseWeights
@@ -38,7 +38,7 @@ from darrms_env.rewards import BaseWeights
 if TYPE_CHECKING:
     from darrms_env.config import DarrmsConfig
 
-SOURCES_DIGEST = "ff28609f12cab43ad613be59bf62b92024dfec03daa793ad674b3791ff4a314e"
+SOURCES_DIGEST = "92c8662e77a0ff37791f6a512d03b64db2f07d57d7dbc294c4f2e0fe916dde5e"
 """:func:`~darrms_env.compiled.sources_digest` of :data:`_SOURCES`. numba re-validates a cached kernel by
 this file's text alone, so this line changes whenever a function compiled in does; with a stale digest
 the kernels compile uncached (correct, slower) and ``tests/test_kernels.py`` says the digest to write."""
@@ -314,10 +314,19 @@ def hold_controls(
     :func:`darrms_env.dynamics.step` ``n_steps`` times, in one compiled call when numba is on: a policy's
     every-step safety check rolls its candidate controls out with it (20 numpy steps cost ~0.5 ms).
     """
+    n_steps, dt_s = checks.integer("n_steps", n_steps, 0), checks.real("dt_s", dt_s, 0.0, open_low=True)
+    if not isinstance(bounds, ControlBounds):
+        checks.fail_type("bounds", bounds, "a ControlBounds (ControlBounds.from_config(cfg))")
     states = np.ascontiguousarray(states, dtype=np.float64)
     controls = np.ascontiguousarray(controls, dtype=np.float64)
+    if (
+        states.ndim != 2 or states.shape[1] != 4
+    ):  # a negative n_steps or a bad shape corrupted the compiled kernel's heap
+        checks.fail("states shape", states.shape, "(c, 4): x, y, v, theta of c agents")
+    if controls.shape != (states.shape[0], 2):
+        checks.fail("controls shape", controls.shape, f"({states.shape[0]}, 2): one control per agent")
     if ENABLED:
-        return _hold(states, controls, int(n_steps), bounds, float(dt_s))
+        return _hold(states, controls, n_steps, bounds, dt_s)
     out = np.empty((n_steps + 1, *states.shape))
     out[0] = states
     for k in range(n_steps):
