@@ -24,6 +24,7 @@ from darrms_env.config import DarrmsConfig, make_config
 from darrms_env.core import INFO_KEYS, BatchedCore, Group
 from darrms_env.dynamics import THETA, XY, V, X, Y
 from darrms_env.rendering import RENDER_MODES, Renderer, RenderFrame
+from darrms_env.scenarios.base import WORLD_EXTENT_M
 
 __all__ = ["INFO_KEYS", "STATE_FIELDS", "DarrmsParallelEnv"]
 
@@ -128,7 +129,7 @@ class DarrmsParallelEnv(ParallelEnv):
         return self.action_spaces[self._check_agent(agent, "action_space")]
 
     def _check_agent(self, agent: str, where: str) -> str:
-        if agent not in self.action_spaces:
+        if not isinstance(agent, str) or agent not in self.action_spaces:
             fail(f"{where}(agent)", agent, f"one of {self.possible_agents}")
         return agent
 
@@ -409,11 +410,17 @@ class DarrmsParallelEnv(ParallelEnv):
 
 
 def _state_space(cfg: DarrmsConfig) -> spaces.Box:
-    """The bounds of :meth:`DarrmsParallelEnv.state`, column by column of :data:`STATE_FIELDS`."""
-    bound = ob.GOAL_BOUND_M
+    """The bounds of :meth:`DarrmsParallelEnv.state`, column by column of :data:`STATE_FIELDS`.
+
+    Starts and goals lie within the world's extent; an agent gets no farther
+    from it than ``v_max`` for ``max_steps``. The bounds used to be 1e4 m, and
+    ``state()`` clipped a 60-agent crossing (layouts grow with the team) there.
+    """
+    bound = WORLD_EXTENT_M
+    reach = bound + cfg.v_max * cfg.dt * cfg.max_steps
     limits = {
-        "x": (-bound, bound),
-        "y": (-bound, bound),
+        "x": (-reach, reach),
+        "y": (-reach, reach),
         "v": (0.0, cfg.v_max),
         "cos_heading": (-1.0, 1.0),
         "sin_heading": (-1.0, 1.0),

@@ -25,8 +25,6 @@ from darrms_env.config import DarrmsConfig
 from darrms_env.dynamics import THETA, XY, V
 from darrms_env.proximity import KDTREE_MIN_AGENTS
 
-GOAL_BOUND_M = 1.0e4  # world coordinates of the state() space are bounded here so the Box stays finite
-
 
 class Field(NamedTuple):
     name: str
