@@ -28,7 +28,7 @@ import numpy as np
 from darrms_env import actions as act
 from darrms_env import kernels
 from darrms_env import observation as ob
-from darrms_env.checks import fail, fail_type, integer
+from darrms_env.checks import fail, fail_type, finite_array, integer
 from darrms_env.config import DarrmsConfig
 from darrms_env.dynamics import CONTROL_DIM, THETA, XY, V, X, Y
 from darrms_env.noncoop import get_noncoop_behavior, noncoop_behavior_names
@@ -143,6 +143,23 @@ class BatchedCore:
     def seeded(self, world: int) -> bool:
         return self._rngs[world] is not None
 
+    def _world_indices(self, worlds: Any) -> np.ndarray:
+        """``worlds`` as indices: a list of them, or a boolean mask of every world (a bool list read as
+        indices reset worlds 1, 0, 1 for the mask [True, False, True])."""
+        allowed = (
+            f"a list of world indices in [0, {self.batch_size - 1}], or a boolean mask of {self.batch_size} worlds"
+        )
+        raw = np.asarray(worlds)
+        if raw.dtype == bool:
+            if raw.shape != (self.batch_size,):
+                fail("worlds", raw.tolist(), allowed)
+            return np.flatnonzero(raw)
+        if raw.size == 0:
+            return np.zeros(0, dtype=np.int64)
+        if raw.ndim != 1 or raw.dtype.kind not in "iu" or not ((raw >= 0) & (raw < self.batch_size)).all():
+            fail("worlds", raw.tolist(), allowed)
+        return raw.astype(np.int64)
+
     def reset(
         self,
         worlds: np.ndarray | list[int],
@@ -155,19 +172,29 @@ class BatchedCore:
         a single env's ``reset()`` does.
         """
         cfg = self.config
-        worlds = np.asarray(worlds, dtype=np.int64)
-        if worlds.ndim != 1 or not ((worlds >= 0) & (worlds < self.batch_size)).all():
-            fail("worlds", worlds.tolist(), f"a list of world indices in [0, {self.batch_size - 1}]")
+        worlds = self._world_indices(worlds)
         seeds = [None] * len(worlds) if seeds is None else seeds
         if len(seeds) != len(worlds):
             fail("seeds", seeds, f"one seed (or None) per reset world, {len(worlds)} of them")
-        for w, seed in zip(worlds.tolist(), seeds, strict=True):
-            if seed is not None or self._rngs[w] is None:
-                seed = None if seed is None else integer("seed", seed, 0)
-                # Independent streams, so that e.g. sensor noise never shifts the scenario.
-                self._rngs[w] = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(STREAMS)]
-            scenario_rng, self._noise_rngs[w], noncoop_rng = self._rngs[w]
-            starts, goals = reset_layout(self.scenario, cfg, scenario_rng, options)
+        # Lay every world out before changing any, and put the streams back if one layout fails: a failed
+        # first reset (bad options) left the env seeded, so its step() played an empty episode.
+        saved = [(w, self._rngs[w], _stream_states(self._rngs[w])) for w in worlds.tolist()]
+        layouts = []
+        try:
+            for w, seed in zip(worlds.tolist(), seeds, strict=True):
+                if seed is not None or self._rngs[w] is None:
+                    seed = None if seed is None else integer("seed", seed, 0)
+                    # Independent streams, so that e.g. sensor noise never shifts the scenario.
+                    self._rngs[w] = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(STREAMS)]
+                layouts.append((w, *reset_layout(self.scenario, cfg, self._rngs[w][0], options)))
+        except BaseException:
+            for w, rngs, states in reversed(saved):
+                self._rngs[w] = rngs
+                for rng, state in zip(rngs or (), states, strict=True):
+                    rng.bit_generator.state = state
+            raise
+        for w, starts, goals in layouts:
+            _, self._noise_rngs[w], noncoop_rng = self._rngs[w]
             self.states[w] = starts
             self.goals[w] = goals
             self.goal_dist[w] = np.linalg.norm(self.goals[w] - self.states[w, :, XY], axis=1)
@@ -246,7 +273,12 @@ class BatchedCore:
                 scripted = sid[alive[sid]]
                 args = (scripted - n_coop, self.states[w, scripted], self.goals[w, scripted])
                 coop = self.states[w, :n_coop][alive[:n_coop]]
-            controls[w, scripted] = self._drivers[w].controls(*args, int(self.steps[w]), coop)
+            u = self._drivers[w].controls(*args, int(self.steps[w]), coop)
+            shape = (len(args[0]), CONTROL_DIM)
+            if not (type(u) is np.ndarray and u.shape == shape and u.dtype.kind in "fiu" and np.isfinite(u).all()):
+                # A user's behaviour returning NaN made its agent vanish from every perception, silently.
+                u = finite_array(f"noncoop_behavior {self.config.noncoop_behavior!r}: controls()", u, shape)
+            controls[w, scripted] = u
 
     def _step_group(self, worlds: np.ndarray, ids: np.ndarray | None, controls: np.ndarray) -> Group:
         """Integrate, collide, arrive, reward, perceive and end ``G`` worlds of ``m`` living agents.
@@ -371,3 +403,7 @@ class BatchedCore:
 _FLOAT_INFOS = frozenset(
     ("x", "y", "v", "theta", "goal_x", "goal_y", "attention_radius", "min_separation", "neighbor_pos", "neighbor_vel")
 )
+
+
+def _stream_states(rngs: list[np.random.Generator] | None) -> list[dict[str, Any]]:
+    return [rng.bit_generator.state for rng in rngs or ()]

@@ -36,10 +36,13 @@ def reset_layout(
         )
     if any(k in options for k in LAYOUT_OPTIONS):
         return from_options(cfg, options)
-    starts, goals = scenario.layout(cfg, rng)
+    where = f"scenario {cfg.scenario!r}"
+    layout = scenario.layout(cfg, rng)
+    if not (isinstance(layout, tuple) and len(layout) == 2):
+        fail(f"{where} layout()", layout, "a tuple (starts (n, 4), goals (n, 2))")
+    starts, goals = layout
     # A registered scenario gets a user layout's checks (NaN, shapes, extent, overlap, speeds), named
     # after it; its own arrays are kept, so the built-in ones' episodes are unchanged to the bit.
-    where = f"scenario {cfg.scenario!r}"
     finite_array(f"{where} 'starts'", starts, (cfg.n_agents, 4))
     from_options(cfg, {"starts": starts, "goals": goals}, where)
     return starts, goals
