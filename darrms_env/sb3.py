@@ -67,6 +67,8 @@ class DarrmsVecEnv(VecEnv):
 
     def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
         b, n = self.core.batch_size, self.n
+        if not self.core.seeded(0):  # reset() resets every world
+            raise RuntimeError("step() called before reset(); call env.reset() first")
         # Checked before the reshape, which would accept a flat array or fail naming nothing.
         u = check_finite(self._actions, (self.num_envs, act.ACTION_DIM), "sub-envs, 3").reshape(b, n, act.ACTION_DIM)
         u, clipped = clip_actions(u)

@@ -100,9 +100,8 @@ class DarrmsTorchEnv(EnvBase):
             for w in worlds.tolist():
                 self._next_seeds[w] = None  # later episodes continue the world's streams
         unseeded = [w for w in range(b) if not self.core.seeded(w) and w not in set(worlds.tolist())]
-        if unseeded:  # a partial reset before any full one: give the other worlds an episode too
-            worlds = np.concatenate([worlds, unseeded]).astype(np.int64)
-            seeds = None if seeds is None else seeds + [None] * len(unseeded)
+        if unseeded:  # TorchRL hands back the caller's entries for worlds not reset: they have none yet
+            fail("tensordict['_reset']", mask.reshape(b, -1).any(-1).tolist(), "every world at the first reset")
         if len(worlds):
             fresh = self.core.dense([self.core.reset(worlds, seeds)], infos=False)
             self._obs[worlds] = fresh["obs"][worlds]
@@ -112,6 +111,8 @@ class DarrmsTorchEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         b = self.batch_size[0]
+        if not self.core.seeded(0):  # the first reset resets every world
+            raise RuntimeError("step() called before reset(); call env.reset() first")
         parts = []
         for group in self.group_map:
             action = tensordict.get((group, "action"), None)

@@ -79,3 +79,11 @@ def test_bad_actions_and_seeds_are_named():
     for seed in ("a", -1):
         with pytest.raises(ValueError, match="'seed' = .*an integer >= 0"):
             venv.seed(seed)
+
+
+def test_a_step_before_reset_is_refused():
+    """It auto-reset from OS entropy, ignoring an earlier seed(), and reported every world done."""
+    env = DarrmsVecEnv(num_worlds=2)
+    env.seed(3)
+    with pytest.raises(RuntimeError, match="before reset"):
+        env.step(np.zeros((env.num_envs, 3)))

@@ -157,3 +157,18 @@ def test_a_world_of_non_cooperative_agents_alone_has_one_group():
     check_env_specs(env, seed=0)
     with pytest.raises(ValueError, match="'n_coop' = 0 .*no agent would take actions"):
         DarrmsTorchEnv(num_envs=2, n_coop=0, n_noncoop=2)  # scripted drivers: nobody to act
+
+
+def test_a_step_or_a_partial_reset_before_the_first_reset_is_refused():
+    """Both were accepted: the step returned departed observations, the partial reset zeros for the other worlds."""
+    from tensordict import TensorDict
+
+    env = DarrmsTorchEnv(num_envs=3)
+    with pytest.raises(RuntimeError, match="before reset"):
+        env.step(env.rand_action())
+    mask = TensorDict({"_reset": torch.tensor([[True], [False], [False]])}, batch_size=[3])
+    with pytest.raises(ValueError, match=r"'_reset'.*every world at the first reset"):
+        env.reset(mask)
+    env.reset()
+    out = env.reset(mask)  # once every world has an episode, a partial reset is fine
+    assert (out["coop", "observation"][0].abs().sum(-1) > 0).all()
