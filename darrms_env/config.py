@@ -132,7 +132,7 @@ class DarrmsConfig(ParamSet):
     near_miss_penalty: float = _param(
         0.0,
         "1/step",
-        "penalty per step at contact, falling linearly to 0 at near_miss_distance_m (true state)",
+        "penalty per step times 1 - d / near_miss_distance_m, d the closest centre distance (true state; at contact d = 2 body_radius)",
         0.0,
         1e6,
     )

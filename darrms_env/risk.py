@@ -58,5 +58,6 @@ def unattended_threats(
 
 
 def near_miss_depth(min_separation: np.ndarray, distance_m: float) -> np.ndarray:
-    """How deep each agent's closest approach this step went into the near-miss zone: 0 outside, 1 at contact."""
+    """How deep each agent's closest approach this step went into the near-miss zone: ``1 - d / distance_m`` of the
+    centre distance ``d``, 0 outside, 1 only where centres meet (at contact ``1 - 2 body_radius / distance_m``)."""
     return np.clip(1.0 - min_separation / distance_m, 0.0, 1.0)

@@ -126,3 +126,113 @@ def test_a_refused_value_is_shown_on_one_line_and_as_it_is():
     assert "\n" not in short(np.arange(40.0)) and short("coop  0") == "'coop  0'"
     with pytest.raises(ValueError, match=r"no NaN or inf\)$"):  # a 0-d array has no index to give
         finite_array("x", np.float64("nan"))
+
+
+def test_hold_controls_refuses_what_corrupted_its_compiled_kernel():
+    """A negative ``n_steps`` wrote past a zero-length array in the compiled kernel: heap corruption, abort."""
+    bounds = darrms_env.ControlBounds.from_config(darrms_env.make_config())
+    states, controls = np.ones((5, 4)), np.zeros((5, 2))
+    for args, message in (
+        ((-1, bounds, 0.1), "'n_steps' = -1"),
+        ((2.7, bounds, 0.1), "'n_steps' = 2.7"),
+        ((2, bounds, 0.0), "'dt_s' = 0.0"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            darrms_env.hold_controls(states, controls, *args)
+    with pytest.raises(TypeError, match="'bounds' = "):
+        darrms_env.hold_controls(states, controls, 2, (1.0, 2.0), 0.1)
+    with pytest.raises(ValueError, match=r"'states shape' = \(4,\)"):
+        darrms_env.hold_controls(np.ones(4), np.zeros(2), 2, bounds, 0.1)
+    with pytest.raises(ValueError, match=r"'controls shape' = \(4, 2\)"):
+        darrms_env.hold_controls(states, np.zeros((4, 2)), 2, bounds, 0.1)
+    assert darrms_env.hold_controls(states, controls, 0, bounds, 0.1).shape == (1, 5, 4)
+
+
+def test_state_holds_a_grown_layout_unclipped():
+    """``state()`` clipped positions and goals at 1e4 m, inside the layouts the config allows."""
+    env = darrms_env.parallel_env(n_coop=60, n_noncoop=4, scenario_radius=3000.0)
+    _, infos = env.reset(seed=0)
+    state = env.state().reshape(env.config.n_agents, -1)
+    far = max(infos, key=lambda a: abs(infos[a]["x"]))
+    assert abs(infos[far]["x"]) > 1e4
+    assert state[infos[far]["agent_id"], 0] == np.float32(infos[far]["x"])
+    assert env.state_space.contains(env.state())
+
+
+def test_a_failed_first_reset_leaves_the_env_unreset():
+    """Bad reset options left the env seeded: its step() then played an empty episode."""
+    env = darrms_env.parallel_env()
+    with pytest.raises(ValueError):
+        env.reset(seed=0, options={"starts": [[0.0, 0.0]] * 4, "goals": [[0.0, 0.0]] * 4})
+    with pytest.raises(RuntimeError, match="before reset"):
+        env.step({a: np.zeros(3) for a in env.possible_agents})
+    fresh = darrms_env.parallel_env()
+    assert np.array_equal(env.reset(seed=3)[0]["coop_0"], fresh.reset(seed=3)[0]["coop_0"])
+
+
+def test_a_failed_reset_of_a_running_world_keeps_its_streams():
+    core, twin = (BatchedCore(darrms_env.make_config(), batch_size=2) for _ in range(2))
+    for c in (core, twin):
+        c.reset([0, 1], [1, 2])
+    with pytest.raises(ValueError):
+        core.reset([1, 0], None, {"starts": [[0.0, 0.0]] * 4, "goals": [[0.0, 0.0]] * 4})
+    core.reset([0, 1]), twin.reset([0, 1])  # new episodes continue the same streams
+    assert np.array_equal(core.states, twin.states)
+
+
+def test_batched_core_reads_a_boolean_mask_as_worlds_not_indices():
+    core, twin = (BatchedCore(darrms_env.make_config(), batch_size=3) for _ in range(2))
+    core.reset(np.array([True, False, True]), [4, 5])
+    twin.reset([0, 2], [4, 5])
+    assert np.array_equal(core.states, twin.states) and not core.seeded(1)
+    for worlds in ([0.5], ["a"], [True, False]):
+        with pytest.raises(ValueError, match=r"'worlds' = .*boolean mask of 3 worlds"):
+            core.reset(worlds)
+
+
+def test_spaces_name_an_agent_that_is_not_text():
+    env = darrms_env.parallel_env()
+    with pytest.raises(ValueError, match=r"'observation_space\(agent\)' = \['coop_0'\]"):
+        env.observation_space(["coop_0"])
+
+
+@pytest.mark.parametrize(
+    ("bad", "message"),
+    [(lambda n: np.full((n, 2), np.nan), "finite numbers"), (lambda n: np.zeros((n, 3)), "shape")],
+)
+def test_a_user_behaviours_bad_controls_are_named(bad, message):
+    """NaN controls made the agent vanish from every perception silently; a wrong shape broadcast bare."""
+
+    class Broken:
+        scripted = True
+
+        def __init__(self, cfg, rng):
+            pass
+
+        def controls(self, which, states, goals, step, coop_states):
+            return bad(len(which))
+
+    darrms_env.register_noncoop_behavior("broken_test", Broken)
+    try:
+        env = darrms_env.parallel_env(noncoop_behavior="broken_test")
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match=rf"noncoop_behavior 'broken_test': controls\(\).*{message}"):
+            env.step({a: np.zeros(3) for a in env.agents})
+    finally:
+        darrms_env.unregister_noncoop_behavior("broken_test")
+
+
+def test_a_user_scenario_that_returns_no_layout_is_named():
+    class Empty:
+        def layout(self, cfg, rng):
+            return None
+
+        def view_extent(self, cfg):
+            return 100.0
+
+    darrms_env.register_scenario("empty_test", Empty())
+    try:
+        with pytest.raises(ValueError, match=r"scenario 'empty_test' layout\(\)\" = None"):
+            darrms_env.parallel_env(scenario="empty_test").reset(seed=0)
+    finally:
+        darrms_env.unregister_scenario("empty_test")
