@@ -12,10 +12,12 @@ installed and stays importable without it::
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
+from darrms_env.checks import fail_type
 from darrms_env.config import make_config
+from darrms_env.core import BatchedCore
 
 try:  # BenchMARL >= 1.3
     from benchmarl.environments.common import TaskClass as _Base
@@ -28,8 +30,11 @@ class DarrmsTask(_Base):  # type: ignore[misc, valid-type]
 
     def __init__(self, name: str = "darrms", config: dict[str, Any] | None = None) -> None:
         self.name = name
+        if config is not None and not isinstance(config, Mapping):
+            fail_type("config", config, "a dict of DarrmsConfig fields, or None")
         self.config = dict(config or {})
-        make_config(**self.config)  # refuse an unknown or out-of-range field here, not when a run builds the env
+        # Refuse an unknown or out-of-range field, or a world no agent acts in, here, not when a run builds the env.
+        BatchedCore(make_config(**self.config), 1)
 
     def _probe(self) -> Any:
         from darrms_env.torchrl_env import DarrmsTorchEnv

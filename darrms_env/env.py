@@ -153,8 +153,7 @@ class DarrmsParallelEnv(ParallelEnv):
     def step(
         self, actions: dict[str, Any]
     ) -> tuple[dict[str, np.ndarray], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict[str, Any]]]:
-        if not self._core.seeded(0):
-            raise RuntimeError("step() called before reset(); call env.reset(seed=...) first")
+        self._require_reset("step")
         if not isinstance(actions, dict):
             fail("actions", actions, "a dict of agent name -> action")
         actions = self._living_actions(actions)
@@ -312,8 +311,13 @@ class DarrmsParallelEnv(ParallelEnv):
         return obs, infos
 
     # --- global views -----------------------------------------------------------
+    def _require_reset(self, where: str) -> None:
+        if not self._core.seeded(0):  # before any reset, the world is zeros, not an episode
+            raise RuntimeError(f"{where}() called before reset(); call env.reset(seed=...) first")
+
     def state(self) -> np.ndarray:
         """Every world agent's pose, goal, radius and flags, for centralised critics."""
+        self._require_reset("state")
         s, core = self._core.states[0], self._core
         cols = [
             s[:, X],
@@ -367,6 +371,7 @@ class DarrmsParallelEnv(ParallelEnv):
 
     def render_frame(self) -> RenderFrame:
         """What :meth:`render` draws, as plain numpy (no pygame): for custom renderers and videos."""
+        self._require_reset("render")
         edges = []
         if self._last_group is not None:
             perceived = self._last_group.perception.neighbor_ids[0]

@@ -236,3 +236,13 @@ def test_a_user_scenario_that_returns_no_layout_is_named():
             darrms_env.parallel_env(scenario="empty_test").reset(seed=0)
     finally:
         darrms_env.unregister_scenario("empty_test")
+
+
+def test_state_and_render_before_reset_raise_as_step_does():
+    """Both answered with an all-zero world, as if it were an episode."""
+    env = darrms_env.parallel_env(render_mode="rgb_array")
+    for call in (env.state, env.render, env.render_frame):
+        with pytest.raises(RuntimeError, match=r"\(\) called before reset\(\)"):
+            call()
+    env.reset(seed=0)
+    assert env.state().shape == env.state_space.shape and env.render().ndim == 3

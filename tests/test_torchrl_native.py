@@ -136,6 +136,10 @@ def test_benchmarl_task_builds_the_native_env():
         task.get_env_fun(1, False, 0, "cpu")
     with pytest.raises(ValueError, match="foo"):  # at construction, not when a run first builds the env
         DarrmsTask(config={"foo": 1})
+    with pytest.raises(ValueError, match="'n_coop' = 0"):  # a world no agent acts in, also at construction
+        DarrmsTask(config={"n_coop": 0})
+    with pytest.raises(TypeError, match=r"'config' = \[1, 2\]"):
+        DarrmsTask(config=[1, 2])
 
 
 def test_a_missing_action_and_bad_seeds_are_named():
