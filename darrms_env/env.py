@@ -120,6 +120,7 @@ class DarrmsParallelEnv(ParallelEnv):
         self._renderer: Any = None
         self._last_group: Group | None = None  # the last reset's or step's, for render_frame's edges
         self._trails: np.ndarray | None = None
+        self._episodes = 0  # resets so far, so the renderer knows a new episode from a frame at step 0
 
     # --- spaces ---------------------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Box:
@@ -139,6 +140,7 @@ class DarrmsParallelEnv(ParallelEnv):
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
         cfg = self.config
         group = self._core.reset([0], [seed], options)
+        self._episodes += 1
         # Ring buffer of positions for rendering trails; not kept when nothing renders.
         self._trails = None
         if self.render_mode is not None:
@@ -393,6 +395,7 @@ class DarrmsParallelEnv(ParallelEnv):
             time_s=self.step_count * self.config.dt,
             collisions=self.collisions,
             names=list(self.world_agents),
+            episode=self._episodes,
         )
 
     def _trail_list(self) -> list[np.ndarray]:

@@ -131,6 +131,7 @@ class RenderFrame:
     time_s: float = 0.0
     collisions: int = 0
     names: list[str] = field(default_factory=list)
+    episode: int = 0  # the env's count of resets: a new one refits the view, even when both frames are at step 0
 
 
 def _import_pygame() -> Any:
@@ -185,8 +186,8 @@ class Renderer:
 
     The view is fitted once per episode, from the first frame's positions and
     goals (and the scenario size), and only grows if an agent leaves it, so the
-    picture does not jitter. A frame whose ``step`` is lower than the previous
-    one starts a new episode and refits the view.
+    picture does not jitter. A frame of another ``episode``, or whose ``step`` is
+    lower than the previous one's, starts a new episode and refits the view.
     """
 
     def __init__(self, cfg: DarrmsConfig, render_mode: str) -> None:
@@ -198,6 +199,7 @@ class Renderer:
         self.base_extent = get_scenario(cfg.scenario).view_extent(cfg)
         self.half_extent: float | None = None  # world metres from centre to the view's edge
         self._last_step: int | None = None
+        self._last_episode: int | None = None
         self._drop_pygame_objects()
 
     # --- lifecycle -----------------------------------------------------------
@@ -245,8 +247,8 @@ class Renderer:
 
     # --- view ------------------------------------------------------------------
     def _update_view(self, frame: RenderFrame) -> None:
-        new_episode = self._last_step is None or frame.step < self._last_step
-        self._last_step = frame.step
+        new_episode = self._last_step is None or frame.step < self._last_step or frame.episode != self._last_episode
+        self._last_step, self._last_episode = frame.step, frame.episode
         pos = np.asarray(frame.positions, dtype=float)
         if new_episode or self.half_extent is None:
             pts = np.concatenate([pos, np.asarray(frame.goals, dtype=float)])

@@ -100,6 +100,21 @@ def test_view_is_stable_then_grows_when_agents_leave():
     assert renderer.half_extent == pytest.approx(first)
 
 
+def test_a_reset_refits_the_view_even_from_step_0_to_step_0():
+    """Two resets in a row (every reset renders in human mode) kept the first episode's view."""
+    env = darrms_env.parallel_env(render_mode="rgb_array")
+    far = {"starts": [[5000.0 * i - 7500.0, 100.0, 0.0, 0.0] for i in range(4)]}
+    env.reset(seed=0, options={**far, "goals": [[5000.0 * i - 7500.0, -100.0] for i in range(4)]})
+    env.render()
+    wide = env._renderer.half_extent
+    env.reset(seed=0)
+    env.render()
+    fresh = darrms_env.parallel_env(render_mode="rgb_array")
+    fresh.reset(seed=0)
+    fresh.render()
+    assert env._renderer.half_extent == fresh._renderer.half_extent < wide / 10
+
+
 def test_dead_agents_and_empty_frames_render():
     frame = crossing_frame()
     frame.alive = np.array([True, False, True, False])
