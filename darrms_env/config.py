@@ -56,7 +56,13 @@ class DarrmsConfig(ParamSet):
     r_obs: float = _param(150.0, "m", "fixed sensor range (hardware)", 1.0, 10_000.0)
     r_min: float = _param(10.0, "m", "smallest attention radius R_min", 0.0, 10_000.0)
     r_max: float = _param(150.0, "m", "largest attention radius R_max", 0.1, 10_000.0)
-    baseline_radius: float = _param(100.0, "m", "radius of the fixed-radius baseline (the paper's)", 0.0, 10_000.0)
+    baseline_radius: float = _param(
+        100.0,
+        "m",
+        "radius of the fixed-radius baseline (the paper's); that policy checks it within [r_min, r_max]",
+        0.0,
+        10_000.0,
+    )
     k_neighbors: int | None = _param(
         None, "slots", "neighbour slots K; None means min(n_agents - 1, 16)", 0, 1024, optional=True, kind="int"
     )
@@ -161,8 +167,6 @@ class DarrmsConfig(ParamSet):
             fail("r_min", self.r_min, f"r_min < r_max (= {self.r_max})")
         if self.r_max > self.r_obs:
             fail("r_max", self.r_max, f"r_max <= r_obs (= {self.r_obs}); attention cannot exceed the sensor")
-        if not self.r_min <= self.baseline_radius <= self.r_max:
-            fail("baseline_radius", self.baseline_radius, f"[r_min, r_max] = [{self.r_min}, {self.r_max}]")
         if self.noncoop_speed > self.v_max:
             fail("noncoop_speed", self.noncoop_speed, f"<= v_max (= {self.v_max})")
         if self.start_speed > self.v_max:

@@ -27,7 +27,7 @@ def generate(cfg: DarrmsConfig, rng: np.random.Generator) -> tuple[np.ndarray, n
         ("scenario", "grid", "one of ['circle_crossing', 'random', 'symmetric']"),
         ("noncoop_behavior", "evil", "'noncoop_behavior' = 'evil'"),
         ("k_neighbors", -1, "'k_neighbors'"),
-        ("baseline_radius", 5.0, "'baseline_radius'"),
+        ("baseline_radius", -5.0, "'baseline_radius'"),
         ("n_coop", 300, "'n_coop' = 300"),
     ],
 )

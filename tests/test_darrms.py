@@ -287,6 +287,16 @@ def test_fixed_radius_outside_the_configs_range_is_rejected_at_reset():
         policy.reset(darrms_env.DarrmsConfig())
 
 
+def test_the_worlds_baseline_radius_is_the_fixed_policys_to_check():
+    """An env-only world with r_max below the paper's 100 m baseline was refused by the config."""
+    cfg = darrms_env.make_config(r_max=50.0)
+    darrms_env.parallel_env(r_max=50.0).reset(seed=0)
+    DarrmsPolicy().check(cfg)
+    with pytest.raises(ValueError, match=r"'baseline_radius' = 100.0 .*\[r_min, r_max\] = \[10.0, 50.0\]"):
+        FixedRadiusPolicy().check(cfg)
+    FixedRadiusPolicy(DarrmsParams(fixed_radius_m=40.0)).check(cfg)
+
+
 def test_a_world_without_neighbour_slots_is_refused_before_any_episode():
     """With k_neighbors = 0 the team saw nobody and played every episode blind, into collisions."""
     cfg = darrms_env.make_config(k_neighbors=0)

@@ -49,8 +49,15 @@ class FixedRadius(RadiusStrategy):
 
     def __init__(self, cfg: DarrmsConfig, fixed_radius_m: float | None) -> None:
         super().__init__(cfg)
-        if fixed_radius_m is not None and not cfg.r_min <= fixed_radius_m <= cfg.r_max:
-            fail("fixed_radius_m", fixed_radius_m, f"[r_min, r_max] = [{cfg.r_min}, {cfg.r_max}] m")
+        # The world's baseline_radius is checked here, not by the config: an env-only world with r_max < 100 m
+        # was refused for the sake of a policy it never runs.
+        name, radius = (
+            ("fixed_radius_m", fixed_radius_m)
+            if fixed_radius_m is not None
+            else ("baseline_radius", cfg.baseline_radius)
+        )
+        if not cfg.r_min <= radius <= cfg.r_max:
+            fail(name, radius, f"[r_min, r_max] = [{cfg.r_min}, {cfg.r_max}] m")
         self.fixed_radius_m = fixed_radius_m
 
     def initial(self) -> float:
