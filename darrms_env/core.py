@@ -71,8 +71,11 @@ def check_finite(u: np.ndarray, shape: tuple[int, ...], axes: str = "worlds, act
     u = np.asarray(u)
     if u.shape != shape:
         fail("actions shape", u.shape, f"{shape} ({axes})")
-    if u.dtype.kind not in "biuf" or not np.isfinite(u).all():
-        fail("actions", "non-finite or non-numeric entries", "finite real numbers")
+    if u.dtype.kind not in "biuf":
+        fail("actions", f"an array of dtype {u.dtype}", "finite real numbers")
+    if not np.isfinite(u).all():
+        at = tuple(np.argwhere(~np.isfinite(u))[0].tolist())  # in a batch of 1,024 worlds, say where
+        fail("actions", f"{u[at]} at index {at} ({axes})", "finite real numbers")
     return u
 
 

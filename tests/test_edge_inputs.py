@@ -86,8 +86,12 @@ def test_batched_core_refuses_nan_actions_before_they_spread():
     core = BatchedCore(darrms_env.make_config(), batch_size=1)
     core.reset([0], [0])
     before = core.states.copy()
-    with pytest.raises(ValueError, match="'actions' = 'non-finite"):
-        core.step(np.full((1, core.n_acting, 3), np.nan))
+    u = np.zeros((1, core.n_acting, 3))
+    u[0, 2, 1] = np.nan
+    with pytest.raises(ValueError, match=r"'actions' = 'nan at index \(0, 2, 1\) \(worlds, acting agents, 3\)'"):
+        core.step(u)
+    with pytest.raises(ValueError, match="'actions' = 'an array of dtype <U1'"):
+        core.step(np.full((1, core.n_acting, 3), "a"))
     assert np.array_equal(core.states, before)
     core.step([[[0.0, 0.0, 0.0]] * core.n_acting])  # a nested list of the right shape is fine
 
