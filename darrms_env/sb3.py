@@ -103,6 +103,9 @@ class DarrmsVecEnv(VecEnv):
         return [getattr(self, attr_name)] * len(self._indices(indices))
 
     def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        """Set an attribute of every sub-env: they are agents of shared worlds, so there is no setting only some."""
+        if sorted(set(self._indices(indices))) != list(range(self.num_envs)):
+            fail("indices", indices, f"None or every sub-env 0..{self.num_envs - 1}: the sub-envs share one object")
         setattr(self, attr_name, value)
 
     def env_method(self, method_name: str, *args: Any, indices: Any = None, **kwargs: Any) -> list[Any]:
@@ -114,7 +117,10 @@ class DarrmsVecEnv(VecEnv):
     def _indices(self, indices: Any) -> list[int]:
         if indices is None:
             return list(range(self.num_envs))
-        return [indices] if isinstance(indices, int) else list(indices)
+        out = [indices] if isinstance(indices, (int, np.integer)) else list(indices)
+        for i in out:
+            integer("indices", i, 0, self.num_envs - 1)
+        return [int(i) for i in out]
 
 
 class SuperSuitSeeding(VecEnvWrapper):

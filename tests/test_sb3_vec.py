@@ -87,3 +87,14 @@ def test_a_step_before_reset_is_refused():
     env.seed(3)
     with pytest.raises(RuntimeError, match="before reset"):
         env.step(np.zeros((env.num_envs, 3)))
+
+
+def test_attribute_calls_check_their_indices():
+    """``set_attr(..., indices=[0])`` set the attribute for every sub-env; an index past the end was accepted."""
+    env = DarrmsVecEnv(num_worlds=2)
+    with pytest.raises(ValueError, match=r"'indices' = \[0\] .*share one object"):
+        env.set_attr("render_mode", "rgb_array", indices=[0])
+    env.set_attr("render_mode", None, indices=range(env.num_envs))
+    with pytest.raises(ValueError, match="'indices' = 100"):
+        env.get_attr("n", [100])
+    assert env.get_attr("n", np.int64(1)) == [env.n] and env.env_is_wrapped(object, [0, 1]) == [False, False]
