@@ -157,7 +157,7 @@ class BatchedCore:
             if raw.shape != (self.batch_size,):
                 fail("worlds", raw.tolist(), allowed)
             return np.flatnonzero(raw)
-        if raw.size == 0:
+        if raw.shape == (0,):
             return np.zeros(0, dtype=np.int64)
         if raw.ndim != 1 or raw.dtype.kind not in "iu" or not ((raw >= 0) & (raw < self.batch_size)).all():
             fail("worlds", raw.tolist(), allowed)
@@ -179,29 +179,31 @@ class BatchedCore:
         seeds = [None] * len(worlds) if seeds is None else seeds
         if len(seeds) != len(worlds):
             fail("seeds", seeds, f"one seed (or None) per reset world, {len(worlds)} of them")
-        # Lay every world out before changing any, and put the streams back if one layout fails: a failed
-        # first reset (bad options) left the env seeded, so its step() played an empty episode.
+        # Lay out every world and build its drivers before changing any, and put the streams back if one
+        # fails: a failed first reset (bad options) left the env seeded, so its step() played an empty episode.
         saved = [(w, self._rngs[w], _stream_states(self._rngs[w])) for w in worlds.tolist()]
-        layouts = []
+        episodes = []
         try:
             for w, seed in zip(worlds.tolist(), seeds, strict=True):
                 if seed is not None or self._rngs[w] is None:
                     seed = None if seed is None else integer("seed", seed, 0)
                     # Independent streams, so that e.g. sensor noise never shifts the scenario.
                     self._rngs[w] = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(STREAMS)]
-                layouts.append((w, *reset_layout(self.scenario, cfg, self._rngs[w][0], options)))
+                scenario_rng, noise_rng, noncoop_rng = self._rngs[w]
+                starts, goals = reset_layout(self.scenario, cfg, scenario_rng, options)
+                driver = self.behavior(cfg, noncoop_rng) if self.behavior.scripted else None
+                episodes.append((w, starts, goals, noise_rng, driver))
         except BaseException:
             for w, rngs, states in reversed(saved):
                 self._rngs[w] = rngs
                 for rng, state in zip(rngs or (), states, strict=True):
                     rng.bit_generator.state = state
             raise
-        for w, starts, goals in layouts:
-            _, self._noise_rngs[w], noncoop_rng = self._rngs[w]
+        for w, starts, goals, noise_rng, driver in episodes:
+            self._noise_rngs[w], self._drivers[w] = noise_rng, driver
             self.states[w] = starts
             self.goals[w] = goals
             self.goal_dist[w] = np.linalg.norm(self.goals[w] - self.states[w, :, XY], axis=1)
-            self._drivers[w] = self.behavior(cfg, noncoop_rng) if self.behavior.scripted else None
         self.alive[worlds] = True
         self.radii[worlds] = cfg.r_max
         self.radii[np.ix_(worlds, self.scripted_ids)] = cfg.r_min  # scripted agents ignore everyone

@@ -250,3 +250,35 @@ def test_state_and_render_before_reset_raise_as_step_does():
             call()
     env.reset(seed=0)
     assert env.state().shape == env.state_space.shape and env.render().ndim == 3
+
+
+def test_a_behaviour_that_fails_to_build_leaves_the_world_unreset():
+    """The drivers were built after the worlds had changed: a failure left a seeded world without an episode."""
+
+    class Fragile:
+        scripted = True
+        built = 0
+
+        def __init__(self, cfg, rng):
+            Fragile.built += 1
+            if Fragile.built == 1:
+                raise RuntimeError("not yet")
+            self.draw = rng.random()
+
+        def controls(self, which, states, goals, step, coop_states):
+            return np.zeros((len(which), 2))
+
+    darrms_env.register_noncoop_behavior("fragile_test", Fragile)
+    try:
+        env = darrms_env.parallel_env(noncoop_behavior="fragile_test")
+        with pytest.raises(RuntimeError, match="not yet"):
+            env.reset(seed=1)
+        with pytest.raises(RuntimeError, match="before reset"):
+            env.state()
+        core = BatchedCore(darrms_env.make_config(noncoop_behavior="fragile_test"), batch_size=1)
+        core.reset([0, 0], [1, 2])  # each entry builds its driver on its own streams, as one reset each does
+        twin = BatchedCore(darrms_env.make_config(noncoop_behavior="fragile_test"), batch_size=1)
+        twin.reset([0], [2])
+        assert core._drivers[0].draw == twin._drivers[0].draw
+    finally:
+        darrms_env.unregister_noncoop_behavior("fragile_test")
