@@ -94,17 +94,16 @@ class DarrmsTorchEnv(EnvBase):
             worlds = np.arange(b)
         else:
             worlds = np.flatnonzero(mask.reshape(b, -1).any(-1).cpu().numpy())
-        seeds = None
-        if self._next_seeds is not None:
-            seeds = [self._next_seeds[w] for w in worlds.tolist()]
-            for w in worlds.tolist():
-                self._next_seeds[w] = None  # later episodes continue the world's streams
         unseeded = [w for w in range(b) if not self.core.seeded(w) and w not in set(worlds.tolist())]
         if unseeded:  # TorchRL hands back the caller's entries for worlds not reset: they have none yet
             fail("tensordict['_reset']", mask.reshape(b, -1).any(-1).tolist(), "every world at the first reset")
+        seeds = None if self._next_seeds is None else [self._next_seeds[w] for w in worlds.tolist()]
         if len(worlds):
             fresh = self.core.dense([self.core.reset(worlds, seeds)], infos=False)
             self._obs[worlds] = fresh["obs"][worlds]
+        if self._next_seeds is not None:
+            for w in worlds.tolist():
+                self._next_seeds[w] = None  # spent once the reset took: later episodes continue the world's streams
         self._left[worlds] = False
         self._truncated[worlds] = False
         return self._pack(self._obs, np.zeros((b, self.core.n_acting)), with_reward=False)

@@ -173,6 +173,11 @@ def test_a_step_or_a_partial_reset_before_the_first_reset_is_refused():
     mask = TensorDict({"_reset": torch.tensor([[True], [False], [False]])}, batch_size=[3])
     with pytest.raises(ValueError, match=r"'_reset'.*every world at the first reset"):
         env.reset(mask)
-    env.reset()
+    env.set_seed(5)
+    with pytest.raises(ValueError, match="every world at the first reset"):
+        env.reset(mask)
+    seeded = DarrmsTorchEnv(num_envs=3)
+    seeded.set_seed(5)
+    assert torch.equal(env.reset()["coop", "observation"], seeded.reset()["coop", "observation"])  # seeds kept
     out = env.reset(mask)  # once every world has an episode, a partial reset is fine
     assert (out["coop", "observation"][0].abs().sum(-1) > 0).all()
