@@ -33,7 +33,7 @@ from darrms_env import DarrmsConfig, compiled, make_config
 from darrms_env.checks import fail, integer, short
 from policies.base import ComputeAccounting, TeamPolicy
 from policies.learned import learned_path, load_mlp
-from policies.registry import POLICIES, check_in_world, darrms_params, make_policy, non_default
+from policies.registry import POLICIES, check_in_world, make_policy, non_default
 
 SCHEMA_VERSION = 3
 """2: ``noncoop_collisions`` and the team-decision CPU fields; ``collisions`` counts the team's only.
@@ -250,8 +250,7 @@ def make_tasks(
         overrides = grown_horizon(overrides)
     cfg = make_config(**overrides)
     _check_run(cfg, policy_names, n_scenarios)
-    darrms_params(sections)  # unknown sections, names or values raise here
-    sections = non_default(sections)  # a default set by hand is the default run
+    sections = non_default(sections)  # unknown sections, names or values raise here; a default set by hand is dropped
     for name in policy_names:
         if name in POLICIES:
             check_in_world(name, sections, cfg)  # and values this world refuses (a radius beyond r_max)

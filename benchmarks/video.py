@@ -29,6 +29,7 @@ from benchmarks.episode import run_episode  # noqa: E402
 from benchmarks.tasks import EpisodeTask, PolicyOverrides  # noqa: E402
 from darrms_env import PALETTE  # noqa: E402
 from darrms_env.checks import integer, real  # noqa: E402
+from policies.registry import non_default  # noqa: E402
 
 VIDEO_SUFFIXES = (".gif", ".mp4")
 NONCOOP_COLOUR, COOP_COLOURS = PALETTE.noncoop_hex, PALETTE.coop_hex
@@ -117,7 +118,7 @@ def render_scenario(
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     out = Path(out_path)
     figure = Path(figure_path) if figure_path is not None else out.with_suffix(".png")
-    sections = {name: dict(values) for name, values in (policy_overrides or {}).items()}
+    sections = non_default({name: dict(values) for name, values in (policy_overrides or {}).items()})
     task = EpisodeTask(scenario_index, int(seed), policy, dict(env_overrides or {}), sections, record_trace=True)
     writer = _VideoWriter(out, fps)
 

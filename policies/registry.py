@@ -55,15 +55,20 @@ def darrms_params(sections: Sections | None = None) -> DarrmsParams:
 
 
 def non_default(sections: Sections | None) -> dict[str, dict[str, Any]]:
-    """``sections`` (valid ones: :func:`darrms_params` first) without the values their sets hold by default.
+    """``sections``, checked as :func:`darrms_params` checks them, without the values their sets hold by default.
 
     Setting a default changes no episode, so it must not change a run's
     identity: ``--resume`` refused ``--set planner.kappa=1.0`` (the default)
     as a different run.
     """
+    darrms_params(sections)
     defaults = section_values()
+    policy = (sections or {}).get("policy", {})
     out = {}
     for name, values in (sections or {}).items():
+        if name in policy:  # a section replaces the policy section's object of its name: dropping it would not
+            out[name] = dict(values)
+            continue
         kept = {k: v for k, v in values.items() if not _equal(getattr(defaults[name], k), v)}
         if kept:
             out[name] = kept

@@ -325,3 +325,12 @@ def test_a_directory_where_a_run_file_should_be_is_refused(tmp_path, name):
 def test_an_infeasible_world_fails_in_make_tasks_not_in_the_first_episode(overrides, fragment):
     with pytest.raises(ValueError, match=fragment):
         make_tasks(["goal_seeking"], 2, env_overrides=overrides)
+
+
+def test_a_default_section_that_replaces_the_policy_sections_object_is_kept():
+    """Dropped as all-default, a planner section let the policy section's planner object win instead."""
+    from policies.planning import PlannerConfig
+
+    sections = {"policy": {"planner": PlannerConfig(kappa=2.0)}, "planner": {"kappa": 1.0}}
+    tasks = make_tasks(["darrms"], 1, policy_overrides=sections)
+    assert load_policy("darrms", tasks[0].policy_overrides).params.planner.kappa == 1.0
