@@ -246,7 +246,7 @@ def check_manifest(
             **{f"config {k}": d for k, d in fields.items()},
             **{f"the source of policy {k} (sha256)": d for k, d in code.items()},
         }
-        shown = named or {k: (old.get(k), identity.get(k)) for k in differing}
+        shown = named or {k: (old.get(k, _ABSENT), identity.get(k, _ABSENT)) for k in differing}
         details = "; ".join(f"{k}: {_was(a, 'stored')}, {_was(b, 'now')}" for k, (a, b) in shown.items())
         raise RunDirError(
             f"--resume: {out_dir} holds a different run ({details}); rerun with the original options or use a new --out"

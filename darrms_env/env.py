@@ -367,13 +367,14 @@ class DarrmsParallelEnv(ParallelEnv):
         if self.render_mode is None:
             logger.warn("render() called without render_mode; pass render_mode='rgb_array' or 'human'")
             return None
+        self._require_reset("render")
         if self._renderer is None:  # pygame itself is imported lazily by the Renderer
             self._renderer = Renderer(self.config, self.render_mode)
         return self._renderer.render(self.render_frame())
 
     def render_frame(self) -> RenderFrame:
         """What :meth:`render` draws, as plain numpy (no pygame): for custom renderers and videos."""
-        self._require_reset("render")
+        self._require_reset("render_frame")
         edges = []
         if self._last_group is not None:
             perceived = self._last_group.perception.neighbor_ids[0]

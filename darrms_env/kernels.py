@@ -317,11 +317,10 @@ def hold_controls(
     n_steps, dt_s = checks.integer("n_steps", n_steps, 0), checks.real("dt_s", dt_s, 0.0, open_low=True)
     if not isinstance(bounds, ControlBounds):
         checks.fail_type("bounds", bounds, "a ControlBounds (ControlBounds.from_config(cfg))")
-    states = np.ascontiguousarray(states, dtype=np.float64)
-    controls = np.ascontiguousarray(controls, dtype=np.float64)
-    if (
-        states.ndim != 2 or states.shape[1] != 4
-    ):  # a negative n_steps or a bad shape corrupted the compiled kernel's heap
+    # Checked: a negative n_steps or a bad shape corrupted the compiled kernel's heap.
+    states = np.ascontiguousarray(checks.finite_array("states", states), dtype=np.float64)
+    controls = np.ascontiguousarray(checks.finite_array("controls", controls), dtype=np.float64)
+    if states.ndim != 2 or states.shape[1] != 4:
         checks.fail("states shape", states.shape, "(c, 4): x, y, v, theta of c agents")
     if controls.shape != (states.shape[0], 2):
         checks.fail("controls shape", controls.shape, f"({states.shape[0]}, 2): one control per agent")

@@ -118,9 +118,9 @@ class DarrmsVecEnv(VecEnv):
         if indices is None:
             return list(range(self.num_envs))
         out = [indices] if isinstance(indices, (int, np.integer)) else list(indices)
-        for i in out:
-            integer("indices", i, 0, self.num_envs - 1)
-        return [int(i) for i in out]
+        for i in out:  # negative from the end, as DummyVecEnv takes them
+            integer("indices", i, -self.num_envs, self.num_envs - 1)
+        return [int(i) % self.num_envs for i in out]
 
 
 class SuperSuitSeeding(VecEnvWrapper):

@@ -525,7 +525,9 @@ def test_a_second_ctrl_c_stops_a_pooled_run_at_once_keeping_its_finished_episode
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=20)  # a hang fails here
         stderr = proc.stderr.read().decode()
-    assert proc.returncode == 130 and "interrupted; finished episodes are kept" in stderr, stderr
+    # 130, or killed by the second SIGINT itself when it lands after the message, as the interpreter exits
+    # (a shell shows 130 for both): the run has stopped either way, and a hang fails above.
+    assert proc.returncode in (130, -signal.SIGINT) and "interrupted; finished episodes are kept" in stderr, stderr
     kept = [json.loads(line) for line in _complete_lines(records)]
     assert 2 <= len(kept) < 800 and len({(r["policy"], r["scenario_index"]) for r in kept}) == len(kept)
 
