@@ -38,7 +38,7 @@ from darrms_env.rewards import BaseWeights
 if TYPE_CHECKING:
     from darrms_env.config import DarrmsConfig
 
-SOURCES_DIGEST = "92c8662e77a0ff37791f6a512d03b64db2f07d57d7dbc294c4f2e0fe916dde5e"
+SOURCES_DIGEST = "4f85717b973d03baa0fd44d8b32c75627556bb3da9605093a07f697a2f3112cd"
 """:func:`~darrms_env.compiled.sources_digest` of :data:`_SOURCES`. numba re-validates a cached kernel by
 this file's text alone, so this line changes whenever a function compiled in does; with a stale digest
 the kernels compile uncached (correct, slower) and ``tests/test_kernels.py`` says the digest to write."""

@@ -57,6 +57,8 @@ FLOAT_BYTES = np.dtype(np.float32).itemsize
 
 
 def obs_dim(cfg: DarrmsConfig) -> int:
+    if not isinstance(cfg, DarrmsConfig):
+        fail_type("cfg", cfg, "a DarrmsConfig (make_config(...), or an env's .config)")
     return EGO_DIM + cfg.k_slots * SLOT_DIM
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from darrms_env.checks import fail
 from darrms_env.dynamics import THETA, XY, V
 from darrms_env.proximity import closest_approach
 
@@ -31,6 +32,9 @@ def encounter_flags(states: np.ndarray, near_m: float = 50.0, far_m: float = 100
     "Closing" means the range rate is negative. These split an agent's steps
     into the two situations a risk-aware radius must tell apart.
     """
+    states = np.asarray(states)
+    if states.ndim < 2 or states.shape[-1] != 4:
+        fail("states shape", states.shape, "(..., n, 4): x, y, v, theta of n agents")
     rel_p, rel_v = _relative(states)
     dist = np.hypot(rel_p[..., 0], rel_p[..., 1])
     others = _others(states.shape[-2])

@@ -282,3 +282,10 @@ def test_a_behaviour_that_fails_to_build_leaves_the_world_unreset():
         assert core._drivers[0].draw == twin._drivers[0].draw
     finally:
         darrms_env.unregister_noncoop_behavior("fragile_test")
+
+
+def test_exported_helpers_name_what_they_were_given():
+    with pytest.raises(ValueError, match=r"'states shape' = \(4,\)"):
+        darrms_env.encounter_flags(np.zeros(4))
+    with pytest.raises(TypeError, match="'cfg' = {} .*a DarrmsConfig"):
+        darrms_env.obs_dim({})
