@@ -65,6 +65,9 @@ def _check_entry(entry: Any, i: int, cfg: DarrmsConfig, source: str) -> Layout:
         fail(where, _kind(entry), "an object {'starts': [[x, y], ...], 'goals': [[x, y], ...]}")
     if set(entry) != set(FIELDS):
         fail(f"{where} keys", sorted(entry), f"exactly {list(FIELDS)}")
+    for name in FIELDS:
+        if _holds_bool(entry[name]):  # numpy reads [true, 5] as [1.0, 5.0]: a typo became a coordinate
+            fail(f"{where} {name!r}", entry[name], "numbers, not true or false")
     starts = finite_array(f"{where} 'starts'", entry["starts"])
     goals = finite_array(f"{where} 'goals'", entry["goals"])
     n = cfg.n_agents
@@ -77,6 +80,14 @@ def _check_entry(entry: Any, i: int, cfg: DarrmsConfig, source: str) -> Layout:
         fail(f"{where} agents", (len(starts), len(goals)), f"{n} starts and {n} goals: {counts}, cooperative first")
     from_options(cfg, {"starts": starts, "goals": goals}, where)  # overlapped starts, speeds
     return {"starts": starts, "goals": goals}
+
+
+def _holds_bool(value: Any) -> bool:
+    if isinstance(value, (bool, np.bool_)):
+        return True
+    if isinstance(value, np.ndarray):
+        return value.dtype == bool
+    return isinstance(value, (list, tuple)) and any(_holds_bool(v) for v in value)
 
 
 def _read_json(path: Path) -> Any:

@@ -211,6 +211,7 @@ def test_json_and_npz_layouts_load_alike_and_reach_the_episode(tmp_path):
         (lambda e: e[1]["starts"].__setitem__(1, [-59, 5, 8, 0]), r"entry 1 'starts'.*collide"),
         (lambda e: e[0].update(speed=3), r"entry 0 keys"),
         (lambda e: e.clear(), r"non-empty list"),
+        (lambda e: e[1]["goals"].__setitem__(3, [True, 5]), r"entry 1 'goals'.*numbers, not true or false"),
     ],
 )
 def test_bad_layouts_name_the_entry_and_the_field(tmp_path, mutate, fragment):
