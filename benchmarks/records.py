@@ -261,7 +261,7 @@ def _differences(
 
 
 _ABSENT = object()
-"""A field one side does not have: shown as "not set", not as a JSON null the user never wrote."""
+"""A field one side does not have: shown as "not stored" or "now not set", not as a JSON null no one wrote."""
 
 
 def _config_fields(configs: Any) -> dict[str, Any]:
