@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from darrms_env.checks import ParamSet, param
 from policies.darrms.radius_strategy import radius_mode_names
 from policies.planning.config import PlannerConfig
+from policies.planning.ordering import MAX_EXHAUSTIVE
 from policies.prediction import predictor_names
 from policies.radius import RadiusWeights
 
@@ -44,7 +45,9 @@ class DarrmsParams(ParamSet):
     predictor: str = param("cv", "-", "predictor of the non-cooperative agents", choices=predictor_names)
     planner: PlannerConfig = param(unit="-", doc="the follower planner (section 'planner')", factory=_planner)
     radius: RadiusWeights = param(unit="-", doc="the radius weights (section 'radius')", factory=RadiusWeights)
-    exhaustive_max: int = param(3, "-", "most followers searched exhaustively; branch and bound beyond", 0)
+    exhaustive_max: int = param(
+        3, "-", "most followers searched exhaustively; branch and bound beyond", 0, MAX_EXHAUSTIVE
+    )  # ordering.MAX_EXHAUSTIVE says why at most 6
     node_cap: int = param(64, "-", "branch-and-bound expansions per decision", 1)
     safety_horizon_s: float = param(
         2.0, "s", "look-ahead of the every-step safety check (0: off); it rolls out every step of it", 0.0, 60.0

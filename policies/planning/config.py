@@ -21,7 +21,9 @@ class PlannerConfig(ParamSet):
     SECTION = "planner"
 
     n_knots: int = param(20, "-", "control intervals N over the horizon", 2, 500)
-    knot_dt_s: float = param(0.25, "s", "length of one interval; the horizon is n_knots * knot_dt_s", 1e-3)
+    # At most 2 s: a knot is one RK4 step of the unicycle, and longer ones misstate its turns. At 5 s every
+    # solve of a plain crossing fell back; at 1000 s a fatrop solve never returned, past any timeout.
+    knot_dt_s: float = param(0.25, "s", "length of one interval; the horizon is n_knots * knot_dt_s", 1e-3, 2.0)
     d_safe_m: float = param(
         6.0, "m", "required centre distance to another player: collision distance 4 m plus a 2 m margin", 0.0
     )

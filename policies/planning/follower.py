@@ -340,7 +340,7 @@ class FollowerPlanner:
 
     def _obstacle_rows(self, obstacles: Sequence[Trajectory]) -> ObstacleRows:
         """The earlier players' trajectories as the NLP's rows (the one conversion at the boundary)."""
-        trajs = list(obstacles)
+        trajs = [obstacles] if isinstance(obstacles, Trajectory) else list(obstacles)  # one, as choose_order takes
         n1, m_max = self.cfg.n_knots + 1, self.cfg.max_obstacles
         for t in trajs:
             if not isinstance(t, Trajectory):

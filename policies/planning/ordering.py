@@ -47,6 +47,9 @@ from policies.planning.plan import Plan, Trajectory, nearest, rollout_goal_seeki
 BOUNDS = ("blind", "sibling")
 BLIND_STARTS = 2
 """Starts per blind solve: the bound needs good blind optima (one start left 31 of 720 nodes below their blind cost)."""
+MAX_EXHAUSTIVE = 6
+"""Most followers an exhaustive search takes (720 orders): scored nodes the tree reuses cost no solve, so no
+budget stopped 8 players' 40,320 orders (18 s for one decision), and 9 or 10 were a hang."""
 DEFAULT_NODE_CAP = 64
 """Expansions allowed per branch-and-bound decision (a 5-follower tree has 206 internal nodes).
 
@@ -617,6 +620,9 @@ def repair_order(
     """
     tree = _GameTree(planner, followers, leader, warm, parents="none")
     order = tuple(order)
+    indices = all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) for i in order)
+    if not indices or sorted(order) != list(range(len(tree.followers))):  # one left out was never planned
+        fail("order", list(order), f"a permutation of the followers' indices 0..{len(tree.followers) - 1}")
     _keep_standing(tree, order, standing, keep_tolerance_m, check_all)
     return tree.result(order, 0, False, "repaired")
 
@@ -684,7 +690,9 @@ def choose_order(
     ``symmetric`` ring the same search was cut at five steps running (100
     solves) while the agents met at the centre.
     """
-    exhaustive_max = integer("exhaustive_max", exhaustive_max, 0)
+    exhaustive_max = integer("exhaustive_max", exhaustive_max, 0, MAX_EXHAUSTIVE)
+    if budget is not None and not isinstance(budget, SolveBudget):
+        fail_type("budget", budget, "a SolveBudget (policies.planning.budget) or None")
     acct = planner.accounting
     cached = cache.get(followers, context) if cache is not None else None
     continuing = cache is not None and cache.cut(followers, context)
