@@ -172,14 +172,15 @@ def load_mlp(path: str | Path) -> MLP:
 
 def _read_arrays(path: Path) -> dict[str, np.ndarray]:
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            if not isinstance(npz, np.lib.npyio.NpzFile):
-                checks.fail("path", str(path), f"{_FORMAT} (found a single .npy array)")
-            return {k: npz[k] for k in npz.files}
+        loaded = np.load(path, allow_pickle=False)
+        if isinstance(loaded, np.lib.npyio.NpzFile):
+            with loaded as npz:
+                return {k: npz[k] for k in npz.files}
     except ValueError as e:  # numpy's refusal of pickled data or object arrays, or an unreadable format
         checks.fail("path", str(path), f"{_FORMAT}; pickles and Python objects are never loaded ({e})")
     except (OSError, zipfile.BadZipFile, EOFError) as e:
         checks.fail("path", str(path), f"{_FORMAT} ({type(e).__name__}: {e})")
+    checks.fail("path", str(path), f"{_FORMAT} (found a single .npy array)")  # no context manager: it raised bare
 
 
 def _read_meta(raw: np.ndarray | None, path: Path) -> dict[str, Any]:

@@ -32,8 +32,8 @@ from functools import partial
 
 import numpy as np
 
-from darrms_env import ControlBounds, DarrmsConfig, from_physical, goal_seeking_controls
-from darrms_env.checks import fail
+from darrms_env import ControlBounds, DarrmsConfig, from_physical, goal_seeking_controls, obs_dim
+from darrms_env.checks import fail, fail_type
 from policies.base import (
     Actions,
     ComputeAccounting,
@@ -81,7 +81,7 @@ class DarrmsPolicy:
     name = "darrms"
 
     def __init__(self, params: DarrmsParams | None = None) -> None:
-        self.params = params or DarrmsParams()
+        self.params = _checked(params)
         self.accounting = ComputeAccounting()
         self._cfg: DarrmsConfig | None = None
         self._planner: FollowerPlanner | None = None
@@ -93,12 +93,12 @@ class DarrmsPolicy:
         :meth:`reset` would refuse them too, but only once an episode runs: a
         benchmark asks here first, before any episode does.
         """
-        _check_perceivable(env_config)
+        _check_world(env_config, self.params)
         RADIUS_STRATEGIES[self.params.radius_mode](env_config, self.params)
 
     def reset(self, env_config: DarrmsConfig, seed: int | None = None) -> None:
         env_config = checked_reset(env_config, seed)  # the policy is deterministic given its observations
-        _check_perceivable(env_config)
+        _check_world(env_config, self.params)
         p = self.params
         self.radius: RadiusStrategy = RADIUS_STRATEGIES[p.radius_mode](env_config, p)
         if self._planner is None or self._cfg != env_config:
@@ -186,6 +186,13 @@ class DarrmsPolicy:
     def _observe(
         self, agents: list[str], observations: Observations, infos: Infos, pose: Poses, cfg: DarrmsConfig
     ) -> Seen:
+        shape = np.shape(observations[agents[0]])
+        if shape != (obs_dim(cfg),):  # another world's slots would be read as this one's
+            fail(
+                "observations",
+                f"shape {shape}",
+                f"({obs_dim(cfg)},) per agent, as the world reset() was given makes them (k_neighbors = {cfg.k_slots})",
+            )
         try:
             self._roster = Roster.of(agents, infos)
             seen, dropped, full = perceive_team(agents, observations, infos)
@@ -462,10 +469,31 @@ class DarrmsPolicy:
         return self._planner
 
 
-def _check_perceivable(cfg: DarrmsConfig) -> None:
-    """Refuse a world whose observations hold no neighbour slot: the team perceives through them (teammates
-    beyond the slots are told, but a non-cooperative agent only through some teammate's slot), so with
-    ``k_neighbors = 0`` every episode played blind, into collisions."""
+def _checked(params: DarrmsParams | None) -> DarrmsParams:
+    """The params, or the defaults for ``None``: a dict failed at reset with an AttributeError, and a 0 read as None."""
+    if params is not None and not isinstance(params, DarrmsParams):
+        fail_type("params", params, "a DarrmsParams (DarrmsParams(replan_period=5, ...)) or None")
+    return params or DarrmsParams()
+
+
+def _check_world(cfg: DarrmsConfig, params: DarrmsParams) -> None:
+    """Refuse a world this team cannot be safe in, whatever it does.
+
+    - No neighbour slot: the team perceives through them (teammates beyond the
+      slots are told, but a non-cooperative agent only through some teammate's
+      slot), so with ``k_neighbors = 0`` every episode played blind, into collisions.
+    - A planner safety distance within the world's collision distance: the plans
+      themselves touch. At ``body_radius = 5`` (contact at 10 m) against the default
+      6 m, DARRMS collided in 1 of 3 scenarios, saved only by overrides elsewhere.
+    """
+    d_safe = params.planner.d_safe_m
+    if d_safe <= cfg.collision_distance:
+        fail(
+            "planner.d_safe_m",
+            d_safe,
+            f"more than the world's collision distance, 2 * body_radius = {cfg.collision_distance:g} m "
+            "(--set planner.d_safe_m=...)",
+        )
     if cfg.k_slots == 0 and cfg.n_agents > 1:
         fail(
             "k_neighbors",
@@ -490,7 +518,7 @@ class FixedRadiusPolicy(DarrmsPolicy):
     name = "fixed"
 
     def __init__(self, params: DarrmsParams | None = None) -> None:
-        super().__init__((params or DarrmsParams()).replace(radius_mode="fixed"))
+        super().__init__(_checked(params).replace(radius_mode="fixed"))
 
 
 class FullAttentionPolicy(DarrmsPolicy):
@@ -499,4 +527,4 @@ class FullAttentionPolicy(DarrmsPolicy):
     name = "full_attention"
 
     def __init__(self, params: DarrmsParams | None = None) -> None:
-        super().__init__((params or DarrmsParams()).replace(radius_mode="sensor"))
+        super().__init__(_checked(params).replace(radius_mode="sensor"))
