@@ -571,7 +571,7 @@ def _report(records: list[dict], names: list[str], task: Any, out: Path, plots: 
 
 def _render(args: argparse.Namespace) -> int:
     from benchmarks.tasks import derive_seed, make_tasks
-    from benchmarks.video import figure_problem, render_scenario, video_problem
+    from benchmarks.video import figure_problem, output_problem, render_scenario, video_problem
 
     problem = video_problem(args.out) or (figure_problem(args.figure) if args.figure else None)
     if problem:
@@ -589,6 +589,9 @@ def _render(args: argparse.Namespace) -> int:
         problem = _writable_dir_problem(target)
         if problem:
             return _fail("render", problem.replace("--out", "output"))
+    problem = output_problem(out, figure, args.fps)
+    if problem:  # asked now: found when the episode ended, they cost it (or the figure overwrote the video)
+        return _fail("render", problem)
     try:
         result = render_scenario(
             args.policy,
@@ -621,6 +624,8 @@ def _render(args: argparse.Namespace) -> int:
 def _docs(args: argparse.Namespace) -> int:
     from benchmarks import docs
 
+    if args.write is not None and not args.write.strip():
+        return _fail("docs", "--write '': give the file to rewrite (e.g. README.md), or leave --write out to print")
     if args.write:
         try:
             changed = docs.write(Path(args.write))

@@ -82,11 +82,16 @@ _READERS: dict[str, Any] = {"real": float, "int": int, "choice": str, "flag": _f
 
 
 def group(settings: Iterable[Setting]) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
-    """The world's overrides, and the policies' by section."""
+    """The world's overrides, and the policies' by section. A name set twice to two values is refused: the
+    last one won, silently, though which would is nothing a user should have to know."""
     world: dict[str, Any] = {}
     policy: dict[str, dict[str, Any]] = {}
     for section, name, value in settings:
-        (world if section == WORLD else policy.setdefault(section, {}))[name] = value
+        into = world if section == WORLD else policy.setdefault(section, {})
+        if name in into and into[name] != value:
+            shown = name if section == WORLD else f"{section}.{name}"
+            fail(f"--set {shown}", [into[name], value], "one value (it was set twice)")
+        into[name] = value
     return world, policy
 
 

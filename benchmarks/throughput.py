@@ -279,6 +279,8 @@ def format_table(result: dict[str, Any]) -> str:
         lines.append(f"| mpe2 {name} (4, continuous) | {result['mpe2_simple_spread_4_steps_per_s']:,.0f} | |")
     if "ratio_vs_mpe2_at_4" in result:
         lines.append(f"\nratio darrms/mpe2 at 4 agents: {result['ratio_vs_mpe2_at_4']:.2f}x")
+    elif "mpe2_simple_spread_4_steps_per_s" in result:
+        lines.append("\nno ratio: --agents has no 4, the size mpe2's simple_spread is measured at")
     else:
         lines.append("\nmpe2 not installed: no ratio (pip install mpe2)")
     counts = [r["agents"] for r in result["darrms"]]

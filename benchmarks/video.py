@@ -64,6 +64,22 @@ def figure_problem(path: str | Path) -> str | None:
     return None
 
 
+MIN_FPS = 0.01
+"""A frame at most every 100 s: a GIF stores each frame's duration in hundredths of a second, in 16 bits."""
+
+
+def output_problem(out: Path, figure: Path, fps: float) -> str | None:
+    """Why the video ``out`` and figure ``figure`` at ``fps`` cannot be written, or ``None``."""
+    if out.resolve() == figure.resolve():
+        return f"--figure {str(figure)!r} is the video's own path: the figure would overwrite it"
+    for name, path in (("--out", out), ("--figure", figure)):
+        if path.is_dir():
+            return f"{name} {str(path)!r} is a directory; give a file path"
+    if not fps >= MIN_FPS:
+        return f"--fps {fps!r} is not allowed; allowed: at least {MIN_FPS} frames per second"
+    return None
+
+
 class _VideoWriter:
     """Streams RGB frames into a GIF (palette per frame) or an MP4 (ffmpeg)."""
 
@@ -118,6 +134,9 @@ def render_scenario(
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     out = Path(out_path)
     figure = Path(figure_path) if figure_path is not None else out.with_suffix(".png")
+    problem = output_problem(out, figure, fps)
+    if problem:
+        raise ValueError(problem)
     sections = non_default({name: dict(values) for name, values in (policy_overrides or {}).items()})
     task = EpisodeTask(scenario_index, int(seed), policy, dict(env_overrides or {}), sections, record_trace=True)
     writer = _VideoWriter(out, fps)

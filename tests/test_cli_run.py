@@ -551,3 +551,26 @@ def test_a_ctrl_c_swallowed_inside_an_inline_episode_stops_the_run_there(tmp_pat
         executors._dispatch(tasks, 1, "local", None, sunk.append, None)
     assert played == [0] and sunk == []  # the episode it cut short is not kept, and no other runs
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # and the handler is put back
+
+
+def test_render_refuses_outputs_it_would_fail_on_after_the_episode(tmp_path, capsys):
+    """The figure at the video's path overwrote the video, silently; a tiny --fps or a directory --out failed
+    only once the episode had been played, with exit 1."""
+    (tmp_path / "d.gif").mkdir()
+    base = ["render", "--policy", "goal_seeking", "--set", "max_steps=5"]
+    for extra, message in (
+        (["--out", str(tmp_path / "v.gif"), "--figure", str(tmp_path / "v.gif")], "the video's own path"),
+        (["--out", str(tmp_path / "v.gif"), "--fps", "0.001"], "--fps 0.001 is not allowed"),
+        (["--out", str(tmp_path / "d.gif")], "is a directory"),
+    ):
+        assert _exit_code(base + extra) == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "v.gif").exists()
+
+
+def test_a_setting_given_twice_with_two_values_and_an_empty_docs_write_are_refused(tmp_path, capsys):
+    argv = ["run", "--policies", "goal_seeking", "--scenarios", "1", "--out", str(tmp_path), "--no-plots"]
+    assert _exit_code(argv + ["--set", "max_steps=5", "--set", "max_steps=7"]) == 2
+    assert "'--set max_steps' = [5, 7] is not allowed" in capsys.readouterr().err
+    assert _exit_code(["docs", "--write", ""]) == 2
+    assert "--write ''" in capsys.readouterr().err

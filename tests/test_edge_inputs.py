@@ -289,3 +289,48 @@ def test_exported_helpers_name_what_they_were_given():
         darrms_env.encounter_flags(np.zeros(4))
     with pytest.raises(TypeError, match="'cfg' = {} .*a DarrmsConfig"):
         darrms_env.obs_dim({})
+
+
+def test_planner_settings_that_hung_or_ran_away_are_refused():
+    """``knot_dt_s = 1000`` hung a fatrop solve past any timeout; ``exhaustive_max = 8`` scored 40,320 orders."""
+    from policies.darrms import DarrmsParams
+    from policies.planning import PlannerConfig
+
+    with pytest.raises(ValueError, match=r"'knot_dt_s' = 1000.0 .*\[0.001, 2.0\]"):
+        PlannerConfig(knot_dt_s=1000.0)
+    with pytest.raises(ValueError, match=r"'exhaustive_max' = 8 .*\[0, 6\]"):
+        DarrmsParams(exhaustive_max=8)
+
+
+def test_a_team_policy_refuses_a_world_it_cannot_be_safe_in_and_params_that_are_not_params():
+    from policies.darrms import DarrmsPolicy, FixedRadiusPolicy
+
+    wide = darrms_env.make_config(body_radius=5.0)  # contact at 10 m, inside the planner's 6 m
+    with pytest.raises(ValueError, match=r"'planner.d_safe_m' = 6.0 .*collision distance, 2 \* body_radius = 10 m"):
+        DarrmsPolicy().check(wide)
+    with pytest.raises(TypeError, match=r"'params' = \{'replan_period': 5\}"):
+        DarrmsPolicy({"replan_period": 5})
+    with pytest.raises(TypeError, match="'params' = 0"):
+        FixedRadiusPolicy(0)
+
+
+def test_darrms_refuses_observations_of_another_world(world):
+    """A 2+3 world's observations were read as a 3+1 world's slots, for a whole episode."""
+    policy = make_policy("fixed")
+    policy.reset(world[0].config, 0)
+    other = darrms_env.parallel_env(n_coop=2, n_noncoop=3)
+    obs, infos = other.reset(seed=0)
+    with pytest.raises(ValueError, match=r"'observations' = 'shape \(36,\)' .*\(29,\) per agent"):
+        policy.act(obs, infos)
+
+
+def test_repair_order_refuses_an_order_that_leaves_a_follower_out():
+    from policies.planning import FollowerPlanner, FollowerSpec, PlannerConfig, choose_order, repair_order
+
+    planner = FollowerPlanner(darrms_env.make_config(), PlannerConfig())
+    specs = [FollowerSpec(i, np.array([0.0, 50.0 * i, 5.0, 0.0]), np.array([100.0, 50.0 * i])) for i in range(2)]
+    for order in ((0,), (1, 1), (-1, 0), (5,), ("a", 0)):
+        with pytest.raises(ValueError, match=r"'order' = .*a permutation of the followers' indices 0..1"):
+            repair_order(planner, specs, order, {})
+    with pytest.raises(TypeError, match="'budget' = 5"):
+        choose_order(planner, specs, budget=5)

@@ -273,3 +273,11 @@ def test_evaluate_learned_prints_the_learners_table(tiny, tmp_path):
     kept = tmp_path / "kept"
     benchmarks.evaluate_learned(tiny, scenarios=1, policies=("goal_seeking",), overrides={"max_steps": 60}, out=kept)
     assert (kept / "records.jsonl").exists()
+
+
+def test_a_single_npy_array_is_named_not_a_bare_traceback(tmp_path):
+    """``np.load`` of a .npy gives an array, no context manager: the format message was never reached."""
+    path = tmp_path / "w.npy"
+    np.save(path, np.zeros(3))
+    with pytest.raises(ValueError, match=r"found a single \.npy array"):
+        load_mlp(path)
