@@ -112,8 +112,11 @@ def coop_agents(observations: Observations, infos: Infos, cfg: DarrmsConfig | No
         agents = sorted(
             (a for a in observations if infos[a] and not infos[a]["is_noncoop"]), key=lambda a: infos[a]["agent_id"]
         )
-    except (KeyError, TypeError, AttributeError, ValueError):
-        refuse_unreadable(observations, infos, ("agent_id", "is_noncoop"))
+        ids = [infos[a]["agent_id"] for a in agents]
+        if not all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) for i in ids):
+            raise TypeError(f"agent ids {ids}, not integers")
+    except (KeyError, TypeError, AttributeError, ValueError) as e:
+        refuse_unreadable(observations, infos, ("agent_id", "is_noncoop"), e)
         raise
     if cfg is not None and agents and (len(agents) > cfg.n_coop or infos[agents[-1]]["agent_id"] >= cfg.n_coop):
         checks.fail(
@@ -122,11 +125,12 @@ def coop_agents(observations: Observations, infos: Infos, cfg: DarrmsConfig | No
     return agents
 
 
-def refuse_unreadable(observations: Any, infos: Any, keys: tuple[str, ...]) -> None:
-    """Name what makes ``(observations, infos)`` unreadable: the argument, the agent and the missing ``keys``.
+def refuse_unreadable(observations: Any, infos: Any, keys: tuple[str, ...], error: BaseException | None = None) -> None:
+    """Name what makes ``(observations, infos)`` unreadable: the argument, the agent and the missing ``keys``,
+    or else the read's ``error`` (a value of the wrong kind: lists after a JSON round trip, text for a number).
 
-    Call it once a read has failed, then re-raise (it returns when it finds no fault), so a valid step pays
-    nothing; the bare ``KeyError`` or ``TypeError`` it replaces named neither the argument nor the agent."""
+    Call it once a read has failed, then re-raise (without ``error`` it returns when it finds no fault), so a
+    valid step pays nothing; the bare ``KeyError`` or ``TypeError`` it replaces named neither argument nor agent."""
     for name, arg in (("observations", observations), ("infos", infos)):
         if not isinstance(arg, Mapping):
             checks.fail_type(name, arg, "a dict keyed by agent, as env.reset and env.step return it")
@@ -139,6 +143,12 @@ def refuse_unreadable(observations: Any, infos: Any, keys: tuple[str, ...]) -> N
         missing = [k for k in (("is_noncoop",) if info.get("is_noncoop", False) else keys) if k not in info]
         if missing:
             checks.fail(f"infos[{a!r}]", sorted(info), f"the env's info of the agent; missing {missing}")
+    if error is not None:
+        checks.fail(
+            "infos",
+            f"unreadable ({type(error).__name__}: {error})",
+            f"the env's infos as reset() and step() give them: numbers and numpy arrays, in the keys {list(keys)}",
+        )
 
 
 def sound_rows(states: np.ndarray, goals: np.ndarray) -> np.ndarray:
@@ -156,7 +166,9 @@ def own_states(agents: list[str], infos: Infos) -> tuple[np.ndarray, np.ndarray]
     try:
         states = np.array([[infos[a]["x"], infos[a]["y"], infos[a]["v"], infos[a]["theta"]] for a in agents])
         goals = np.array([[infos[a]["goal_x"], infos[a]["goal_y"]] for a in agents])
-    except KeyError:
-        refuse_unreadable(dict.fromkeys(agents), infos, OWN_INFO_KEYS)
+        if states.dtype.kind not in "biuf" or goals.dtype.kind not in "biuf":
+            raise TypeError(f"own state or goal of dtype {states.dtype} / {goals.dtype}, not numbers")
+    except (KeyError, TypeError, ValueError) as e:
+        refuse_unreadable(dict.fromkeys(agents), infos, OWN_INFO_KEYS, e)
         raise
     return states.reshape(-1, 4), goals.reshape(-1, 2)

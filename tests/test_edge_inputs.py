@@ -334,3 +334,19 @@ def test_repair_order_refuses_an_order_that_leaves_a_follower_out():
             repair_order(planner, specs, order, {})
     with pytest.raises(TypeError, match="'budget' = 5"):
         choose_order(planner, specs, budget=5)
+
+
+@pytest.mark.parametrize(
+    ("mangle", "fragment"),
+    [
+        (lambda v: {**v, "x": "abc"}, "own state or goal of dtype"),
+        (lambda v: {**v, "x": [1.0, 2.0]}, "setting an array element with a sequence"),
+        (lambda v: {**v, "agent_id": "q"}, "not integers"),
+    ],
+)
+def test_infos_of_the_wrong_kind_are_named_not_a_deep_numpy_error(world, mangle, fragment):
+    env, obs, infos = world
+    policy = make_policy("darrms")
+    policy.reset(env.config, 0)
+    with pytest.raises(ValueError, match=rf"'infos' = .*{fragment}.*allowed: the env's infos"):
+        policy.act(obs, {a: mangle(v) for a, v in infos.items()})

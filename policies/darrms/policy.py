@@ -186,11 +186,11 @@ class DarrmsPolicy:
     def _observe(
         self, agents: list[str], observations: Observations, infos: Infos, pose: Poses, cfg: DarrmsConfig
     ) -> Seen:
-        shape = np.shape(observations[agents[0]])
-        if shape != (obs_dim(cfg),):  # another world's slots would be read as this one's
+        shapes = sorted({np.shape(observations[a]) for a in agents})
+        if shapes != [(obs_dim(cfg),)]:  # another world's slots would be read as this one's
             fail(
                 "observations",
-                f"shape {shape}",
+                f"shape {' and '.join(map(str, shapes))}",
                 f"({obs_dim(cfg)},) per agent, as the world reset() was given makes them (k_neighbors = {cfg.k_slots})",
             )
         try:
@@ -200,8 +200,8 @@ class DarrmsPolicy:
             if cfg.k_slots >= cfg.n_agents - 1:  # with a slot for every other agent, none is left out
                 full = set()
             reach = {a: min(float(infos[a]["attention_radius"]), cfg.r_obs) for a in full}  # the env's radius
-        except (KeyError, TypeError, IndexError):
-            refuse_unreadable(dict.fromkeys(agents), infos, OBSERVE_INFO_KEYS)
+        except (KeyError, TypeError, IndexError, ValueError) as e:  # shapes are checked above: no refusal of ours
+            refuse_unreadable(dict.fromkeys(agents), infos, OBSERVE_INFO_KEYS, e)
             raise
         self.accounting.input_faults += dropped
         self.accounting.perception_bytes += perceived_bytes
