@@ -491,9 +491,11 @@ the radius out; with others perceived, their number ``n`` is read too (8 B more)
 
 @lru_cache(maxsize=256)
 def calm_radius(weights: RadiusWeights, planner: SafetyTerms, r_min: float, r_max: float, n: int = 1) -> float:
-    """The minimiser of ``J`` on ``[r_min, r_max]`` with nothing closing and no sigma, for ``n`` agents, to 1e-9 m.
+    """The minimiser of ``J`` on ``[r_min, r_max]`` with nothing closing and no sigma, for ``n`` agents.
 
-    It depends on the weights and ``n`` alone, so it is solved once for each, not at every update."""
+    It depends on the weights and ``n`` alone, so it is solved once for each, not at every update. To 1e-9 m
+    where projected gradient descent converges within its 100,000 iterations, as at the default weights; a
+    near-flat ``J`` converges slower (at ``alpha = 1e-8``: 64.286 m for a true 64.306 m)."""
     cost = radius_cost(weights, planner, v_close=0.0, sigma=0.0, n=n, interacting=False)
     return optimise_radius(cost, r_min, r_max, r_min, max_iter=100_000, tol=1e-9).radius_m
 

@@ -398,3 +398,15 @@ def test_a_tracks_sigma_matches_its_prediction_and_costs_no_more(kind: str) -> N
     spent = by_sigma.accounting.prediction_bytes - before
     assert spent < pred.nbytes if kind == "cv" else spent == pred.nbytes
     assert by_sigma.sigma("a", 8) is None  # not tracked
+
+
+def test_values_that_overflowed_inside_the_filters_are_refused():
+    """1e200 m of sensor noise or a 1e200 s update overflowed inside filterpy; a billion steps asked for 30 GiB."""
+    with pytest.raises(ValueError, match=r"'meas_std_m' = 1e\+200 .*\[0.0, 1e\+06\]"):
+        make_predictor("cv", meas_std_m=1e200)
+    p = make_predictor("cv")
+    p.update(np.zeros(2), 0.1)
+    with pytest.raises(ValueError, match="'elapsed_s' = 1e"):
+        p.update(np.zeros(2), 1e200)
+    with pytest.raises(ValueError, match=r"'horizon_steps' = 1000000000 .*\[1, 10000\]"):
+        p.predict(10**9, 0.1)

@@ -25,6 +25,10 @@ class DarrmsParams(ParamSet):
     planner.NAME=...``, ``--set radius.NAME=...``). The safety check's
     threshold is the env's collision distance plus ``safety_margin_m``: the
     last-resort override acts well inside the planner's ``d_safe_m``.
+
+    The benchmark's planner is ``PlannerConfig(knot_dt_s=0.2)``, not
+    ``PlannerConfig()`` (0.25 s knots, a 5 s horizon): change it from this one,
+    ``DarrmsParams().planner.replace(kappa=2.0)``, as ``--set planner.kappa=2`` does.
     """
 
     SECTION = "policy"

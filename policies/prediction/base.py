@@ -153,16 +153,23 @@ def check_position(position_xy: np.ndarray, name: str = "position_xy") -> np.nda
     return finite_array(name, position_xy, (2,)).copy()
 
 
+MAX_SCALAR = 1e6
+"""The largest std, rate or time span (s) a filter takes: its squares and the CV model's ``dt**4`` stay finite
+(1e200 m of sensor noise overflowed inside filterpy)."""
+MAX_HORIZON_STEPS = 10_000
+"""The longest prediction: a billion steps asked for 30 GiB."""
+
+
 def check_positive(name: str, value: float) -> float:
-    return real(name, value, 0.0, open_low=True)
+    return real(name, value, 0.0, MAX_SCALAR, open_low=True)
 
 
 def check_nonnegative(name: str, value: float) -> float:
-    return real(name, value, 0.0)
+    return real(name, value, 0.0, MAX_SCALAR)
 
 
 def check_horizon(horizon_steps: int, step_s: float) -> tuple[int, float]:
-    return integer("horizon_steps", horizon_steps, 1), check_positive("step_s", step_s)
+    return integer("horizon_steps", horizon_steps, 1, MAX_HORIZON_STEPS), check_positive("step_s", step_s)
 
 
 def meas_var(meas_std_m: float, name: str = "meas_std_m") -> float:
