@@ -556,10 +556,14 @@ def test_a_ctrl_c_swallowed_inside_an_inline_episode_stops_the_run_there(tmp_pat
 def test_render_refuses_outputs_it_would_fail_on_after_the_episode(tmp_path, capsys):
     """The figure at the video's path overwrote the video, silently; a tiny --fps or a directory --out failed
     only once the episode had been played, with exit 1."""
+    from benchmarks.video import output_problem
+
     (tmp_path / "d.gif").mkdir()
+    video = tmp_path / "v.gif"
+    assert "the video's own path" in output_problem(video, video, 10.0)
     base = ["render", "--policy", "goal_seeking", "--set", "max_steps=5"]
     for extra, message in (
-        (["--out", str(tmp_path / "v.gif"), "--figure", str(tmp_path / "v.gif")], "the video's own path"),
+        (["--out", str(video), "--figure", str(video)], "--figure"),  # or: a matplotlib that writes no GIF
         (["--out", str(tmp_path / "v.gif"), "--fps", "0.001"], "--fps 0.001 is not allowed"),
         (["--out", str(tmp_path / "d.gif")], "is a directory"),
     ):
