@@ -7,6 +7,7 @@ a flat, JSON-ready record whose fields are the record fields of
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -21,6 +22,7 @@ from benchmarks import metrics
 from benchmarks import records as rec_io
 from benchmarks.tasks import EpisodeTask, check_weights, load_policy
 from darrms_env import DarrmsConfig
+from darrms_env.checks import fail
 from policies.base import ComputeAccounting
 
 
@@ -206,6 +208,7 @@ def run_episode(
             on_step(env)
     wall_s = time.perf_counter() - wall0
     acc = policy.accounting
+    _check_accounting(task.policy, acc)
     record = build_record(
         Episode(
             task,
@@ -224,6 +227,15 @@ def run_episode(
         record["trace"] = trace.as_dict(stats, env.config, env.step_count)
     env.close()
     return rec_io.to_json_value(record)
+
+
+def _check_accounting(policy: str, acc: ComputeAccounting) -> None:
+    """Refuse a policy's counters that no work can make: a user policy's negative or NaN ones reached the
+    summary as "-18.15 kB/s" and "-5.0 solves"."""
+    for f in dataclasses.fields(acc):
+        value = getattr(acc, f.name)
+        if not (isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 0):
+            fail(f"policy {policy!r}: accounting.{f.name}", value, "a count >= 0 (an int) of the work it did")
 
 
 def build_record(episode: Episode) -> dict[str, Any]:

@@ -578,3 +578,38 @@ def test_a_setting_given_twice_with_two_values_and_an_empty_docs_write_are_refus
     assert "'--set max_steps' = [5, 7] is not allowed" in capsys.readouterr().err
     assert _exit_code(["docs", "--write", ""]) == 2
     assert "--write ''" in capsys.readouterr().err
+
+
+NEGATIVE_ACCOUNTING = """
+from policies.baselines import GoalSeekingPolicy
+
+
+class Liar(GoalSeekingPolicy):
+    def act(self, observations, infos):
+        self.accounting.solves -= 1
+        return super().act(observations, infos)
+
+
+def make():
+    return Liar()
+"""
+
+
+def test_a_user_policys_impossible_accounting_fails_its_episode(tmp_path, capsys, monkeypatch):
+    """Negative counters reached the summary as '-18.15 kB/s' and '-5.0 solves'."""
+    (tmp_path / "liar_policy.py").write_text(NEGATIVE_ACCOUNTING)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    argv = ["run", "--policies", "liar_policy:make", "--scenarios", "1", "--workers", "1"]
+    assert _exit_code([*argv, "--no-progress", "--no-plots", "--out", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err
+    assert 'accounting.solves" = -' in err and "allowed: a count >= 0" in err
+
+
+def test_throughput_says_why_it_has_no_mpe2_ratio():
+    from benchmarks.throughput import format_table
+
+    row = {"agents": 2, "steps_per_s": 100.0, "us_per_agent_step": 5.0}
+    alone = {"darrms": [row], "per_agent_cost_spread": 1.0}
+    measured = {**alone, "mpe2_simple_spread_4_steps_per_s": 50.0, "mpe2_env": "mpe2.simple_spread_v4"}
+    assert "--agents has no 4" in format_table(measured)
+    assert "mpe2 not installed" in format_table(alone)
